@@ -1,0 +1,173 @@
+"""Rotation and rigid-transform helpers (pure numpy).
+
+Conventions used across graphmocap
+----------------------------------
+* Quaternions are stored ``[qx, qy, qz, qw]`` (TUM / scipy order), unit norm, ``qw >= 0``
+  after :func:`canonical_quat`.
+* A pose maps body to world: ``x_world = R @ x_body + t``.
+* All lengths are metres, all angles radians.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "skew",
+    "quat_to_rotmat",
+    "rotmat_to_quat",
+    "canonical_quat",
+    "rotation_angle",
+    "so3_exp",
+    "so3_log",
+    "kabsch",
+]
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v]x`` such that ``[v]x @ w == cross(v, w)``.
+
+    Parameters
+    ----------
+    v : (..., 3) array
+
+    Returns
+    -------
+    (..., 3, 3) array
+    """
+    v = np.asarray(v, dtype=float)
+    out = np.zeros(v.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -v[..., 2]
+    out[..., 0, 2] = v[..., 1]
+    out[..., 1, 0] = v[..., 2]
+    out[..., 1, 2] = -v[..., 0]
+    out[..., 2, 0] = -v[..., 1]
+    out[..., 2, 1] = v[..., 0]
+    return out
+
+
+def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices from quaternions ``[qx, qy, qz, qw]``.
+
+    Parameters
+    ----------
+    q : (..., 4) array, normalised internally.
+
+    Returns
+    -------
+    (..., 3, 3) array
+    """
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    x, y, z, w = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    out = np.empty(q.shape[:-1] + (3, 3))
+    out[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    out[..., 0, 1] = 2 * (x * y - z * w)
+    out[..., 0, 2] = 2 * (x * z + y * w)
+    out[..., 1, 0] = 2 * (x * y + z * w)
+    out[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    out[..., 1, 2] = 2 * (y * z - x * w)
+    out[..., 2, 0] = 2 * (x * z - y * w)
+    out[..., 2, 1] = 2 * (y * z + x * w)
+    out[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return out
+
+
+def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
+    """Quaternions ``[qx, qy, qz, qw]`` (``qw >= 0``) from rotation matrices.
+
+    Uses the numerically stable branch on the largest diagonal term (Shepperd's method).
+
+    Parameters
+    ----------
+    R : (..., 3, 3) array
+
+    Returns
+    -------
+    (..., 4) array
+    """
+    R = np.asarray(R, dtype=float)
+    shape = R.shape[:-2]
+    m = R.reshape(-1, 3, 3)
+    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    tr = m00 + m11 + m22
+    k = np.argmax(np.stack([m00, m11, m22, tr], axis=1), axis=1)
+    q = np.empty((m.shape[0], 4))
+    # every branch evaluated with a guarded sqrt; the largest-diagonal one is kept
+    s3 = 2.0 * np.sqrt(np.maximum(1.0 + tr, 1e-300))
+    s0 = 2.0 * np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-300))
+    s1 = 2.0 * np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 1e-300))
+    s2 = 2.0 * np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 1e-300))
+    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
+    a01, a02, a12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    cands = np.stack(
+        [
+            np.stack([0.25 * s0, a01 / s0, a02 / s0, d21 / s0], axis=1),
+            np.stack([a01 / s1, 0.25 * s1, a12 / s1, d02 / s1], axis=1),
+            np.stack([a02 / s2, a12 / s2, 0.25 * s2, d10 / s2], axis=1),
+            np.stack([d21 / s3, d02 / s3, d10 / s3, 0.25 * s3], axis=1),
+        ],
+        axis=0,
+    )
+    q = cands[k, np.arange(m.shape[0])]
+    q = canonical_quat(q)
+    return q.reshape(shape + (4,))
+
+
+def canonical_quat(q: np.ndarray) -> np.ndarray:
+    """Normalise quaternions ``[qx, qy, qz, qw]`` and flip them to ``qw >= 0``."""
+    q = np.asarray(q, dtype=float)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    sign = np.where(q[..., 3:4] < 0, -1.0, 1.0)
+    return q * sign
+
+
+def so3_exp(w: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``exp([w]x)`` (Rodrigues), for (..., 3) rotation vectors in radians."""
+    w = np.asarray(w, dtype=float)
+    theta = np.linalg.norm(w, axis=-1)[..., None, None]
+    K = skew(w)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0 - theta**2 / 6.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(safe)) / safe**2)
+    eye = np.broadcast_to(np.eye(3), K.shape)
+    return eye + a * K + b * (K @ K)  # R = I + sinθ/θ K + (1-cosθ)/θ² K²
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (radians) of (..., 3, 3) rotation matrices; robust near 0 and π."""
+    R = np.asarray(R, dtype=float)
+    q = rotmat_to_quat(R)  # qw >= 0 so the angle lies in [0, π]
+    v = q[..., :3]
+    s = np.linalg.norm(v, axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 3])  # θ = 2 atan2(|v|, w)
+    scale = np.where(s < 1e-12, 2.0, angle / np.where(s < 1e-12, 1.0, s))
+    return v * scale[..., None]
+
+
+def rotation_angle(R: np.ndarray) -> np.ndarray:
+    """Angle (radians, in [0, π]) of (..., 3, 3) rotation matrices."""
+    return np.linalg.norm(so3_log(R), axis=-1)
+
+
+def kabsch(body_points: np.ndarray, world_points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Least-squares rigid fit ``world ≈ R @ body + t`` (Kabsch / Umeyama without scale).
+
+    Parameters
+    ----------
+    body_points, world_points : (N, 3) arrays, N >= 3, not collinear.
+
+    Returns
+    -------
+    R : (3, 3) rotation matrix
+    t : (3,) translation in metres
+    """
+    P = np.asarray(body_points, dtype=float)
+    Q = np.asarray(world_points, dtype=float)
+    pc, qc = P.mean(axis=0), Q.mean(axis=0)
+    H = (P - pc).T @ (Q - qc)
+    U, _, Vt = np.linalg.svd(H)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, qc - R @ pc

@@ -1,0 +1,29 @@
+"""Locate shipped configuration files (works from a source tree and from an installed wheel)."""
+
+from __future__ import annotations
+
+from importlib import resources
+from pathlib import Path
+
+__all__ = ["configs_root", "config_path"]
+
+
+def configs_root() -> Path:
+    """Folder holding ``rigs/``, ``bodies/``, ``scenarios/`` and ``solvers/``."""
+    return Path(str(resources.files("graphmocap.configs")))
+
+
+def config_path(name: str | Path) -> Path:
+    """Resolve ``name``: an existing path as given, else relative to :func:`configs_root`.
+
+    ``config_path("scenarios/default.yaml")`` and ``config_path("configs/scenarios/default.yaml")``
+    both work from any working directory.
+    """
+    p = Path(name)
+    if p.exists():
+        return p
+    parts = p.parts[1:] if p.parts and p.parts[0] == "configs" else p.parts
+    q = configs_root().joinpath(*parts)
+    if q.exists():
+        return q
+    raise FileNotFoundError(f"config file not found: {name}")
