@@ -1,0 +1,115 @@
+"""Subcommands beyond simulate/info: track, evaluate, bench (each a thin adapter)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__ = ["register"]
+
+
+def _load_settings(path: str | None) -> dict:
+    from graphmocap.io.solver_config import load_solver_config
+
+    return load_solver_config(path)
+
+
+# ---------------------------------------------------------------------------- track
+def _add_track(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("track", help="track the bodies of a take")
+    p.add_argument("take", help="take folder")
+    p.add_argument("--method", default="fixed-lag", choices=["baseline", "fixed-lag", "batch"])
+    p.add_argument("--direction", default="forward", choices=["forward", "backward", "both"], help="baseline only")
+    p.add_argument("--lag", type=float, default=None, help="fixed-lag window in seconds")
+    p.add_argument("--config", default=None, help="solver settings YAML (default: configs/solvers/default.yaml)")
+    p.add_argument("--out", required=True, help="result folder")
+    p.set_defaults(func=_cmd_track)
+
+
+def _cmd_track(args: argparse.Namespace) -> int:
+    from graphmocap.io.progress import progress_bar
+    from graphmocap.io.results import write_result
+    from graphmocap.io.take_io import read_take
+    from graphmocap.tools.track import run_method
+
+    take = read_take(args.take)
+    settings = _load_settings(args.config)
+    total = take.n_frames * max(1, len(take.bodies))
+    with progress_bar(total, f"{args.method}") as bar:
+        result = run_method(take, args.method, settings, direction=args.direction, lag_s=args.lag, progress=bar)
+    write_result(result, args.out, take)
+    n_failed = {name: int((t.status == "failed").sum()) for name, t in result.tracks.items()}
+    fps = take.n_frames / result.seconds if result.seconds > 0 else float("nan")
+    print(f"{args.method}: {take.n_frames} frames in {result.seconds:.2f} s ({fps:,.0f} frames/s); wrote {args.out}")
+    for name, nf in n_failed.items():
+        print(f"  {name}: {nf} failed frames")
+    return 0
+
+
+# ---------------------------------------------------------------------------- evaluate
+def _add_evaluate(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("evaluate", help="compare a result folder with the take's truth")
+    p.add_argument("result", help="result folder written by `graphmocap track`")
+    p.add_argument("take", help="take folder with truth/<body>.tum")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_evaluate)
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    from graphmocap.io.results import read_result
+    from graphmocap.io.take_io import read_take
+    from graphmocap.tools.evaluate import evaluate_result
+
+    take = read_take(args.take)
+    if not take.truth:
+        raise ValueError(f"{args.take}: no truth/<body>.tum files to evaluate against")
+    result = read_result(args.result)[0]
+    report = evaluate_result(result, take.truth)
+    keys = ("rmse_translation_mm", "rmse_rotation_deg", "p95_translation_mm", "max_translation_mm", "failed_frames", "frames")
+    if args.json:
+        print(json.dumps({"bodies": {n: {k: v[k] for k in keys} | v for n, v in report["bodies"].items()}}))
+        return 0
+    print(f"{'body':<16}{'RMSE mm':>10}{'median':>10}{'p95 mm':>10}{'max mm':>10}{'RMSE deg':>10}{'failed':>8}{'frames':>8}")
+    for name, s in report["bodies"].items():
+        print(
+            f"{name:<16}{s['rmse_translation_mm']:>10.4f}{s['median_translation_mm']:>10.4f}"
+            f"{s['p95_translation_mm']:>10.4f}{s['max_translation_mm']:>10.4f}{s['rmse_rotation_deg']:>10.5f}"
+            f"{s['failed_frames']:>8d}{s['frames']:>8d}"
+        )
+    return 0
+
+
+# ---------------------------------------------------------------------------- bench
+def _add_bench(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("bench", help="speed of a method on a simulated take held in memory")
+    p.add_argument("--method", default="baseline", choices=["baseline", "fixed-lag", "batch"])
+    p.add_argument("--cameras", type=int, default=12)
+    p.add_argument("--markers", type=int, default=6)
+    p.add_argument("--frames", type=int, default=None, help="default: 20000 (baseline), 3000 (fixed-lag), 10000 (batch)")
+    p.add_argument("--lag", type=float, default=0.1, help="fixed-lag window (s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_bench)
+
+
+def _cmd_bench(args: argparse.Namespace) -> int:
+    from graphmocap.tools.bench import run_bench
+
+    rep = run_bench(args.method, cameras=args.cameras, markers=args.markers, frames=args.frames, lag_s=args.lag, seed=args.seed)
+    line = (
+        f"{rep['method']}: {rep['frames']} frames, {rep['planes_per_frame']:.1f} planes/frame: "
+        f"{rep['frames_per_second']:,.0f} frames/s ({rep['frames_per_second'] / 10000:.2f}x the document's 10,000 frames/s)"
+    )
+    if "latency_ms_p50" in rep:
+        line += f"; update latency p50 {rep['latency_ms_p50']:.3f} ms, p99 {rep['latency_ms_p99']:.3f} ms"
+    print(line)
+    if args.json:
+        print(json.dumps(rep))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add this module's subcommands to the top-level parser."""
+    _add_track(sub)
+    _add_evaluate(sub)
+    _add_bench(sub)

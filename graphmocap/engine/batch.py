@@ -1,0 +1,216 @@
+"""Offline batch smoothing: the whole take in one factor graph.
+
+Why a Python-driven Gauss–Newton loop: ``gtsam.LevenbergMarquardtOptimizer`` (and a one-shot iSAM2)
+over 10,000 frames of Python ``CustomFactor``s were measured to slow down quadratically (783 s and
+99 s), whereas ``graph.linearize(values).optimize()`` + ``retract`` reaches the same optimum in a few
+seconds. Each step is a full Gauss–Newton step with a backtracking line search, so the cost never
+increases; the robust kernels make it iteratively reweighted least squares. A test checks that it
+reaches the same optimum as GTSAM's LM on a small take.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from graphmocap.core.model import Take
+from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.graph import (
+    V,
+    X,
+    first_state_priors,
+    frame_diagnostics,
+    motion_factor,
+    newton_init,
+    plane_factor,
+    pose_to_row,
+    predict,
+)
+
+__all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
+
+
+@dataclass
+class BatchProblem:
+    """Graph and initial values of one body over a take.
+
+    Attributes
+    ----------
+    graph : gtsam.NonlinearFactorGraph
+    initial : gtsam.Values
+    first, last : int, the frame span in the graph (inclusive); frames outside have no estimate
+    status : (n_frames,) str, ``solved`` where the Newton initialisation was well determined,
+        ``predicted`` where the motion prior carries the frame, ``failed`` outside the span
+    iterations : (n_frames,) int, Newton iterations of the initialisation
+    """
+
+    graph: gtsam.NonlinearFactorGraph
+    initial: gtsam.Values
+    first: int
+    last: int
+    status: np.ndarray
+    iterations: np.ndarray
+
+
+def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig) -> BatchProblem | None:
+    """Initialise every frame (forward Newton pass, motion-prior prediction in gaps) and build the graph.
+
+    Returns ``None`` when no frame of the take is well determined (nothing can fix the pose).
+    """
+    n = frames.n_frames
+    times = frames.frame_times
+    status = np.full(n, "failed", dtype="<U12")
+    iterations = np.zeros(n, np.int64)
+    inits: list[gtsam.Pose3 | None] = [None] * n
+    ok = np.zeros(n, bool)
+    # forward pass: Newton from the constant-velocity prediction, as the per-frame method would
+    pose_prev, vel_prev, t_prev = None, np.zeros(6), None
+    for k in range(n):
+        fp = frames[k]
+        pred = predict(pose_prev, vel_prev, times[k] - t_prev) if pose_prev is not None else None
+        init = newton_init(fp, pred, cfg)
+        iterations[k] = init.iterations
+        if init.ok:
+            ok[k] = True
+            if k > 0 and ok[k - 1]:
+                # finite-difference body twist, only between consecutive well-determined frames
+                vel_prev = gtsam.Pose3.Logmap(pose_prev.between(init.pose)) / (times[k] - t_prev)
+            inits[k] = init.pose
+            pose_prev, t_prev = init.pose, times[k]
+        elif pose_prev is not None:
+            inits[k] = pred
+            pose_prev, t_prev = pred, times[k]
+    good = np.flatnonzero(ok)
+    if good.size == 0:
+        return None
+    first, last = 0, n - 1
+    # frames before the first fix: carried backwards from it by the motion prior
+    for k in range(good[0] - 1, -1, -1):
+        inits[k] = inits[k + 1]
+    status[first : last + 1] = np.where(ok[first : last + 1], "solved", "predicted")
+
+    graph = gtsam.NonlinearFactorGraph()
+    values = gtsam.Values()
+    k0 = int(good[0])
+    # the weak velocity prior is centred on the finite-difference twist of the first two fixes, so it
+    # does not bias a body that is already moving when the take starts
+    v0 = np.zeros(6)
+    if good.size > 1 and good[1] == k0 + 1:
+        v0 = gtsam.Pose3.Logmap(inits[k0].between(inits[k0 + 1])) / (times[k0 + 1] - times[k0])
+    for f in first_state_priors(k0, inits[k0], v0, cfg):
+        graph.add(f)
+    for k in range(first, last + 1):
+        fp = frames[k]
+        if fp.n:
+            graph.add(plane_factor(X(k), fp, cfg))
+        if k > first:
+            graph.add(motion_factor(k - 1, times[k - 1], k, times[k], cfg))
+        values.insert(X(k), inits[k])
+    # velocity initial values: finite differences of the initial poses
+    for k in range(first, last + 1):
+        a, b = (k, k + 1) if k < last else (k - 1, k)
+        if b > last or a < first:
+            twist = np.zeros(6)
+        else:
+            twist = gtsam.Pose3.Logmap(inits[a].between(inits[b])) / (times[b] - times[a])
+        values.insert(V(k), twist)
+    return BatchProblem(graph, values, first, last, status, iterations)
+
+
+def gauss_newton(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    max_iterations: int = 20,
+    tolerance: float = 1e-9,
+) -> tuple[gtsam.Values, int, float]:
+    """Gauss–Newton with backtracking, driven from Python.
+
+    Returns
+    -------
+    values : the optimum
+    iterations : int
+    error : float, final graph error (½ Σ whitened residual², robust loss for the stacked factors)
+    """
+    err = graph.error(values)
+    it = 0
+    for it in range(1, max_iterations + 1):
+        delta = graph.linearize(values).optimize()
+        step = 1.0
+        while True:
+            trial = values.retract(delta if step == 1.0 else delta.scale(step))
+            trial_err = graph.error(trial)
+            if trial_err <= err or step < 1e-3:
+                break
+            step *= 0.5
+        if trial_err > err:
+            break  # no descent along the Gauss–Newton direction: at the optimum (to numerical precision)
+        decrease = err - trial_err
+        values, err = trial, trial_err
+        if decrease <= tolerance * max(err, 1e-300):
+            break
+    return values, it, err
+
+
+def track_batch(take: Take, config: SmootherConfig | None = None, progress=None) -> TrackResult:
+    """Smooth every body of ``take`` over the whole take (offline, highest accuracy).
+
+    Returns
+    -------
+    TrackResult with method ``batch``; ``std``/``covariance`` hold the marginal covariances when
+    ``config.covariance`` is set.
+    """
+    cfg = config or SmootherConfig()
+    t_start = _time.perf_counter()
+    tracks: dict[str, BodyTrack] = {}
+    info: dict = {"iterations": {}, "final_error": {}, "config": cfg.to_dict()}
+    for body in take.bodies:
+        frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
+        track = BodyTrack.empty(body.name, take.frame_times)
+        problem = build_batch_problem(frames, cfg)
+        if problem is None:
+            tracks[body.name] = track
+            continue
+        try:
+            values, iters, err = gauss_newton(problem.graph, problem.initial, cfg.max_iterations, cfg.tolerance)
+        except RuntimeError:
+            # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
+            values, iters, err = problem.initial, 0, float("nan")
+        info["iterations"][body.name] = iters
+        info["final_error"][body.name] = err
+        track.status = problem.status
+        track.iterations = problem.iterations
+        cov = None
+        if cfg.covariance:
+            try:
+                marginals = gtsam.Marginals(problem.graph, values)
+                cov = np.full((take.n_frames, 6, 6), np.nan)
+                for k in range(problem.first, problem.last + 1):
+                    cov[k] = marginals.marginalCovariance(X(k))
+            except RuntimeError:
+                cov = None
+        for k in range(problem.first, problem.last + 1):
+            pose = values.atPose3(X(k))
+            row = pose_to_row(pose)
+            track.position[k] = row[:3]
+            track.quat[k] = row[3:]
+            fp = frames[k]
+            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg)
+            track.planes_used[k] = used
+            track.planes_rejected[k] = flagged_n
+            track.residual_rms_m[k] = rms
+            if flagged_n:
+                track.flagged.extend(
+                    (k, int(c), int(m)) for c, m in zip(fp.cameras[flagged], fp.markers[flagged], strict=True)
+                )
+            if progress is not None:
+                progress(1)
+        if cov is not None:
+            track.covariance = cov
+            track.std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))
+        tracks[body.name] = track
+    return TrackResult("batch", tracks, seconds=_time.perf_counter() - t_start, info=info)

@@ -1,0 +1,110 @@
+"""Settings of the factor-graph smoothers (fixed-lag and batch)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields
+
+import numpy as np
+
+__all__ = ["SmootherConfig"]
+
+KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure")
+
+
+@dataclass
+class SmootherConfig:
+    """Settings shared by :class:`~graphmocap.engine.fixed_lag.FixedLagTracker` and the batch smoother.
+
+    Attributes
+    ----------
+    lag_s : float
+        Fixed-lag window length (s).
+    q_rotation : float
+        WNOA power spectral density of the angular acceleration, (rad/s²)²/Hz, per axis.
+    q_translation : float
+        WNOA power spectral density of the linear acceleration, (m/s²)²/Hz, per axis.
+    kernel : str
+        Robust kernel on each plane: none, huber, cauchy, tukey or geman_mcclure.
+    kernel_param : float
+        Kernel threshold in units of the plane sigma.
+    default_plane_sigma_m : float
+        Plane sigma (m) where the take gives none.
+    prior_rotation_sigma, prior_translation_sigma : float
+        Weak prior on the first pose (rad, m) — it only fixes the gauge of an empty start.
+    prior_angular_velocity_sigma, prior_linear_velocity_sigma : float
+        Prior on the first velocity (rad/s, m/s), centred on zero.
+    min_planes : int
+        A frame with fewer planes is carried by the motion prior (status ``predicted``).
+    newton_init : bool
+        Initialise each well-determined frame with the per-frame Newton solve.
+    init_reject_k : float
+        Planes deviating more than ``k ×`` the mean deviation are left out of the Newton initialisation
+        (they stay in the graph, where the robust kernel decides).
+    relinearize_threshold : float
+        iSAM2 relinearisation threshold.
+    relinearize_skip : int
+        iSAM2 relinearisation interval (updates).
+    covariance : bool
+        Compute 6×6 marginal covariances of the output poses (batch; fixed-lag: the lagged output).
+    realtime_covariance : bool
+        Fixed-lag: also the marginal covariance of the zero-latency pose (≈0.4 ms per frame more).
+    flag_weight : float
+        A plane whose final robust weight is below this is reported as flagged.
+    max_iterations : int
+        Batch: Gauss–Newton iterations at most.
+    tolerance : float
+        Batch: stop when the relative decrease of the error is below this.
+    strobe_interpolation : bool
+        Use WNOA interpolation for planes whose time differs from their frame time.
+    reset_after_failures : int
+        Fixed-lag: consecutive smoother failures before a full reset (always resets on an indeterminate system).
+    """
+
+    lag_s: float = 0.1
+    q_rotation: float = 50.0
+    q_translation: float = 5.0
+    kernel: str = "cauchy"
+    kernel_param: float = 3.0
+    default_plane_sigma_m: float = 1e-4
+    prior_rotation_sigma: float = 1.0
+    prior_translation_sigma: float = 1.0
+    prior_angular_velocity_sigma: float = 10.0
+    prior_linear_velocity_sigma: float = 5.0
+    min_planes: int = 6
+    newton_init: bool = True
+    init_reject_k: float = 3.0
+    relinearize_threshold: float = 0.01
+    relinearize_skip: int = 1
+    covariance: bool = True
+    realtime_covariance: bool = False
+    flag_weight: float = 0.1
+    max_iterations: int = 20
+    tolerance: float = 1e-9
+    strobe_interpolation: bool = True
+    reset_after_failures: int = 1
+
+    def __post_init__(self) -> None:
+        if self.kernel not in KERNELS:
+            raise ValueError(f"unknown robust kernel {self.kernel!r}; choose one of {', '.join(KERNELS)}")
+        for name in ("lag_s", "q_rotation", "q_translation", "kernel_param", "default_plane_sigma_m"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"solver setting {name} must be positive, got {v}")
+
+    @property
+    def q_psd(self) -> np.ndarray:
+        """(6,) WNOA PSD diagonal in GTSAM's Pose3 tangent order ``[ω, v]``."""
+        return np.array([self.q_rotation] * 3 + [self.q_translation] * 3, dtype=float)
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> SmootherConfig:
+        """Build from a mapping (e.g. a ``configs/solvers/*.yaml`` section); unknown keys are an error."""
+        d = dict(d or {})
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown smoother setting(s): {', '.join(unknown)}")
+        return cls(**d)
+
+    def to_dict(self) -> dict:
+        return asdict(self)

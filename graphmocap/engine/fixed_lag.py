@@ -1,0 +1,331 @@
+"""Real-time tracking with a sliding-window factor graph (``gtsam.IncrementalFixedLagSmoother``).
+
+Per frame: predict from the motion prior, refine the prediction with the per-frame Newton solve when
+the frame is well determined, insert the frame's stacked point-on-plane factor and the WNOA motion
+factor, update. Frames with fewer than ``min_planes`` planes (or none) are carried by the motion prior.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from collections import deque
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+
+from graphmocap.core.model import Take
+from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.frames import BodyFrames, FramePlanes
+from graphmocap.engine.graph import (
+    V,
+    X,
+    first_state_priors,
+    frame_covariance,
+    frame_diagnostics,
+    motion_factor,
+    newton_init,
+    plane_factor,
+    pose_to_row,
+    predict,
+)
+
+__all__ = ["FixedLagEstimate", "FixedLagTracker", "track_fixed_lag"]
+
+
+@dataclass
+class FixedLagEstimate:
+    """What :meth:`FixedLagTracker.push` returns for one frame.
+
+    Attributes
+    ----------
+    frame : int, the frame just pushed
+    status : str, ``solved``, ``predicted`` or ``failed`` (not yet started)
+    pose : gtsam.Pose3 or None, filtered newest pose (zero latency)
+    covariance : (6, 6) or None, its marginal covariance (tangent order ``[ω, v]``, body frame)
+    lagged_frame : int or None, the frame leaving the window now (smoothed at the lag)
+    lagged_pose : gtsam.Pose3 or None
+    lagged_covariance : (6, 6) or None
+    reset : bool, the smoother was reset at this frame
+    iterations : int, Newton iterations of the initialisation
+    """
+
+    frame: int
+    status: str
+    pose: gtsam.Pose3 | None = None
+    covariance: np.ndarray | None = None
+    lagged_frame: int | None = None
+    lagged_pose: gtsam.Pose3 | None = None
+    lagged_covariance: np.ndarray | None = None
+    reset: bool = False
+    iterations: int = 0
+
+
+class FixedLagTracker:
+    """Sliding-window smoother for one rigid body, fed one frame at a time.
+
+    Parameters
+    ----------
+    config : SmootherConfig
+    rate_hz : float
+        Nominal frame rate; fixes how many frames the lag spans.
+
+    Notes
+    -----
+    ``push(frame)`` returns the filtered newest pose and the smoothed pose of the frame that is
+    about to leave the window (``lag_frames`` frames older). :meth:`flush` returns the final
+    estimates of the frames still in the window at the end of a take.
+    """
+
+    def __init__(self, config: SmootherConfig | None = None, rate_hz: float = 300.0) -> None:
+        self.cfg = config or SmootherConfig()
+        self.rate_hz = float(rate_hz)
+        # frames whose timestamp is at least lag old are marginalised by GTSAM; keep one frame of margin
+        self.lag_frames = max(1, int(np.floor(self.cfg.lag_s * self.rate_hz + 1e-9)))
+        self._new_smoother()
+        self.started = False
+        self.k_last: int | None = None
+        self.t_last = 0.0
+        self.pose_last: gtsam.Pose3 | None = None
+        self.vel_last = np.zeros(6)
+        self._window: deque[tuple[int, float]] = deque()  # (frame, time) of the frames in the window
+        self._pending: tuple[FramePlanes, gtsam.Pose3, int] | None = None  # first fix, held one frame
+        self._last_in: tuple[int, float] | None = None
+        self.resets = 0
+
+    def _new_smoother(self) -> None:
+        params = gtsam.ISAM2Params()
+        params.setRelinearizeThreshold(self.cfg.relinearize_threshold)
+        params.relinearizeSkip = int(self.cfg.relinearize_skip)
+        # without this, removed (marginalised) factor slots pile up and updates slow down over hours
+        params.findUnusedFactorSlots = True
+        # the window is (lag + a margin); GTSAM marginalises keys older than this
+        self.smoother = gtsam.IncrementalFixedLagSmoother(self.cfg.lag_s + 0.5 / self.rate_hz, params)
+
+    # ------------------------------------------------------------------ per frame
+    def push(self, fp: FramePlanes) -> FixedLagEstimate:
+        """Insert one frame and update; never raises on a GTSAM failure (the frame is marked ``reset``)."""
+        k, t = fp.frame, fp.time
+        if self._last_in is not None and (k <= self._last_in[0] or t <= self._last_in[1]):
+            raise ValueError(f"frames must arrive in order: got frame {k} at {t} s after frame {self._last_in[0]}")
+        self._last_in = (k, t)
+        if self.started:
+            pred = predict(self.pose_last, self.vel_last, t - self.t_last)
+        else:
+            pred = self._pending[1] if self._pending is not None else None
+        init = newton_init(fp, pred, self.cfg)
+        if not self.started:
+            if self._pending is None:
+                if not init.ok:
+                    return FixedLagEstimate(k, "failed", iterations=init.iterations)
+                # hold the first fix one frame: the next one gives its velocity, so the (weak)
+                # velocity prior does not pull a body that is already moving towards rest
+                self._pending = (fp, init.pose, init.iterations)
+                cov = frame_covariance(init.pose, fp) if self.cfg.realtime_covariance else None
+                return FixedLagEstimate(k, "solved", pose=init.pose, covariance=cov, iterations=init.iterations)
+            fp0, pose_first, it0 = self._pending
+            self._pending = None
+            v0 = np.zeros(6)
+            if init.ok:
+                v0 = gtsam.Pose3.Logmap(pose_first.between(init.pose)) / (t - fp0.time)  # ξ ≈ Log(T0⁻¹T1)/Δt
+            self._start(fp0, pose_first, it0, v0)
+            if not self.started:
+                return FixedLagEstimate(k, "failed", iterations=init.iterations)
+            pred = predict(self.pose_last, self.vel_last, t - self.t_last)
+
+        pose0 = init.pose if init.ok else pred
+        graph = gtsam.NonlinearFactorGraph()
+        if fp.n:
+            graph.add(plane_factor(X(k), fp, self.cfg))
+        graph.add(motion_factor(self.k_last, self.t_last, k, t, self.cfg))
+        values = gtsam.Values()
+        values.insert(X(k), pose0)
+        values.insert(V(k), self.vel_last)
+        status = "solved" if init.ok else "predicted"
+        try:
+            self.smoother.update(graph, values, {X(k): t, V(k): t})
+            pose = self.smoother.calculateEstimatePose3(X(k))
+            vel = self.smoother.calculateEstimateVector(V(k))
+        except RuntimeError:
+            # indeterminate linear system or similar: restart the window around the best state we have
+            return self._reset(fp, pose0, init.iterations, status)
+        return self._after_update(k, t, pose, vel, status, init.iterations)
+
+    def _start(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray) -> FixedLagEstimate:
+        """(Re)start the window at frame ``fp`` with weak priors at ``pose0``/``vel0``."""
+        k, t = fp.frame, fp.time
+        graph = gtsam.NonlinearFactorGraph()
+        for f in first_state_priors(k, pose0, vel0, self.cfg):
+            graph.add(f)
+        if fp.n:
+            graph.add(plane_factor(X(k), fp, self.cfg))
+        values = gtsam.Values()
+        values.insert(X(k), pose0)
+        values.insert(V(k), vel0)
+        self._window.clear()
+        try:
+            self.smoother.update(graph, values, {X(k): t, V(k): t})
+            pose = self.smoother.calculateEstimatePose3(X(k))
+            vel = self.smoother.calculateEstimateVector(V(k))
+        except RuntimeError:
+            self._new_smoother()
+            self.started = False
+            return FixedLagEstimate(k, "failed", iterations=iterations, reset=True)
+        self.started = True
+        return self._after_update(k, t, pose, vel, "solved" if fp.n >= self.cfg.min_planes else "predicted", iterations)
+
+    def _reset(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, status: str) -> FixedLagEstimate:
+        self.resets += 1
+        self._new_smoother()
+        est = self._start(fp, pose0, iterations, self.vel_last)
+        est.reset = True
+        if est.status != "failed":
+            est.status = status
+        return est
+
+    def _after_update(
+        self, k: int, t: float, pose: gtsam.Pose3, vel: np.ndarray, status: str, iterations: int
+    ) -> FixedLagEstimate:
+        self.k_last, self.t_last, self.pose_last, self.vel_last = k, t, pose, np.asarray(vel, float)
+        self._window.append((k, t))
+        est = FixedLagEstimate(k, status, pose=pose, iterations=iterations)
+        if self.cfg.realtime_covariance:
+            est.covariance = self._covariance(X(k))
+        if len(self._window) > self.lag_frames:
+            kl, _ = self._window.popleft()
+            est.lagged_frame = kl
+            est.lagged_pose = self.smoother.calculateEstimatePose3(X(kl))
+            if self.cfg.covariance:
+                est.lagged_covariance = self._covariance(X(kl))
+        return est
+
+    def _covariance(self, key: int) -> np.ndarray | None:
+        try:
+            return np.asarray(self.smoother.marginalCovariance(key))
+        except RuntimeError:
+            return None
+
+    def flush(self, final_updates: int = 0) -> list[tuple[int, gtsam.Pose3, np.ndarray | None]]:
+        """Final (frame, pose, covariance) of the frames still in the window; empties the window.
+
+        ``final_updates`` extra iSAM2 iterations (no new data) let the window converge fully, as an
+        offline user would want at the end of a take; 0 keeps exactly the real-time estimates.
+        """
+        out = []
+        for _ in range(final_updates if self.started else 0):
+            try:
+                self.smoother.update()
+            except RuntimeError:
+                break
+        while self._window:
+            kl, _ = self._window.popleft()
+            try:
+                pose = self.smoother.calculateEstimatePose3(X(kl))
+            except RuntimeError:
+                continue
+            out.append((kl, pose, self._covariance(X(kl)) if self.cfg.covariance else None))
+        return out
+
+    def drop_window(self) -> list[int]:
+        """Frames in the window (used after a reset: their last estimates stand)."""
+        ks = [k for k, _ in self._window]
+        self._window.clear()
+        return ks
+
+
+def _std_from_cov(cov: np.ndarray | None) -> np.ndarray:
+    if cov is None:
+        return np.full(6, np.nan)
+    return np.sqrt(np.clip(np.diag(cov), 0, None))
+
+
+def track_fixed_lag(
+    take: Take, config: SmootherConfig | None = None, progress=None, final_updates: int = 0
+) -> TrackResult:
+    """Run one :class:`FixedLagTracker` per body over a whole take.
+
+    ``final_updates``: extra iSAM2 iterations at the end of the take (see :meth:`FixedLagTracker.flush`).
+
+    Returns
+    -------
+    TrackResult with method ``fixed-lag``: ``position``/``quat`` hold the smoothed pose of each frame
+    as it left the window, ``extra['realtime_position']``/``extra['realtime_quat']`` the zero-latency
+    output, ``extra['latency_s']`` the per-frame update time (s).
+    """
+    cfg = config or SmootherConfig()
+    t_start = _time.perf_counter()
+    tracks: dict[str, BodyTrack] = {}
+    latencies_all = []
+    resets = {}
+    for body in take.bodies:
+        frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
+        track = BodyTrack.empty(body.name, take.frame_times)
+        rt = np.full((take.n_frames, 7), np.nan)
+        rt_std = np.full((take.n_frames, 6), np.nan)
+        lag_std = np.full((take.n_frames, 6), np.nan)
+        reset_mask = np.zeros(take.n_frames, bool)
+        latency = np.zeros(take.n_frames)
+        status = np.full(take.n_frames, "failed", dtype="<U12")
+        poses: dict[int, gtsam.Pose3] = {}  # smoothed at the lag
+        rt_poses: dict[int, gtsam.Pose3] = {}  # zero latency
+        tracker = FixedLagTracker(cfg, take.rate_hz)
+        for k in range(take.n_frames):
+            t0 = _time.perf_counter()
+            est = tracker.push(frames[k])
+            latency[k] = _time.perf_counter() - t0
+            status[k] = est.status
+            track.iterations[k] = est.iterations
+            reset_mask[k] = est.reset
+            if est.pose is not None:
+                rt_poses[k] = est.pose
+                rt[k] = pose_to_row(est.pose)
+                rt_std[k] = _std_from_cov(est.covariance)
+            if est.lagged_frame is not None:
+                poses[est.lagged_frame] = est.lagged_pose
+                lag_std[est.lagged_frame] = _std_from_cov(est.lagged_covariance)
+            if progress is not None:
+                progress(1)
+        for kl, pose, cov in tracker.flush(final_updates):
+            poses[kl] = pose
+            lag_std[kl] = _std_from_cov(cov)
+        # a reset drops the old window: those frames keep their zero-latency estimate
+        for k, pose in rt_poses.items():
+            if k not in poses:
+                poses[k] = pose
+                lag_std[k] = rt_std[k]
+        for k, pose in poses.items():
+            row = pose_to_row(pose)
+            track.position[k] = row[:3]
+            track.quat[k] = row[3:]
+            fp = frames[k]
+            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg)
+            track.planes_used[k] = used
+            track.planes_rejected[k] = flagged_n
+            track.residual_rms_m[k] = rms
+            if flagged_n:
+                track.flagged.extend(
+                    (k, int(c), int(m)) for c, m in zip(fp.cameras[flagged], fp.markers[flagged], strict=True)
+                )
+        track.status = status
+        if cfg.covariance:
+            track.std = lag_std
+        track.extra["realtime_position"] = rt[:, :3]
+        track.extra["realtime_quat"] = rt[:, 3:]
+        track.extra["realtime_std"] = rt_std
+        track.extra["reset"] = reset_mask
+        track.extra["latency_s"] = latency
+        tracks[body.name] = track
+        latencies_all.append(latency)
+        resets[body.name] = int(tracker.resets)
+    lat = np.concatenate(latencies_all) if latencies_all else np.zeros(0)
+    info = {
+        "lag_s": cfg.lag_s,
+        "latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else float("nan"),
+        "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
+        "latency_ms_mean": float(lat.mean() * 1e3) if lat.size else float("nan"),
+        "resets": resets,
+        "config": cfg.to_dict(),
+    }
+    return TrackResult("fixed-lag", tracks, seconds=_time.perf_counter() - t_start, info=info)
+

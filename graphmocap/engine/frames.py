@@ -1,0 +1,121 @@
+"""Per-body, per-frame plane sets (pure numpy).
+
+Every tracking method needs, for one body and one frame, the planes whose reported marker belongs to
+the body, with the body-frame coordinates of that marker. :class:`BodyFrames` cuts the take's columnar
+observations once and hands out cheap per-frame views.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from graphmocap.core.model import RigidBody, Take
+
+__all__ = ["FramePlanes", "BodyFrames"]
+
+
+@dataclass(frozen=True)
+class FramePlanes:
+    """The planes of one body in one frame.
+
+    Attributes
+    ----------
+    frame : int, frame index
+    time : float, nominal frame time (s)
+    normals : (N, 3) unit plane normals (world)
+    offsets : (N,) plane offsets ``d`` (m)
+    points : (N, 3) body-frame coordinates of the reported marker (m)
+    sigmas : (N,) plane-distance sigma (m), finite
+    cameras : (N,) int camera IDs
+    markers : (N,) int reported marker IDs
+    times : (N,) measurement times (s); differ from ``time`` for strobed markers
+    """
+
+    frame: int
+    time: float
+    normals: np.ndarray
+    offsets: np.ndarray
+    points: np.ndarray
+    sigmas: np.ndarray
+    cameras: np.ndarray
+    markers: np.ndarray
+    times: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(self.offsets.shape[0])
+
+    def subset(self, mask: np.ndarray) -> FramePlanes:
+        """The planes where ``mask`` holds."""
+        return FramePlanes(
+            self.frame,
+            self.time,
+            self.normals[mask],
+            self.offsets[mask],
+            self.points[mask],
+            self.sigmas[mask],
+            self.cameras[mask],
+            self.markers[mask],
+            self.times[mask],
+        )
+
+
+class BodyFrames:
+    """Index of one body's planes by frame.
+
+    Parameters
+    ----------
+    take : Take
+    body : RigidBody
+    default_sigma_m : float
+        Plane sigma (m) used where the take does not give one (NaN in ``observations.sigma``).
+    """
+
+    def __init__(self, take: Take, body: RigidBody, default_sigma_m: float = 1e-4) -> None:
+        obs = take.observations
+        idx = body.index_of(obs.marker)
+        sel = np.flatnonzero(idx >= 0)
+        self.body = body
+        self.n_frames = take.n_frames
+        self.frame_times = take.frame_times
+        self._normals = obs.normal[sel]
+        self._offsets = obs.offset[sel]
+        self._points = body.points[idx[sel]]
+        sig = obs.sigma[sel]
+        # a missing or non-positive sigma falls back to the configured default
+        self._sigmas = np.where(np.isfinite(sig) & (sig > 0), sig, default_sigma_m)
+        self._cameras = obs.camera[sel]
+        self._markers = obs.marker[sel]
+        self._times = obs.time[sel]
+        self._bounds = np.searchsorted(obs.frame[sel], np.arange(take.n_frames + 1), side="left")
+
+    def count(self, k: int) -> int:
+        """Number of planes of frame ``k``."""
+        return int(self._bounds[k + 1] - self._bounds[k])
+
+    def counts(self) -> np.ndarray:
+        """(n_frames,) planes per frame."""
+        return np.diff(self._bounds)
+
+    def __getitem__(self, k: int) -> FramePlanes:
+        a, b = self._bounds[k], self._bounds[k + 1]
+        return FramePlanes(
+            int(k),
+            float(self.frame_times[k]),
+            self._normals[a:b],
+            self._offsets[a:b],
+            self._points[a:b],
+            self._sigmas[a:b],
+            self._cameras[a:b],
+            self._markers[a:b],
+            self._times[a:b],
+        )
+
+    def __len__(self) -> int:
+        return self.n_frames
+
+    def __iter__(self):
+        for k in range(self.n_frames):
+            yield self[k]

@@ -1,0 +1,174 @@
+"""Building blocks shared by the fixed-lag and batch smoothers (pure: gtsam + numpy).
+
+State of frame ``k``: pose ``X(k)`` (``gtsam.Pose3``, body → world) and body-frame twist ``V(k)``
+(``Vector6`` ``[ω, v]``, the velocity type of ``gtsam.WnoaMotionFactorPose3``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import V, X
+
+from factors import StackedPlaneFactor, plane_residuals, plane_weights
+from graphmocap.baseline.reference import cube_rotations
+from graphmocap.baseline.solver import solve_frame, solve_frames
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.frames import FramePlanes
+
+__all__ = [
+    "X",
+    "V",
+    "FrameInit",
+    "pose3",
+    "pose_to_row",
+    "predict",
+    "plane_factor",
+    "motion_factor",
+    "first_state_priors",
+    "newton_init",
+    "frame_covariance",
+    "frame_diagnostics",
+]
+
+
+def pose3(R: np.ndarray, t: np.ndarray) -> gtsam.Pose3:
+    """``gtsam.Pose3`` from a (3, 3) rotation and a (3,) translation (m)."""
+    return gtsam.Pose3(gtsam.Rot3(np.asarray(R, float)), np.asarray(t, float))
+
+
+def pose_to_row(pose: gtsam.Pose3) -> np.ndarray:
+    """(7,) ``[tx, ty, tz, qx, qy, qz, qw]`` of a pose."""
+    out = np.empty(7)
+    out[:3] = pose.translation()
+    q = pose.rotation().toQuaternion()
+    out[3:] = (q.x(), q.y(), q.z(), q.w())
+    if out[6] < 0:  # canonical sign, as rotmat_to_quat
+        out[3:] *= -1.0
+    return out
+
+
+def predict(pose: gtsam.Pose3, twist: np.ndarray, dt: float) -> gtsam.Pose3:
+    """Constant-velocity prediction ``T·Exp(dt·ξ)`` (the WNOA prior's mean)."""
+    return pose.compose(gtsam.Pose3.Expmap(np.asarray(twist, float) * dt))
+
+
+def plane_factor(key: int, fp: FramePlanes, cfg: SmootherConfig) -> gtsam.CustomFactor:
+    """One stacked point-on-plane factor holding every plane of ``fp``."""
+    return StackedPlaneFactor(key, fp.normals, fp.offsets, fp.points, fp.sigmas, cfg.kernel, cfg.kernel_param)
+
+
+def motion_factor(k0: int, t0: float, k1: int, t1: float, cfg: SmootherConfig) -> gtsam.NonlinearFactor:
+    """WNOA motion prior between the states of frames ``k0`` and ``k1`` (times in s, ``t1 > t0``)."""
+    return gtsam.WnoaMotionFactorPose3(gtsam.StateData(X(k0), V(k0), t0), gtsam.StateData(X(k1), V(k1), t1), cfg.q_psd)
+
+
+def first_state_priors(k: int, pose: gtsam.Pose3, twist: np.ndarray, cfg: SmootherConfig) -> list[gtsam.NonlinearFactor]:
+    """Weak priors on the first pose and velocity: they fix the gauge while the first frames are thin."""
+    pose_sig = np.array([cfg.prior_rotation_sigma] * 3 + [cfg.prior_translation_sigma] * 3)
+    vel_sig = np.array([cfg.prior_angular_velocity_sigma] * 3 + [cfg.prior_linear_velocity_sigma] * 3)
+    return [
+        gtsam.PriorFactorPose3(X(k), pose, gtsam.noiseModel.Diagonal.Sigmas(pose_sig)),
+        gtsam.PriorFactorVector(V(k), np.asarray(twist, float), gtsam.noiseModel.Diagonal.Sigmas(vel_sig)),
+    ]
+
+
+@dataclass
+class FrameInit:
+    """Result of the per-frame Newton initialisation.
+
+    Attributes
+    ----------
+    ok : bool, the frame's own planes determine the pose
+    pose : gtsam.Pose3 or None
+    iterations : int, Newton iterations
+    rejected : (N,) bool, planes left out by the init's deviation filter
+    """
+
+    ok: bool
+    pose: gtsam.Pose3 | None
+    iterations: int
+    rejected: np.ndarray
+
+
+_CUBE = cube_rotations()
+
+
+def bootstrap_solve(fp: FramePlanes, weights: np.ndarray):
+    """Newton from each of the 24 cube rotations (every rotation lies within 63° of one, inside the
+    parameterisation's reach); the converged, well-determined solution of least cost, or ``None``."""
+    n = fp.n
+    A = len(_CUBE)
+    bs = solve_frames(
+        np.broadcast_to(fp.normals, (A, n, 3)),
+        np.broadcast_to(fp.offsets, (A, n)),
+        np.broadcast_to(fp.points, (A, n, 3)),
+        _CUBE,
+        np.zeros((A, 3)),
+        np.broadcast_to(weights, (A, n)),
+    )
+    cost = np.where(bs.ok & bs.converged, np.sum(weights * bs.residuals**2, axis=1), np.inf)
+    a = int(np.argmin(cost))
+    return bs.frame(a) if np.isfinite(cost[a]) else None
+
+
+def newton_init(fp: FramePlanes, pred: gtsam.Pose3 | None, cfg: SmootherConfig) -> FrameInit:
+    """Per-frame Newton solve started at the prediction, with the document's deviation filter.
+
+    Without a prediction (the first fix of a take) Newton is started from the 24 cube rotations.
+    The filter (drop planes deviating more than ``k ×`` the mean, solve again) keeps wrong IDs out
+    of the *starting point*; the graph still sees every plane through its robust kernel.
+    """
+    none = np.zeros(fp.n, bool)
+    if fp.n < cfg.min_planes or not cfg.newton_init:
+        return FrameInit(False, None, 0, none)
+    w = 1.0 / fp.sigmas**2
+    if pred is None:
+        sol = bootstrap_solve(fp, w)
+        if sol is None:
+            return FrameInit(False, None, 0, none)
+    else:
+        sol = solve_frame(fp.normals, fp.offsets, fp.points, pred.rotation().matrix(), pred.translation(), weights=w)
+    iters = int(sol.iterations)
+    if not sol.ok:
+        return FrameInit(False, None, iters, none)
+    dev = np.abs(sol.residuals)
+    rejected = dev > cfg.init_reject_k * dev.mean() if dev.mean() > 0 else none
+    if rejected.any() and fp.n - rejected.sum() >= cfg.min_planes:
+        keep = ~rejected
+        sol2 = solve_frame(fp.normals[keep], fp.offsets[keep], fp.points[keep], sol.R, sol.t, weights=w[keep])
+        iters += int(sol2.iterations)
+        if sol2.ok:
+            sol = sol2
+    else:
+        rejected = none
+    return FrameInit(True, pose3(sol.R, sol.t), iters, rejected)
+
+
+def frame_covariance(pose: gtsam.Pose3, fp: FramePlanes) -> np.ndarray | None:
+    """(6, 6) covariance ``(JᵀΣ⁻¹J)⁻¹`` of a pose fixed by one frame's planes alone (``[ω, v]``, body frame)."""
+    if fp.n < 6:
+        return None
+    Rn = fp.normals @ pose.rotation().matrix()  # rows (Rᵀn)ᵀ
+    J = np.hstack([np.cross(fp.points, Rn), Rn]) / fp.sigmas[:, None]  # de/dξ = [(X × Rᵀn)ᵀ, (Rᵀn)ᵀ] / σ
+    info = J.T @ J
+    if np.linalg.cond(info) > 1e12:
+        return None
+    return np.linalg.inv(info)
+
+
+def frame_diagnostics(pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig) -> tuple[int, int, float, np.ndarray]:
+    """Planes used, planes flagged, residual RMS (m) of the used planes, and the flagged mask.
+
+    A plane is flagged when its final robust weight is below ``cfg.flag_weight``.
+    """
+    if fp.n == 0:
+        return 0, 0, float("nan"), np.zeros(0, bool)
+    w = plane_weights(pose, fp.normals, fp.offsets, fp.points, fp.sigmas, cfg.kernel, cfg.kernel_param)
+    flagged = w < cfg.flag_weight
+    used = ~flagged
+    r = plane_residuals(pose, fp.normals[used], fp.offsets[used], fp.points[used])
+    rms = float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
+    return int(used.sum()), int(flagged.sum()), rms, flagged

@@ -1,0 +1,58 @@
+"""Run a tracking method on a take (the library call behind ``graphmocap track``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from graphmocap.core.model import Take
+from graphmocap.core.result import TrackResult
+
+__all__ = ["METHODS", "run_method"]
+
+#: Method names accepted by :func:`run_method` (``fixed-lag-realtime`` is an output of ``fixed-lag``).
+METHODS = ("baseline", "fixed-lag", "batch")
+
+
+def run_method(
+    take: Take,
+    method: str,
+    settings: dict | None = None,
+    *,
+    direction: str = "forward",
+    lag_s: float | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> TrackResult:
+    """Track every body of ``take`` with ``method``.
+
+    Parameters
+    ----------
+    take : Take
+    method : ``baseline``, ``fixed-lag`` or ``batch``
+    settings : dict, optional
+        Solver settings with optional sections ``baseline`` and ``smoother`` (the layout of
+        ``configs/solvers/*.yaml``).
+    direction : baseline only: ``forward``, ``backward`` or ``both``
+    lag_s : fixed-lag window (s), overrides the settings
+    progress : callable taking a number of frames done, for progress bars
+    """
+    settings = settings or {}
+    if method == "baseline":
+        from graphmocap.baseline import BaselineConfig, track_baseline
+
+        cfg = BaselineConfig.from_dict(settings.get("baseline"))
+        return track_baseline(take, cfg, direction=direction)
+    if method in ("fixed-lag", "batch"):
+        from graphmocap.engine.config import SmootherConfig
+
+        sm = dict(settings.get("smoother") or {})
+        if lag_s is not None:
+            sm["lag_s"] = float(lag_s)
+        cfg = SmootherConfig.from_dict(sm)
+        if method == "fixed-lag":
+            from graphmocap.engine.fixed_lag import track_fixed_lag
+
+            return track_fixed_lag(take, cfg, progress=progress)
+        from graphmocap.engine.batch import track_batch
+
+        return track_batch(take, cfg, progress=progress)
+    raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
