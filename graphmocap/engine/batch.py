@@ -25,11 +25,13 @@ from graphmocap.engine.graph import (
     X,
     first_state_priors,
     frame_diagnostics,
+    interpolated_plane_factor,
     motion_factor,
     newton_init,
     plane_factor,
     pose_to_row,
     predict,
+    strobe_split,
 )
 
 __all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
@@ -106,8 +108,14 @@ def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig) -> BatchProblem
         graph.add(f)
     for k in range(first, last + 1):
         fp = frames[k]
-        if fp.n:
-            graph.add(plane_factor(X(k), fp, cfg))
+        at, later = strobe_split(fp)
+        if not cfg.strobe_interpolation or k == last or not later.any():
+            at, later = np.ones(fp.n, bool), np.zeros(fp.n, bool)  # timing ignored (or nothing after)
+        if at.any():
+            graph.add(plane_factor(X(k), fp.subset(at), cfg))
+        if later.any():
+            # strobed planes: on the WNOA interpolation between this frame's state and the next
+            graph.add(interpolated_plane_factor(k, times[k], k + 1, times[k + 1], fp.subset(later), cfg))
         if k > first:
             graph.add(motion_factor(k - 1, times[k - 1], k, times[k], cfg))
         values.insert(X(k), inits[k])
@@ -199,7 +207,7 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
             track.position[k] = row[:3]
             track.quat[k] = row[3:]
             fp = frames[k]
-            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg)
+            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, values.atVector(V(k)))
             track.planes_used[k] = used
             track.planes_rejected[k] = flagged_n
             track.residual_rms_m[k] = rms

@@ -24,11 +24,13 @@ from graphmocap.engine.graph import (
     first_state_priors,
     frame_covariance,
     frame_diagnostics,
+    interpolated_plane_factor,
     motion_factor,
     newton_init,
     plane_factor,
     pose_to_row,
     predict,
+    strobe_split,
 )
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker", "track_fixed_lag"]
@@ -44,6 +46,7 @@ class FixedLagEstimate:
     status : str, ``solved``, ``predicted`` or ``failed`` (not yet started)
     pose : gtsam.Pose3 or None, filtered newest pose (zero latency)
     covariance : (6, 6) or None, its marginal covariance (tangent order ``[ω, v]``, body frame)
+    velocity : (6,) or None, filtered body twist ``[ω, v]`` (rad/s, m/s)
     lagged_frame : int or None, the frame leaving the window now (smoothed at the lag)
     lagged_pose : gtsam.Pose3 or None
     lagged_covariance : (6, 6) or None
@@ -55,6 +58,7 @@ class FixedLagEstimate:
     status: str
     pose: gtsam.Pose3 | None = None
     covariance: np.ndarray | None = None
+    velocity: np.ndarray | None = None
     lagged_frame: int | None = None
     lagged_pose: gtsam.Pose3 | None = None
     lagged_covariance: np.ndarray | None = None
@@ -92,6 +96,7 @@ class FixedLagTracker:
         self._window: deque[tuple[int, float]] = deque()  # (frame, time) of the frames in the window
         self._pending: tuple[FramePlanes, gtsam.Pose3, int] | None = None  # first fix, held one frame
         self._last_in: tuple[int, float] | None = None
+        self._carry: FramePlanes | None = None  # strobed planes measured after the newest state
         self.resets = 0
 
     def _new_smoother(self) -> None:
@@ -136,8 +141,13 @@ class FixedLagTracker:
 
         pose0 = init.pose if init.ok else pred
         graph = gtsam.NonlinearFactorGraph()
-        if fp.n:
-            graph.add(plane_factor(X(k), fp, self.cfg))
+        carried = self._carry
+        now = self._split(fp)
+        if now.n:
+            graph.add(plane_factor(X(k), now, self.cfg))
+        if carried is not None:
+            # strobed planes of the previous frame lie between its state and this one
+            graph.add(interpolated_plane_factor(self.k_last, self.t_last, k, t, carried, self.cfg))
         graph.add(motion_factor(self.k_last, self.t_last, k, t, self.cfg))
         values = gtsam.Values()
         values.insert(X(k), pose0)
@@ -158,8 +168,9 @@ class FixedLagTracker:
         graph = gtsam.NonlinearFactorGraph()
         for f in first_state_priors(k, pose0, vel0, self.cfg):
             graph.add(f)
-        if fp.n:
-            graph.add(plane_factor(X(k), fp, self.cfg))
+        now = self._split(fp)
+        if now.n:
+            graph.add(plane_factor(X(k), now, self.cfg))
         values = gtsam.Values()
         values.insert(X(k), pose0)
         values.insert(V(k), vel0)
@@ -175,6 +186,17 @@ class FixedLagTracker:
         self.started = True
         return self._after_update(k, t, pose, vel, "solved" if fp.n >= self.cfg.min_planes else "predicted", iterations)
 
+    def _split(self, fp: FramePlanes) -> FramePlanes:
+        """Planes to put on this frame's pose now; strobed ones wait for the next state (``_carry``)."""
+        self._carry = None
+        if not self.cfg.strobe_interpolation:
+            return fp
+        at, later = strobe_split(fp)
+        if not later.any():
+            return fp
+        self._carry = fp.subset(later)
+        return fp.subset(at)
+
     def _reset(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, status: str) -> FixedLagEstimate:
         self.resets += 1
         self._new_smoother()
@@ -189,7 +211,7 @@ class FixedLagTracker:
     ) -> FixedLagEstimate:
         self.k_last, self.t_last, self.pose_last, self.vel_last = k, t, pose, np.asarray(vel, float)
         self._window.append((k, t))
-        est = FixedLagEstimate(k, status, pose=pose, iterations=iterations)
+        est = FixedLagEstimate(k, status, pose=pose, velocity=self.vel_last, iterations=iterations)
         if self.cfg.realtime_covariance:
             est.covariance = self._covariance(X(k))
         if len(self._window) > self.lag_frames:
@@ -269,6 +291,7 @@ def track_fixed_lag(
         status = np.full(take.n_frames, "failed", dtype="<U12")
         poses: dict[int, gtsam.Pose3] = {}  # smoothed at the lag
         rt_poses: dict[int, gtsam.Pose3] = {}  # zero latency
+        twists = np.full((take.n_frames, 6), np.nan)
         tracker = FixedLagTracker(cfg, take.rate_hz)
         for k in range(take.n_frames):
             t0 = _time.perf_counter()
@@ -277,6 +300,8 @@ def track_fixed_lag(
             status[k] = est.status
             track.iterations[k] = est.iterations
             reset_mask[k] = est.reset
+            if est.velocity is not None:
+                twists[k] = est.velocity
             if est.pose is not None:
                 rt_poses[k] = est.pose
                 rt[k] = pose_to_row(est.pose)
@@ -299,7 +324,8 @@ def track_fixed_lag(
             track.position[k] = row[:3]
             track.quat[k] = row[3:]
             fp = frames[k]
-            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg)
+            tw = twists[k] if np.isfinite(twists[k]).all() else None
+            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, tw)
             track.planes_used[k] = used
             track.planes_rejected[k] = flagged_n
             track.residual_rms_m[k] = rms

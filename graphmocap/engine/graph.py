@@ -12,7 +12,9 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import V, X
 
-from factors import StackedPlaneFactor, plane_residuals, plane_weights
+from factors import StackedPlaneFactor, plane_residuals
+from factors.interp import InterpolatedPlaneFactor
+from factors.kernels import weight as robust_weight
 from graphmocap.baseline.reference import cube_rotations
 from graphmocap.baseline.solver import solve_frame, solve_frames
 from graphmocap.engine.config import SmootherConfig
@@ -30,6 +32,9 @@ __all__ = [
     "first_state_priors",
     "newton_init",
     "frame_covariance",
+    "strobe_split",
+    "interpolated_plane_factor",
+    "STROBE_TOL_S",
     "frame_diagnostics",
 ]
 
@@ -58,6 +63,34 @@ def predict(pose: gtsam.Pose3, twist: np.ndarray, dt: float) -> gtsam.Pose3:
 def plane_factor(key: int, fp: FramePlanes, cfg: SmootherConfig) -> gtsam.CustomFactor:
     """One stacked point-on-plane factor holding every plane of ``fp``."""
     return StackedPlaneFactor(key, fp.normals, fp.offsets, fp.points, fp.sigmas, cfg.kernel, cfg.kernel_param)
+
+
+#: Plane times closer than this to their frame time (s) count as measured at the frame time.
+STROBE_TOL_S = 1e-9
+
+
+def strobe_split(fp: FramePlanes) -> tuple[np.ndarray, np.ndarray]:
+    """Masks of the planes measured at the frame time and of those measured later (strobed)."""
+    later = fp.times > fp.time + STROBE_TOL_S
+    return ~later, later
+
+
+def interpolated_plane_factor(
+    k0: int, t0: float, k1: int, t1: float, fp: FramePlanes, cfg: SmootherConfig
+) -> gtsam.NonlinearFactor:
+    """Planes of ``fp`` measured at times in ``(t0, t1)``, on the WNOA interpolation of states ``k0``, ``k1``."""
+    return InterpolatedPlaneFactor(
+        gtsam.StateData(X(k0), V(k0), t0),
+        gtsam.StateData(X(k1), V(k1), t1),
+        np.clip(fp.times, t0, t1),
+        fp.normals,
+        fp.offsets,
+        fp.points,
+        fp.sigmas,
+        cfg.kernel,
+        cfg.kernel_param,
+        cfg.q_psd,
+    )
 
 
 def motion_factor(k0: int, t0: float, k1: int, t1: float, cfg: SmootherConfig) -> gtsam.NonlinearFactor:
@@ -159,16 +192,28 @@ def frame_covariance(pose: gtsam.Pose3, fp: FramePlanes) -> np.ndarray | None:
     return np.linalg.inv(info)
 
 
-def frame_diagnostics(pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig) -> tuple[int, int, float, np.ndarray]:
+def frame_diagnostics(
+    pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig, twist: np.ndarray | None = None
+) -> tuple[int, int, float, np.ndarray]:
     """Planes used, planes flagged, residual RMS (m) of the used planes, and the flagged mask.
 
-    A plane is flagged when its final robust weight is below ``cfg.flag_weight``.
+    A plane is flagged when its final robust weight is below ``cfg.flag_weight``. With ``twist``
+    (the frame's body twist), strobed planes are evaluated at ``T·Exp((τ − t)·ξ)``, their own time.
     """
     if fp.n == 0:
         return 0, 0, float("nan"), np.zeros(0, bool)
-    w = plane_weights(pose, fp.normals, fp.offsets, fp.points, fp.sigmas, cfg.kernel, cfg.kernel_param)
+    r = np.empty(fp.n)
+    dts = fp.times - fp.time
+    if twist is None or np.all(np.abs(dts) <= STROBE_TOL_S):
+        r[:] = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
+    else:
+        for dt in np.unique(dts):
+            m = dts == dt
+            p = pose.compose(gtsam.Pose3.Expmap(np.asarray(twist, float) * dt)) if dt != 0 else pose
+            r[m] = plane_residuals(p, fp.normals[m], fp.offsets[m], fp.points[m])
+    w = robust_weight(r / fp.sigmas, cfg.kernel, cfg.kernel_param)
     flagged = w < cfg.flag_weight
     used = ~flagged
-    r = plane_residuals(pose, fp.normals[used], fp.offsets[used], fp.points[used])
-    rms = float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
+    ru = r[used]
+    rms = float(np.sqrt(np.mean(ru**2))) if ru.size else float("nan")
     return int(used.sum()), int(flagged.sum()), rms, flagged
