@@ -88,8 +88,8 @@ def test_visibility_range_limit() -> None:
 def test_plane_sigma_vs_finite_perturbation(seed: int) -> None:
     """Shift the reading by δ px and measure how far the plane moves at the true point.
 
-    Exactly, the distance is ``δ q_z / (f √(1 + a²))`` with ``a = (u − u0)/f``: the model's
-    ``σ_u q_z / f`` is exact on the optical axis and conservative by at most ``√(1 + a²)`` off axis.
+    To first order the distance is ``δ q_z / (f √(1 + a²))`` with ``a = (u − u0)/f`` (``σ_u q_z / f``
+    on the optical axis), which is what ``plane_sigma`` computes.
     """
     rng = np.random.default_rng(seed)
     cam = _random_camera(rng)
@@ -99,9 +99,8 @@ def test_plane_sigma_vs_finite_perturbation(seed: int) -> None:
     n1, d1 = cam.plane_of(u + delta)
     moved = np.abs(np.sum(n1 * p, axis=1) - d1)
     formula = cam.plane_sigma(p, noise_px=delta)
-    a = (u - cam.principal_point_px) / cam.focal_length_px
-    assert np.all(moved <= formula * (1 + 1e-6))
-    assert np.all(moved >= formula / np.sqrt(1.0 + a**2) * (1 - 1e-6))
+    # plane_sigma uses the exact first-order formula, so the two agree to the second-order term
+    np.testing.assert_allclose(moved, formula, rtol=1e-5)
     # on the optical axis the formula is exact
     q0 = np.array([[0.0, 0.7, 3.0]])
     p0 = q0 @ cam.rotation.T + cam.position
@@ -113,5 +112,7 @@ def test_plane_sigma_vs_finite_perturbation(seed: int) -> None:
 def test_plane_sigma_scales_with_depth_and_noise() -> None:
     cam = _axis_camera(max_range=np.inf)
     p = np.array([[0.0, 0.0, 1.0], [0.3, 1.0, 2.0], [0.0, -1.0, 4.0]])
-    np.testing.assert_allclose(cam.plane_sigma(p), 0.1 * p[:, 2] / 1000.0, rtol=1e-15)  # σ = σ_u q_z / f
+    a = p[:, 0] / p[:, 2]  # off-axis slope (u − u0)/f of the axis camera
+    expected = 0.1 * p[:, 2] / (1000.0 * np.sqrt(1 + a * a))  # σ = σ_u q_z / (f √(1+a²))
+    np.testing.assert_allclose(cam.plane_sigma(p), expected, rtol=1e-15)
     np.testing.assert_allclose(cam.plane_sigma(p, noise_px=0.2), 2 * cam.plane_sigma(p), rtol=1e-15)

@@ -9,7 +9,8 @@ Linear camera convention
 * the reading ``u`` defines the plane through the focal line with camera-frame normal
   ``(1, 0, −(u − u0)/f)`` normalised; in the world ``n = R·n_c``, ``d = n·c``, so ``n·p = d``;
 * per-plane noise: a reading noise ``σ_u`` (px) maps to a distance error of about ``σ_u·q_z/f``
-  perpendicular to the plane; that is the plane's sigma in metres.
+  perpendicular to the plane; that is the plane's sigma in metres (exactly
+  ``σ_u·q_z/(f·sqrt(1 + a²))``, ``a = (u − u0)/f``, which :meth:`LinearCamera.plane_sigma` uses).
 """
 
 from __future__ import annotations
@@ -152,9 +153,15 @@ class LinearCamera:
         return n, n @ self.position  # d = n·c
 
     def plane_sigma(self, points: np.ndarray, noise_px: float | None = None) -> np.ndarray:
-        """Plane-distance sigma (m) ``σ_u·q_z/f`` for (N, 3) world points."""
+        """Plane-distance sigma (m) of (N, 3) world points: ``σ_u·q_z/f`` on the axis.
+
+        Exactly, to first order in ``σ_u``: ``σ_u·q_z / (f·sqrt(1 + a²))`` with ``a = (u − u0)/f``
+        (the plane turns about the focal line; off-axis the same pixel step moves it less).
+        """
         s = self.noise_px if noise_px is None else noise_px
-        return s * self.to_camera(points)[:, 2] / self.focal_length_px
+        q = self.to_camera(points)
+        a = q[:, 0] / q[:, 2]  # a = (u − u0)/f = q_x/q_z
+        return s * q[:, 2] / (self.focal_length_px * np.sqrt(1.0 + a * a))  # σ = σ_u q_z / (f √(1+a²))
 
 
 @dataclass(frozen=True)

@@ -146,7 +146,8 @@ def gauss_newton(
     """
     err = graph.error(values)
     it = 0
-    for it in range(1, max_iterations + 1):
+    while it < max_iterations:
+        it += 1
         delta = graph.linearize(values).optimize()
         step = 1.0
         while True:
