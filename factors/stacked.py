@@ -138,10 +138,11 @@ def _design_matrix(n: np.ndarray, d: np.ndarray, X: np.ndarray, sigmas: np.ndarr
     A[0, :, :3, :3] = nu[:, :, None] * X[:, None, :]  # ν_a X_b
     A[0, :, :3, 3] = nu  # ν_a t_a
     A[0, :, 3, 3] = -d / sigmas  # −d/σ times T[3, 3] = 1
-    S = np.zeros((N, 3, 3))  # S[i] = [X_i]×
-    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -X[:, 2], X[:, 1], -X[:, 0]
-    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = X[:, 2], -X[:, 1], X[:, 0]
-    A[1:4, :, :3, :3] = np.einsum("ia,iec->eiac", nu, S)  # ν_a [X]×_ec
+    # ν_a [X]×_ec at R_ac, with [X]× rows e=0: (0, −X₂, X₁), e=1: (X₂, 0, −X₀), e=2: (−X₁, X₀, 0)
+    x0, x1, x2 = X[:, 0:1], X[:, 1:2], X[:, 2:3]
+    A[1, :, :3, 1], A[1, :, :3, 2] = -nu * x2, nu * x1
+    A[2, :, :3, 0], A[2, :, :3, 2] = nu * x2, -nu * x0
+    A[3, :, :3, 0], A[3, :, :3, 1] = -nu * x1, nu * x0
     for c in range(3):
         A[4 + c, :, :3, c] = nu  # ν_a at R_ac
     return A.reshape(7, N, 16)

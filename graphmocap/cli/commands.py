@@ -108,8 +108,151 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---------------------------------------------------------------------------- compare / demo
+def _add_compare(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("compare", help="run several methods on a take and tabulate accuracy and speed")
+    p.add_argument("take", help="take folder (with truth/ for accuracy figures)")
+    p.add_argument("--methods", default="baseline,fixed-lag,batch", help="comma-separated methods")
+    p.add_argument("--lag", type=float, default=None, help="fixed-lag window in seconds")
+    p.add_argument("--config", default=None, help="solver settings YAML")
+    p.add_argument("--json", action="store_true", help="print the JSON report only")
+    p.add_argument("--plot", default=None, help="write the comparison figure to this PNG")
+    p.set_defaults(func=_cmd_compare)
+
+
+def _methods(text: str) -> list[str]:
+    from graphmocap.tools.track import METHODS
+
+    ms = [m.strip() for m in text.split(",") if m.strip()]
+    bad = [m for m in ms if m not in METHODS]
+    if bad or not ms:
+        raise ValueError(f"unknown method(s) {', '.join(bad) or '(none)'}; choose from {', '.join(METHODS)}")
+    return ms
+
+
+def _run_compare(take, methods, settings, lag, name, quiet):
+    from graphmocap.io.progress import progress_bar
+    from graphmocap.tools.compare import compare
+
+    total = take.n_frames * max(1, len(take.bodies)) * len(methods)
+    with progress_bar(total, "compare", enabled=False if quiet else None) as bar:
+        return compare(take, methods, settings, lag_s=lag, name=name, progress=lambda m, n: bar(n))
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    from graphmocap.io.take_io import read_take
+
+    take = read_take(args.take)
+    comp = _run_compare(take, _methods(args.methods), _load_settings(args.config), args.lag, args.take, args.json)
+    _emit_comparison(take, comp, args.json, args.plot)
+    return 0
+
+
+def _emit_comparison(take, comp, as_json: bool, plot: str | None) -> None:
+    from graphmocap.tools.report import comparison_table
+
+    if plot:
+        from graphmocap.plots import plot_comparison
+
+        plot_comparison(take, comp, plot)
+    if as_json:
+        print(json.dumps(comp.to_json(), allow_nan=True))
+        return
+    print(comparison_table(comp.to_json()))
+    if plot:
+        print(f"plot: {plot}")
+
+
+def _add_demo(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="simulate the default scenario and compare the methods on it")
+    p.add_argument("--scenario", default="scenarios/default.yaml", help="scenario YAML (default: the shipped default)")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--methods", default="baseline,fixed-lag,batch")
+    p.add_argument("--plot", default="graphmocap-demo.png", help="comparison figure (PNG)")
+    p.add_argument("--out", default=None, help="keep the simulated take in this folder (default: a temporary one)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_demo)
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    import tempfile
+
+    from graphmocap.io.scenario import simulate_scenario_file
+    from graphmocap.io.take_io import read_take, write_take
+
+    sim = simulate_scenario_file(args.scenario, seed=args.seed)
+    with tempfile.TemporaryDirectory(prefix="graphmocap-demo-") as tmp:
+        folder = args.out or tmp
+        write_take(sim, folder)
+        take = read_take(folder)  # what a user's take goes through: the files, not the in-memory object
+        if not args.json:
+            print(f"simulated {args.scenario}: {take.n_frames} frames, {len(take.observations)} planes -> {folder}")
+        comp = _run_compare(take, _methods(args.methods), _load_settings(None), None, str(args.scenario), args.json)
+        _emit_comparison(take, comp, args.json, args.plot)
+    return 0
+
+
+# ---------------------------------------------------------------------------- sweep
+def _add_sweep(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("sweep", help="accuracy versus number of cameras (the document's Fig. 4)")
+    p.add_argument("--cameras", default="4,8,12,20,40", help="comma-separated camera counts")
+    p.add_argument("--scenario", default="scenarios/clean.yaml")
+    p.add_argument("--methods", default="baseline,fixed-lag,batch")
+    p.add_argument("--frames", type=int, default=None, help="shorten each simulated take to this many frames")
+    p.add_argument("--seed", type=int, default=None)
+    p.add_argument("--plot", default=None, help="write the figure to this PNG")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from graphmocap.io.scenario import load_scenario
+    from graphmocap.tools.report import sweep_table
+    from graphmocap.tools.sweep import sweep_cameras
+
+    counts = [int(c) for c in args.cameras.split(",") if c.strip()]
+    if not counts or min(counts) < 1:
+        raise ValueError("--cameras needs positive integers, e.g. 4,8,12,20,40")
+    res = sweep_cameras(
+        load_scenario(args.scenario), counts, _methods(args.methods), _load_settings(None), seed=args.seed, frames=args.frames
+    )
+    if args.plot:
+        from graphmocap.plots import plot_sweep
+
+        plot_sweep(res, args.plot)
+    if args.json:
+        print(json.dumps(res))
+    else:
+        print(sweep_table(res))
+        if args.plot:
+            print(f"plot: {args.plot}")
+    return 0
+
+
+# ---------------------------------------------------------------------------- export
+def _add_export(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("export", help="export a result folder as C3D, TUM or CSV")
+    p.add_argument("result", help="result folder written by `graphmocap track`")
+    p.add_argument("--format", required=True, choices=["c3d", "tum", "csv"])
+    p.add_argument("--out", required=True, help="output file (or folder for TUM with several bodies)")
+    p.set_defaults(func=_cmd_export)
+
+
+def _cmd_export(args: argparse.Namespace) -> int:
+    from graphmocap.io.export import export_result
+
+    written = export_result(args.result, args.format, args.out)
+    for w in written if isinstance(written, list | tuple) else [written]:
+        print(f"wrote {w}")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add this module's subcommands to the top-level parser."""
     _add_track(sub)
     _add_evaluate(sub)
     _add_bench(sub)
+    _add_compare(sub)
+    _add_demo(sub)
+    _add_sweep(sub)
+    _add_export(sub)

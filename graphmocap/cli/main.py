@@ -51,7 +51,7 @@ def _cmd_info(args: argparse.Namespace) -> int:
     from graphmocap.io.take_io import read_take
     from graphmocap.tools.info import take_info
 
-    info = take_info(read_take(args.take))
+    info = take_info(read_take(args.take), path=args.take)
     if args.json:
         print(json.dumps(info))
     else:

@@ -22,7 +22,9 @@ from graphmocap.core.model import RigidBody, Take
 __all__ = ["pose_crlb", "pose_bounds", "crlb_rms"]
 
 
-def pose_crlb(normals: np.ndarray, points_body: np.ndarray, sigmas: np.ndarray, R: np.ndarray, t: np.ndarray) -> np.ndarray:
+def pose_crlb(
+    normals: np.ndarray, points_body: np.ndarray, sigmas: np.ndarray, R: np.ndarray, t: np.ndarray
+) -> np.ndarray:
     """Covariance bound ``(JᵀWJ)⁻¹`` of the pose, tangent order ``ξ = [ω, v]``, right perturbation.
 
     Parameters

@@ -10,13 +10,16 @@ reaches the same optimum as GTSAM's LM on a small take.
 
 from __future__ import annotations
 
+import dataclasses
 import time as _time
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 
-from graphmocap.core.model import Take
+from graphmocap.baseline.tracker import BaselineConfig, track_baseline
+from graphmocap.core.geometry import quat_to_rotmat
+from graphmocap.core.model import RigidBody, Take
 from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
@@ -29,12 +32,13 @@ from graphmocap.engine.graph import (
     motion_factor,
     newton_init,
     plane_factor,
+    pose3,
     pose_to_row,
     predict,
     strobe_split,
 )
 
-__all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
+__all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "initial_poses", "track_batch"]
 
 
 @dataclass
@@ -59,18 +63,13 @@ class BatchProblem:
     iterations: np.ndarray
 
 
-def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig) -> BatchProblem | None:
-    """Initialise every frame (forward Newton pass, motion-prior prediction in gaps) and build the graph.
-
-    Returns ``None`` when no frame of the take is well determined (nothing can fix the pose).
-    """
+def _newton_inits(frames: BodyFrames, cfg: SmootherConfig):
+    """Forward pass of the engine's own Newton initialisation (constant-velocity prediction in gaps)."""
     n = frames.n_frames
     times = frames.frame_times
-    status = np.full(n, "failed", dtype="<U12")
     iterations = np.zeros(n, np.int64)
     inits: list[gtsam.Pose3 | None] = [None] * n
     ok = np.zeros(n, bool)
-    # forward pass: Newton from the constant-velocity prediction, as the per-frame method would
     pose_prev, vel_prev, t_prev = None, np.zeros(6), None
     for k in range(n):
         fp = frames[k]
@@ -87,6 +86,45 @@ def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig) -> BatchProblem
         elif pose_prev is not None:
             inits[k] = pred
             pose_prev, t_prev = pred, times[k]
+    return inits, ok, iterations
+
+
+def initial_poses(take: Take, body: RigidBody, frames: BodyFrames, cfg: SmootherConfig):
+    """Per-frame initial poses from the baseline's forward pass (the per-frame Newton solve).
+
+    Returns
+    -------
+    inits : list of gtsam.Pose3 or None (frames before the first estimate)
+    ok : (F,) bool, the frame's own planes fixed the pose (baseline ``solved``, >= ``min_planes``)
+    iterations : (F,) int, Newton iterations
+    """
+    sub = dataclasses.replace(take, bodies=(body,), observations=take.observations_of(body), truth={}, meta={})
+    track = track_baseline(sub, BaselineConfig(min_planes=max(6, cfg.min_planes))).tracks[body.name]
+    n = frames.n_frames
+    ok = (track.status == "solved") & (frames.counts() >= cfg.min_planes)
+    inits: list[gtsam.Pose3 | None] = [None] * n
+    last = None
+    for k in range(n):
+        if track.status[k] != "failed":
+            last = pose3(quat_to_rotmat(track.quat[k]), track.position[k])
+        inits[k] = last  # failed frames inside the take hold the last estimate; the motion prior moves them
+    return inits, ok, np.asarray(track.iterations, np.int64)
+
+
+def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, take: Take | None = None) -> BatchProblem | None:
+    """Initialise every frame and build the graph of one body.
+
+    Initial poses come from the baseline's forward pass when ``take`` is given (fast, compiled), else
+    from the engine's own per-frame Newton initialisation (:func:`~graphmocap.engine.graph.newton_init`).
+    Returns ``None`` when no frame of the take is well determined (nothing can fix the pose).
+    """
+    n = frames.n_frames
+    times = frames.frame_times
+    status = np.full(n, "failed", dtype="<U12")
+    if take is not None:
+        inits, ok, iterations = initial_poses(take, frames.body, frames, cfg)
+    else:
+        inits, ok, iterations = _newton_inits(frames, cfg)
     good = np.flatnonzero(ok)
     if good.size == 0:
         return None
@@ -135,8 +173,13 @@ def gauss_newton(
     values: gtsam.Values,
     max_iterations: int = 20,
     tolerance: float = 1e-9,
+    step_tolerance: float = 1e-9,
 ) -> tuple[gtsam.Values, int, float]:
     """Gauss–Newton with backtracking, driven from Python.
+
+    Stops when the relative decrease of the error is below ``tolerance``, when the largest update of
+    any variable is below ``step_tolerance`` (m, rad, m/s, rad/s: the estimate no longer moves), or
+    after ``max_iterations``.
 
     Returns
     -------
@@ -149,6 +192,11 @@ def gauss_newton(
     while it < max_iterations:
         it += 1
         delta = graph.linearize(values).optimize()
+        if np.max(np.abs(delta.vector()), initial=0.0) < step_tolerance:
+            # converged: the step is below numerical relevance; take it without another error pass
+            values = values.retract(delta)
+            err = graph.error(values)
+            break
         step = 1.0
         while True:
             trial = values.retract(delta if step == 1.0 else delta.scale(step))
@@ -180,7 +228,7 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
     for body in take.bodies:
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
-        problem = build_batch_problem(frames, cfg)
+        problem = build_batch_problem(frames, cfg, take)
         if problem is None:
             tracks[body.name] = track
             continue

@@ -53,7 +53,8 @@ class SmootherConfig:
     max_iterations : int
         Batch: Gauss–Newton iterations at most.
     tolerance : float
-        Batch: stop when the relative decrease of the error is below this.
+        Batch: stop when the relative decrease of the error is below this (1e-7: the poses then move
+        by far less than a micrometre per iteration).
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
     reset_after_failures : int
@@ -79,7 +80,7 @@ class SmootherConfig:
     realtime_covariance: bool = False
     flag_weight: float = 0.1
     max_iterations: int = 20
-    tolerance: float = 1e-9
+    tolerance: float = 1e-7
     strobe_interpolation: bool = True
     reset_after_failures: int = 1
 

@@ -9,7 +9,7 @@ from graphmocap.core.model import Take
 __all__ = ["take_info"]
 
 
-def take_info(take: Take) -> dict:
+def take_info(take: Take, path: str | None = None) -> dict:
     """Counts that describe a take: frames, rate, cameras, planes per frame, per-body coverage.
 
     Returns
@@ -34,7 +34,7 @@ def take_info(take: Take) -> dict:
             }
         )
     return {
-        "path": take.meta.get("path"),
+        "path": path or take.meta.get("path"),
         "rate_hz": float(take.rate_hz),
         "frames": int(take.n_frames),
         "start_time": float(take.start_time),

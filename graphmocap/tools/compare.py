@@ -1,0 +1,119 @@
+"""Run several methods on one take and tabulate their accuracy and speed (``graphmocap compare``)."""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from graphmocap.core.crlb import crlb_rms
+from graphmocap.core.metrics import summarize
+from graphmocap.core.model import Take
+from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.tools.track import run_method
+
+__all__ = ["Comparison", "compare", "realtime_track", "DEFAULT_METHODS"]
+
+DEFAULT_METHODS = ("baseline", "fixed-lag", "batch")
+_KEYS = (
+    "rmse_translation_mm",
+    "rmse_rotation_deg",
+    "p95_translation_mm",
+    "max_translation_mm",
+    "failed_frames",
+)
+
+
+@dataclass
+class Comparison:
+    """Outcome of :func:`compare`.
+
+    Attributes
+    ----------
+    report : dict, the JSON form (see :meth:`to_json`)
+    results : dict method → TrackResult (``fixed-lag-realtime`` included when fixed-lag ran)
+    """
+
+    report: dict
+    results: dict[str, TrackResult] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        """``{"take", "frames", "bodies": {NAME: {METHOD: {...}, "crlb": {...}}}}``."""
+        return self.report
+
+
+def realtime_track(track: BodyTrack) -> BodyTrack:
+    """The zero-latency output of a fixed-lag track as a track of its own."""
+    rt = copy.copy(track)
+    rt.position = track.extra["realtime_position"]
+    rt.quat = track.extra["realtime_quat"]
+    rt.std = track.extra.get("realtime_std")
+    rt.extra = {}
+    return rt
+
+
+def compare(
+    take: Take,
+    methods: Sequence[str] = DEFAULT_METHODS,
+    settings: dict | None = None,
+    *,
+    lag_s: float | None = None,
+    name: str | None = None,
+    progress: Callable[[str, int], None] | None = None,
+) -> Comparison:
+    """Run ``methods`` on ``take`` and measure each against the truth.
+
+    Returns
+    -------
+    Comparison whose report holds, per body and method: ``rmse_translation_mm``,
+    ``rmse_rotation_deg``, ``p95_translation_mm``, ``max_translation_mm``, ``failed_frames``,
+    ``frames_per_second`` (take frames / wall-clock seconds of the whole run, all bodies), for
+    fixed-lag ``latency_ms_p50``/``latency_ms_p99`` (per-frame update), ``ratio_to_baseline``
+    (translation RMSE ÷ the baseline's), and ``crlb`` (per-frame Cramér–Rao bound RMS) when the
+    take has truth and plane sigmas.
+    """
+    results: dict[str, TrackResult] = {}
+    for m in methods:
+        cb = (lambda n, m=m: progress(m, n)) if progress is not None else None
+        results[m] = run_method(take, m, settings, lag_s=lag_s, progress=cb)
+    if "fixed-lag" in results:
+        fl = results["fixed-lag"]
+        results["fixed-lag-realtime"] = TrackResult(
+            "fixed-lag-realtime",
+            {n: realtime_track(t) for n, t in fl.tracks.items()},
+            seconds=fl.seconds,
+            info=fl.info,
+        )
+    bodies: dict[str, dict] = {}
+    for body in take.bodies:
+        entry: dict = {}
+        truth = take.truth.get(body.name)
+        for m, res in results.items():
+            track = res.tracks[body.name]
+            row: dict = {}
+            if truth is not None:
+                s = summarize(track, truth)
+                row.update({k: s[k] for k in _KEYS})
+                row["frames_evaluated"] = s["frames"]
+            else:
+                row["failed_frames"] = int(np.sum(track.status == "failed"))
+            row["frames_per_second"] = take.n_frames / res.seconds if res.seconds > 0 else float("nan")
+            if m.startswith("fixed-lag"):
+                # both outputs come from the same run, so they share its per-frame update times
+                lat = results["fixed-lag"].tracks[body.name].extra["latency_s"]
+                row["latency_ms_p50"] = float(np.percentile(lat, 50) * 1e3)
+                row["latency_ms_p99"] = float(np.percentile(lat, 99) * 1e3)
+            entry[m] = row
+        if truth is not None and "baseline" in entry:
+            base = entry["baseline"].get("rmse_translation_mm")
+            for m, row in entry.items():
+                r = row.get("rmse_translation_mm")
+                row["ratio_to_baseline"] = float(r / base) if base and np.isfinite(base) and r is not None else None
+        if truth is not None and np.isfinite(take.observations.sigma).any():
+            c = crlb_rms(take, body)
+            entry["crlb"] = {"rmse_translation_mm": c["translation_mm"], "rmse_rotation_deg": c["rotation_deg"]}
+        bodies[body.name] = entry
+    report = {"take": name or take.meta.get("path") or take.meta.get("scenario"), "frames": take.n_frames, "bodies": bodies}
+    return Comparison(report, results)

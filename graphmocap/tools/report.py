@@ -1,0 +1,56 @@
+"""Plain-text tables of comparison and sweep reports (what the CLI prints)."""
+
+from __future__ import annotations
+
+import math
+
+__all__ = ["comparison_table", "sweep_table"]
+
+
+def _f(v, fmt: str, width: int) -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return f"{'-':>{width}}"
+    return f"{v:>{width}{fmt}}"
+
+
+def comparison_table(report: dict) -> str:
+    """One table per body: accuracy (mm, deg), failed frames, speed and latency of every method."""
+    lines = [f"take: {report.get('take')}  ({report.get('frames')} frames)"]
+    head = (
+        f"{'method':<20}{'RMSE mm':>10}{'p95 mm':>10}{'max mm':>10}{'RMSE deg':>10}{'failed':>8}"
+        f"{'frames/s':>11}{'lat p50 ms':>11}{'lat p99 ms':>11}{'x baseline':>11}"
+    )
+    for body, entry in report["bodies"].items():
+        lines += ["", f"body {body}", head, "-" * len(head)]
+        for method, r in entry.items():
+            if method == "crlb":
+                continue
+            lines.append(
+                f"{method:<20}{_f(r.get('rmse_translation_mm'), '.4f', 10)}{_f(r.get('p95_translation_mm'), '.4f', 10)}"
+                f"{_f(r.get('max_translation_mm'), '.3f', 10)}{_f(r.get('rmse_rotation_deg'), '.5f', 10)}"
+                f"{_f(r.get('failed_frames'), 'd', 8)}{_f(r.get('frames_per_second'), ',.0f', 11)}"
+                f"{_f(r.get('latency_ms_p50'), '.3f', 11)}{_f(r.get('latency_ms_p99'), '.3f', 11)}"
+                f"{_f(r.get('ratio_to_baseline'), '.3f', 11)}"
+            )
+        if "crlb" in entry:
+            c = entry["crlb"]
+            lines.append(
+                f"{'CRLB (per frame)':<20}{_f(c.get('rmse_translation_mm'), '.4f', 10)}{'':>20}"
+                f"{_f(c.get('rmse_rotation_deg'), '.5f', 10)}"
+            )
+    return "\n".join(lines)
+
+
+def sweep_table(res: dict) -> str:
+    """Translation RMSE (mm) of every method and the CRLB per camera count."""
+    counts = res["camera_counts"]
+    names = list(res["methods"]) + ["CRLB"]
+    head = f"{'cameras':>8}" + "".join(f"{n:>14}" for n in names)
+    lines = [f"scenario: {res.get('scenario')}  translation RMSE (mm)", head, "-" * len(head)]
+    for i, n in enumerate(counts):
+        row = f"{n:>8d}"
+        for m in res["methods"].values():
+            row += _f(m["rmse_translation_mm"][i], ".4f", 14)
+        row += _f(res["crlb"]["rmse_translation_mm"][i], ".4f", 14)
+        lines.append(row)
+    return "\n".join(lines)
