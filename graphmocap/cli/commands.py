@@ -206,15 +206,26 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from graphmocap.io.scenario import load_scenario
+    from graphmocap.io.scenario import load_bodies, load_rig, load_scenario
     from graphmocap.tools.report import sweep_table
     from graphmocap.tools.sweep import sweep_cameras
 
     counts = [int(c) for c in args.cameras.split(",") if c.strip()]
     if not counts or min(counts) < 1:
         raise ValueError("--cameras needs positive integers, e.g. 4,8,12,20,40")
+    sc = load_scenario(args.scenario)
+    if sc["motion"]["type"] != "synthetic":
+        raise ValueError(f"{args.scenario}: the camera sweep needs a synthetic-motion scenario")
+    files = [sc["bodies"]] if isinstance(sc["bodies"], str) else list(sc["bodies"])
     res = sweep_cameras(
-        load_scenario(args.scenario), counts, _methods(args.methods), _load_settings(None), seed=args.seed, frames=args.frames
+        sc,
+        counts,
+        _methods(args.methods),
+        _load_settings(None),
+        seed=args.seed,
+        frames=args.frames,
+        rig=load_rig(sc["rig"]),
+        bodies=[b for f in files for b in load_bodies(f)],
     )
     if args.plot:
         from graphmocap.plots import plot_sweep

@@ -99,15 +99,25 @@ def initial_poses(take: Take, body: RigidBody, frames: BodyFrames, cfg: Smoother
     iterations : (F,) int, Newton iterations
     """
     sub = dataclasses.replace(take, bodies=(body,), observations=take.observations_of(body), truth={}, meta={})
-    track = track_baseline(sub, BaselineConfig(min_planes=max(6, cfg.min_planes))).tracks[body.name]
+    # three passes of the noise filter: one (the document) leaves wrong IDs in, and GN starts there
+    track = track_baseline(sub, BaselineConfig(min_planes=max(6, cfg.min_planes), filter_passes=3)).tracks[body.name]
     n = frames.n_frames
     ok = (track.status == "solved") & (frames.counts() >= cfg.min_planes)
     inits: list[gtsam.Pose3 | None] = [None] * n
-    last = None
-    for k in range(n):
-        if track.status[k] != "failed":
-            last = pose3(quat_to_rotmat(track.quat[k]), track.position[k])
-        inits[k] = last  # failed frames inside the take hold the last estimate; the motion prior moves them
+    good = np.flatnonzero(ok)
+    for k in good:
+        inits[k] = pose3(quat_to_rotmat(track.quat[k]), track.position[k])
+    # frames between two fixes start on the geodesic between them, T_a·Exp(s·Log(T_a⁻¹T_b)): the
+    # baseline's own extrapolation through a gap can drift far (wrong IDs among the few planes left), and
+    # Gauss–Newton with a redescending kernel would then settle in a wrong minimum
+    for a, b in zip(good[:-1], good[1:], strict=True):
+        if b - a > 1:
+            xi = gtsam.Pose3.Logmap(inits[a].between(inits[b]))
+            for k in range(a + 1, b):
+                inits[k] = inits[a].compose(gtsam.Pose3.Expmap(xi * (k - a) / (b - a)))
+    if good.size:
+        for k in range(good[-1] + 1, n):  # after the last fix: hold it (the motion prior moves it)
+            inits[k] = inits[good[-1]]
     return inits, ok, np.asarray(track.iterations, np.int64)
 
 

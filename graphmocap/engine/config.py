@@ -62,8 +62,8 @@ class SmootherConfig:
     """
 
     lag_s: float = 0.1
-    q_rotation: float = 50.0
-    q_translation: float = 5.0
+    q_rotation: float = 0.5
+    q_translation: float = 0.05
     kernel: str = "cauchy"
     kernel_param: float = 3.0
     default_plane_sigma_m: float = 1e-4

@@ -105,8 +105,10 @@ class FixedLagTracker:
         params.relinearizeSkip = int(self.cfg.relinearize_skip)
         # without this, removed (marginalised) factor slots pile up and updates slow down over hours
         params.findUnusedFactorSlots = True
-        # the window is (lag + a margin); GTSAM marginalises keys older than this
-        self.smoother = gtsam.IncrementalFixedLagSmoother(self.cfg.lag_s + 0.5 / self.rate_hz, params)
+        # the window is (lag + a margin); GTSAM marginalises keys older than this. It must hold the
+        # lag_frames frames even when lag_s is shorter than one frame interval (lag_frames >= 1)
+        lag = max(self.cfg.lag_s, self.lag_frames / self.rate_hz)
+        self.smoother = gtsam.IncrementalFixedLagSmoother(lag + 0.5 / self.rate_hz, params)
 
     # ------------------------------------------------------------------ per frame
     def push(self, fp: FramePlanes) -> FixedLagEstimate:
@@ -216,8 +218,13 @@ class FixedLagTracker:
             est.covariance = self._covariance(X(k))
         if len(self._window) > self.lag_frames:
             kl, _ = self._window.popleft()
+            try:
+                est.lagged_pose = self.smoother.calculateEstimatePose3(X(kl))
+            except (RuntimeError, IndexError):
+                # already marginalised (pushed frames skipped more than the lag): no smoothed output,
+                # the caller keeps the frame's zero-latency estimate
+                return est
             est.lagged_frame = kl
-            est.lagged_pose = self.smoother.calculateEstimatePose3(X(kl))
             if self.cfg.covariance:
                 est.lagged_covariance = self._covariance(X(kl))
         return est
@@ -225,7 +232,7 @@ class FixedLagTracker:
     def _covariance(self, key: int) -> np.ndarray | None:
         try:
             return np.asarray(self.smoother.marginalCovariance(key))
-        except RuntimeError:
+        except (RuntimeError, IndexError):
             return None
 
     def flush(self, final_updates: int = 0) -> list[tuple[int, gtsam.Pose3, np.ndarray | None]]:
@@ -244,7 +251,7 @@ class FixedLagTracker:
             kl, _ = self._window.popleft()
             try:
                 pose = self.smoother.calculateEstimatePose3(X(kl))
-            except RuntimeError:
+            except (RuntimeError, IndexError):
                 continue
             out.append((kl, pose, self._covariance(X(kl)) if self.cfg.covariance else None))
         return out

@@ -167,8 +167,10 @@ def newton_init(fp: FramePlanes, pred: gtsam.Pose3 | None, cfg: SmootherConfig) 
     iters = int(sol.iterations)
     if not sol.ok:
         return FrameInit(False, None, iters, none)
-    dev = np.abs(sol.residuals)
-    rejected = dev > cfg.init_reject_k * dev.mean() if dev.mean() > 0 else none
+    dev = np.abs(sol.residuals) / fp.sigmas  # whitened deviations
+    # the document's rule (k × the mean deviation), but never below 6σ: with hundreds of Gaussian
+    # planes a few always pass 3× the mean, and refitting for them would only cost time
+    rejected = dev > max(cfg.init_reject_k * dev.mean(), 6.0)
     if rejected.any() and fp.n - rejected.sum() >= cfg.min_planes:
         keep = ~rejected
         sol2 = solve_frame(fp.normals[keep], fp.offsets[keep], fp.points[keep], sol.R, sol.t, weights=w[keep])

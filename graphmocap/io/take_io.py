@@ -112,6 +112,7 @@ _INT_COLUMNS = {"frame", "camera", "marker"}
 _NORMAL_MIN = 1e-9  # |n| below this is no plane
 _NORMAL_RENORM_TOL = 1e-12  # | |n| - 1 | above this: rescale (n, d)
 _ROT_ORTHO_TOL = 1e-9  # a 3×3 rotation in rig.yaml must be orthonormal to this
+_MAX_FRAMES = 10**8  # ~93 h at 300 Hz; a larger frame index is corruption, and (F, 7) arrays would not fit in memory
 _NUMBA_MIN_BYTES = 1 << 20  # smaller CSV bodies go to numpy's parser (no JIT warm-up)
 _INT_RE = re.compile(rb"[ \t]*[+-]?[0-9]+[ \t]*\Z")
 
@@ -186,7 +187,7 @@ class _Doc:
         self.display = display
 
     def fail(self, line: int | None, message: str) -> NoReturn:
-        raise TakeFormatError(self.path, line, message, display=self.display)
+        raise TakeFormatError(self.path, line, message, display=self.display) from None  # no chained yaml/OS traceback
 
     def load(self) -> _YMap:
         try:
@@ -206,7 +207,9 @@ class _Doc:
         except yaml.MarkedYAMLError as exc:
             mark = exc.problem_mark or exc.context_mark
             what = exc.problem or exc.context or "syntax error"
-            self.fail(None if mark is None else mark.line + 1, f"invalid YAML: {what}")
+            # libyaml marks the end of a file without a final newline one line past its last line
+            line = None if mark is None else min(mark.line + 1, text.count("\n") + 1)
+            self.fail(line, f"invalid YAML: {what}")
         except yaml.YAMLError as exc:
             self.fail(None, f"invalid YAML: {exc}")
         if doc is None:
@@ -388,6 +391,8 @@ def _read_take_yaml(path: Path, display: str = TAKE_FILE) -> _TakeHeader:
     doc.keys(m, "", ("rate_hz",), ("frames", "start_time", "meta"))
     rate = doc.number(m, "rate_hz", positive=True)
     frames = doc.integer(m, "frames", default=None, min_value=0)
+    if frames is not None and frames > _MAX_FRAMES:
+        doc.fail(m.lines["frames"], f"frames {frames} exceeds the supported maximum {_MAX_FRAMES}")
     start = doc.number(m, "start_time", default=0.0)
     meta: dict = {}
     if "meta" in m and m["meta"] is not None:
@@ -1093,6 +1098,7 @@ def _read_observations(
             issues.append((i, message(i)))
 
     first(frame < 0, lambda i: f"negative frame {frame[i]}")
+    first(frame >= _MAX_FRAMES, lambda i: f"frame {frame[i]} exceeds the supported maximum {_MAX_FRAMES - 1}")
     if frames is not None:
         first(frame >= frames, lambda i: f"frame {frame[i]} >= frames {frames} ({TAKE_FILE})")
     # a step backwards between rows i-1 and i is reported at row i
@@ -1110,12 +1116,32 @@ def _read_observations(
     if kind == "readings":
         u = floats[:, 1]
         first(~np.isfinite(u), lambda i: f"non-finite reading u {float(u[i])!r}")
+        ids = rig.ids
+        order = np.argsort(ids)
+        ci = order[np.clip(np.searchsorted(ids[order], camera), 0, len(ids) - 1)]  # unknown IDs are reported above
+        f_px = np.array([c.focal_length_px for c in rig.cameras])[ci]
+        u0_px = np.array([c.principal_point_px for c in rig.cameras])[ci]
+        with np.errstate(invalid="ignore", over="ignore"):
+            a = (u - u0_px) / f_px  # plane_of normalises (1, 0, −a): a² must stay finite
+            off_sensor = np.isfinite(u) & ~np.isfinite(a * a)
+        first(off_sensor, lambda i: f"reading u {float(u[i])!r} is too far off the sensor to define a plane")
     else:
         nd = floats[:, 1:5]
         first(~np.all(np.isfinite(nd), axis=1), lambda i: "non-finite plane value (nx, ny, nz, d)")
-        with np.errstate(invalid="ignore"):
+        with np.errstate(invalid="ignore", over="ignore"):
             norm = np.sqrt(np.einsum("ij,ij->i", nd[:, :3], nd[:, :3]))  # |n|
+            big = np.isinf(norm) & np.all(np.isfinite(nd[:, :3]), axis=1)
+            if np.any(big):  # |n|² overflowed: |n| = s·|n/s| with s the largest component
+                scale = np.max(np.abs(nd[big, :3]), axis=1)
+                unit = nd[big, :3] / scale[:, None]
+                norm[big] = scale * np.sqrt(np.einsum("ij,ij->i", unit, unit))
         first(norm < _NORMAL_MIN, lambda i: f"zero plane normal (|n| = {norm[i]:.3g})")
+        with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+            d_unit = nd[:, 3] / norm  # the offset of the normalised plane, d/|n|
+        first(
+            np.isinf(d_unit) & np.isfinite(nd[:, 3]) & (norm >= _NORMAL_MIN),
+            lambda i: f"plane offset d/|n| overflows (d = {float(nd[i, 3])!r}, |n| = {norm[i]:.3g})",
+        )
         if kind == "planes+sigma":
             sig = floats[:, 5]
             with np.errstate(invalid="ignore"):
@@ -1262,6 +1288,16 @@ def read_take_with_readings(folder: str | Path, *, engine: str = "auto") -> tupl
         rig, nominal = read_rig(folder / RIG_FILE)
     obs, readings = _read_observations(folder / OBS_FILE, head.frames, bodies, rig, nominal, engine)
     n_frames = head.frames if head.frames is not None else (int(obs.frame[-1]) + 1 if len(obs) else 0)
+    # frame k is at start_time + k/rate_hz: that must increase in double precision over the whole take
+    t_far = max(abs(head.start_time), abs(head.start_time + n_frames / head.rate_hz))
+    if not (math.isfinite(t_far) and 1.0 / head.rate_hz > 8.0 * math.ulp(t_far)):
+        raise TakeFormatError(
+            folder / TAKE_FILE,
+            None,
+            f"frame times start_time + k/rate_hz do not increase in double precision over {n_frames} frames "
+            f"(start_time {head.start_time!r}, rate_hz {head.rate_hz!r})",
+            display=TAKE_FILE,
+        )
     truth = _read_truth(folder, bodies, n_frames, head.rate_hz, head.start_time)
     try:
         take = Take(head.rate_hz, n_frames, head.start_time, bodies, obs, rig, truth, head.meta)
