@@ -179,3 +179,42 @@ def test_take_without_any_planes_fails_every_frame_cleanly():
     for fn in (track_batch, track_fixed_lag):
         tr = fn(take, SmootherConfig()).tracks["plate"]
         assert tr.n_frames == 20 and (tr.status == "failed").all()
+
+
+class WnoaMotion:
+    """A motion that *is* white noise on acceleration: the body twist ``ξ`` (``[ω, v]``, body frame) is a
+    random walk with PSD ``q``, ``Ṫ = T·ξ^``, integrated on a grid ``substeps`` times finer than the frames."""
+
+    def __init__(self, rng, center, q_rot, q_trans, rate_hz, n_frames, substeps=20):
+        h = 1.0 / (rate_hz * substeps)
+        q = np.array([q_rot] * 3 + [q_trans] * 3)
+        T = gtsam.Pose3(gtsam.Rot3.Rz(0.2), np.asarray(center, float))
+        xi = np.array([0.0, 0.0, 2.0, 0.1, 0.0, 0.0])
+        self.times = np.arange(n_frames * substeps + 1) * h
+        ts, Rs = [], []
+        for _ in self.times:
+            ts.append(T.translation())
+            Rs.append(T.rotation().matrix())
+            T = T.compose(gtsam.Pose3.Expmap(xi * h))
+            xi = xi + np.sqrt(q * h) * rng.standard_normal(6)  # dξ = dW, E[dW dWᵀ] = Q dt
+        self._t, self._R = np.array(ts), np.array(Rs)
+
+    def poses(self, times):
+        idx = np.rint(np.asarray(times) / (self.times[1] - self.times[0])).astype(int)
+        return self._t[idx], self._R[idx]
+
+
+def test_batch_covariance_is_honest_when_the_motion_is_wnoa(rig_center):
+    # NEES = ξᵀΣ⁻¹ξ averages 6 when the model is right: planes with their true sigmas, and a motion that
+    # follows the WNOA prior with the configured q. (On a sum-of-sines motion, smoother than any WNOA
+    # path, the reported covariance is conservative instead: NEES ≈ 4.)
+    from graphmocap.core.metrics import nees
+
+    q_rot, q_trans = 0.5, 0.05
+    motion = WnoaMotion(np.random.default_rng(21), rig_center, q_rot, q_trans, 300, 900)
+    take = make_take(frames=900, seed=21, motion=motion)
+    cfg = SmootherConfig(q_rotation=q_rot, q_translation=q_trans, kernel="none", covariance=True)
+    track = track_batch(take, cfg).tracks["plate"]
+    e = nees(track, take.truth["plate"])
+    assert np.isfinite(e).all()
+    assert 5.0 < e.mean() < 7.0, e.mean()

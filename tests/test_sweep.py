@@ -71,10 +71,12 @@ def test_more_cameras_more_accuracy(sweep):
     assert c8 < c4
     r4, r8 = sweep["crlb"]["rmse_rotation_deg"]
     assert r8 < r4
-    # an efficient smoother sits near the bound (within a factor of 1.5 either way on a clean take)
+    # the bound is per frame: a per-frame method cannot beat it (beyond sampling noise), while the
+    # smoother, which adds the motion prior, must not do worse than it
     for n in range(2):
-        b = sweep["methods"]["batch"]["rmse_translation_mm"][n]
-        assert sweep["crlb"]["rmse_translation_mm"][n] / 1.5 < b < 1.5 * sweep["crlb"]["rmse_translation_mm"][n]
+        c = sweep["crlb"]["rmse_translation_mm"][n]
+        assert sweep["methods"]["baseline"]["rmse_translation_mm"][n] > c / 1.15
+        assert sweep["methods"]["batch"]["rmse_translation_mm"][n] < 1.15 * c
 
 
 def test_same_truth_for_every_subset():

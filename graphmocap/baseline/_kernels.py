@@ -329,6 +329,8 @@ def solve_planes(
     sm[:] = 0.0
     dm[:] = 0.0
     n_tot = n_rows + n_syn
+    m_first = -1
+    distinct = False  # planes through two different points at least
     for kk in range(n_tot):
         if kk < n_rows:
             r = rows[kk]
@@ -342,6 +344,10 @@ def solve_planes(
             n0, n1, n2 = syn_n[j, 0], syn_n[j, 1], syn_n[j, 2]
             dd = syn_d[j]
             ww = ext_w
+        if m_first < 0:
+            m_first = m
+        elif pts[m, 0] != pts[m_first, 0] or pts[m, 1] != pts[m_first, 1] or pts[m, 2] != pts[m_first, 2]:
+            distinct = True
         dd = dd - (n0 * t_ref[0] + n1 * t_ref[1] + n2 * t_ref[2])  # d' = d − n·t_ref
         w0, w1, w2 = ww * n0, ww * n1, ww * n2
         Sm[m, 0, 0] += w0 * n0  # Σ w n nᵀ
@@ -420,7 +426,9 @@ def solve_planes(
     # conditioning of the rotation block: the Gauss–Newton matrix 2JαᵀKJα of the last Newton iteration
     cH = cond3(Hgn)
     cond = max(cS, cH)
-    ok = (n_tot >= ip[IP_MIN_PLANES]) and (cond < fp[FP_MAX_COND])
+    # planes through a single point fix no rotation; the reduced K is then rounding noise, whose
+    # (scale-free) condition number can be anything, so test it directly
+    ok = (n_tot >= ip[IP_MIN_PLANES]) and (cond < fp[FP_MAX_COND]) and distinct
     for i in range(3):
         ok = ok and math.isfinite(t_out[i])
         for j in range(3):

@@ -495,7 +495,11 @@ def _solve_frames_numpy(n, d, X, w, Rp, tp, max_iter, tol, min_planes, max_cond,
     _, H_gn = reduced_jacobian(P, rp.K, rp.g)
     cond = np.maximum(_cond3(rp.S), _cond3(H_gn))
     finite = np.all(np.isfinite(R.reshape(Fn, 9)), axis=1) & np.all(np.isfinite(t), axis=1)
-    ok = (np.sum(w > 0, axis=1) >= min_planes) & (cond < max_cond) & finite
+    # planes through a single point fix no rotation; the reduced K is then rounding noise, whose
+    # (scale-free) condition number can be anything, so test it directly
+    ref = X[np.arange(Fn), np.argmax(w > 0, axis=1)]  # the first plane's point
+    distinct = np.any((w > 0) & np.any(X != ref[:, None, :], axis=2), axis=1)
+    ok = (np.sum(w > 0, axis=1) >= min_planes) & (cond < max_cond) & finite & distinct
     undetermined = ~(_cond3(rp.S) < max_cond)  # translation not determined: no pose
     R[undetermined] = np.nan
     t[undetermined] = np.nan

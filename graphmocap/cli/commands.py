@@ -65,11 +65,20 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
         raise ValueError(f"{args.take}: no truth/<body>.tum files to evaluate against")
     result = read_result(args.result)[0]
     report = evaluate_result(result, take.truth)
-    keys = ("rmse_translation_mm", "rmse_rotation_deg", "p95_translation_mm", "max_translation_mm", "failed_frames", "frames")
+    keys = (
+        "rmse_translation_mm",
+        "rmse_rotation_deg",
+        "p95_translation_mm",
+        "max_translation_mm",
+        "failed_frames",
+        "frames",
+    )
     if args.json:
         print(json.dumps({"bodies": {n: {k: v[k] for k in keys} | v for n, v in report["bodies"].items()}}))
         return 0
-    print(f"{'body':<16}{'RMSE mm':>10}{'median':>10}{'p95 mm':>10}{'max mm':>10}{'RMSE deg':>10}{'failed':>8}{'frames':>8}")
+    print(
+        f"{'body':<16}{'RMSE mm':>10}{'median':>10}{'p95 mm':>10}{'max mm':>10}{'RMSE deg':>10}{'failed':>8}{'frames':>8}"
+    )
     for name, s in report["bodies"].items():
         print(
             f"{name:<16}{s['rmse_translation_mm']:>10.4f}{s['median_translation_mm']:>10.4f}"
@@ -85,7 +94,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--method", default="baseline", choices=["baseline", "fixed-lag", "batch"])
     p.add_argument("--cameras", type=int, default=12)
     p.add_argument("--markers", type=int, default=6)
-    p.add_argument("--frames", type=int, default=None, help="default: 20000 (baseline), 3000 (fixed-lag), 10000 (batch)")
+    p.add_argument(
+        "--frames", type=int, default=None, help="default: 20000 (baseline), 3000 (fixed-lag), 10000 (batch)"
+    )
     p.add_argument("--lag", type=float, default=0.1, help="fixed-lag window (s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true")
@@ -95,7 +106,9 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
 def _cmd_bench(args: argparse.Namespace) -> int:
     from graphmocap.tools.bench import run_bench
 
-    rep = run_bench(args.method, cameras=args.cameras, markers=args.markers, frames=args.frames, lag_s=args.lag, seed=args.seed)
+    rep = run_bench(
+        args.method, cameras=args.cameras, markers=args.markers, frames=args.frames, lag_s=args.lag, seed=args.seed
+    )
     line = (
         f"{rep['method']}: {rep['frames']} frames, {rep['planes_per_frame']:.1f} planes/frame: "
         f"{rep['frames_per_second']:,.0f} frames/s ({rep['frames_per_second'] / 10000:.2f}x the document's 10,000 frames/s)"

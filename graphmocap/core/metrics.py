@@ -7,9 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from graphmocap.core.geometry import quat_to_rotmat, so3_log
 from graphmocap.core.result import BodyTrack
 
-__all__ = ["pose_errors", "summarize"]
+__all__ = ["pose_errors", "summarize", "nees"]
 
 
 def pose_errors(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -78,4 +79,44 @@ def summarize(track: BodyTrack, truth: np.ndarray) -> dict:
     out.update(stats(re_deg, "rotation", "deg"))
     out["failed_frames"] = int(np.sum(track.status == "failed"))
     out["frames"] = int(ok.sum())
+    return out
+
+
+def nees(track: BodyTrack, truth: np.ndarray) -> np.ndarray:
+    """Normalised estimation error squared ``ξᵀ Σ⁻¹ ξ`` per frame (NaN where not evaluable).
+
+    ``ξ = [ω, v]`` is the error of the estimate in its own body frame, the tangent order and frame of
+    ``track.covariance`` (GTSAM's right perturbation ``T_true ≈ T_est·Exp(ξ)``):
+    ``ω = Log(R_estᵀ R_true)``, ``v = R_estᵀ (t_true − t_est)`` (first order in ξ). For an honest
+    covariance the mean over frames is 6 (the pose has six degrees of freedom).
+
+    Parameters
+    ----------
+    track : BodyTrack with ``covariance`` (F, 6, 6)
+    truth : (F, 7) ``[tx, ty, tz, qx, qy, qz, qw]``
+
+    Returns
+    -------
+    (F,) array
+    """
+    if track.covariance is None:
+        raise ValueError(f"track of {track.body!r} has no covariance")
+    truth = np.asarray(truth, float).reshape(-1, 7)
+    out = np.full(track.n_frames, np.nan)
+    est = np.concatenate([track.position, track.quat], axis=1)
+    cov = track.covariance
+    ok = (
+        np.all(np.isfinite(truth), axis=1)
+        & np.all(np.isfinite(est), axis=1)
+        & np.all(np.isfinite(cov.reshape(track.n_frames, -1)), axis=1)
+        & (track.status != "failed")
+    )
+    if not ok.any():
+        return out
+    Re = quat_to_rotmat(est[ok, 3:])
+    Rt = quat_to_rotmat(truth[ok, 3:])
+    w = so3_log(np.swapaxes(Re, 1, 2) @ Rt)  # ω = Log(R_estᵀ R_true)
+    v = np.einsum("fji,fj->fi", Re, truth[ok, :3] - est[ok, :3])  # v = R_estᵀ (t_true − t_est)
+    xi = np.concatenate([w, v], axis=1)
+    out[ok] = np.einsum("fi,fi->f", xi, np.linalg.solve(cov[ok], xi[..., None])[..., 0])  # ξᵀ Σ⁻¹ ξ
     return out

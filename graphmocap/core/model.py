@@ -147,7 +147,9 @@ class LinearCamera:
         offsets : (N,) ``d`` in metres
         """
         u = np.asarray(u, float).reshape(-1)
-        n_c = np.stack([np.ones_like(u), np.zeros_like(u), -(u - self.principal_point_px) / self.focal_length_px], axis=1)
+        n_c = np.stack(
+            [np.ones_like(u), np.zeros_like(u), -(u - self.principal_point_px) / self.focal_length_px], axis=1
+        )
         n_c /= np.linalg.norm(n_c, axis=1, keepdims=True)  # n_c = (1, 0, −(u−u0)/f)/‖·‖
         n = n_c @ self.rotation.T  # n = R n_c
         return n, n @ self.position  # d = n·c

@@ -361,4 +361,3 @@ def track_fixed_lag(
         "config": cfg.to_dict(),
     }
     return TrackResult("fixed-lag", tracks, seconds=_time.perf_counter() - t_start, info=info)
-

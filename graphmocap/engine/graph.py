@@ -98,7 +98,9 @@ def motion_factor(k0: int, t0: float, k1: int, t1: float, cfg: SmootherConfig) -
     return gtsam.WnoaMotionFactorPose3(gtsam.StateData(X(k0), V(k0), t0), gtsam.StateData(X(k1), V(k1), t1), cfg.q_psd)
 
 
-def first_state_priors(k: int, pose: gtsam.Pose3, twist: np.ndarray, cfg: SmootherConfig) -> list[gtsam.NonlinearFactor]:
+def first_state_priors(
+    k: int, pose: gtsam.Pose3, twist: np.ndarray, cfg: SmootherConfig
+) -> list[gtsam.NonlinearFactor]:
     """Weak priors on the first pose and velocity: they fix the gauge while the first frames are thin."""
     pose_sig = np.array([cfg.prior_rotation_sigma] * 3 + [cfg.prior_translation_sigma] * 3)
     vel_sig = np.array([cfg.prior_angular_velocity_sigma] * 3 + [cfg.prior_linear_velocity_sigma] * 3)

@@ -108,12 +108,16 @@ def compare(
             entry[m] = row
         if truth is not None and "baseline" in entry:
             base = entry["baseline"].get("rmse_translation_mm")
-            for m, row in entry.items():
+            for row in entry.values():
                 r = row.get("rmse_translation_mm")
                 row["ratio_to_baseline"] = float(r / base) if base and np.isfinite(base) and r is not None else None
         if truth is not None and np.isfinite(take.observations.sigma).any():
             c = crlb_rms(take, body)
             entry["crlb"] = {"rmse_translation_mm": c["translation_mm"], "rmse_rotation_deg": c["rotation_deg"]}
         bodies[body.name] = entry
-    report = {"take": name or take.meta.get("path") or take.meta.get("scenario"), "frames": take.n_frames, "bodies": bodies}
+    report = {
+        "take": name or take.meta.get("path") or take.meta.get("scenario"),
+        "frames": take.n_frames,
+        "bodies": bodies,
+    }
     return Comparison(report, results)

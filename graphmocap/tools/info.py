@@ -17,7 +17,9 @@ def take_info(take: Take, path: str | None = None) -> dict:
     dict, JSON-serialisable.
     """
     obs = take.observations
-    per_frame = np.bincount(obs.frame, minlength=take.n_frames)[: take.n_frames] if len(obs) else np.zeros(take.n_frames)
+    per_frame = (
+        np.bincount(obs.frame, minlength=take.n_frames)[: take.n_frames] if len(obs) else np.zeros(take.n_frames)
+    )
     cams = sorted({int(c) for c in np.unique(obs.camera)}) if len(obs) else []
     n_cams = len(take.rig) if take.rig is not None else len(cams)
     bodies = []
