@@ -9,8 +9,18 @@ __all__ = ["configs_root", "config_path"]
 
 
 def configs_root() -> Path:
-    """Folder holding ``rigs/``, ``bodies/``, ``scenarios/`` and ``solvers/``."""
-    return Path(str(resources.files("graphmocap.configs")))
+    """Folder holding ``rigs/``, ``bodies/``, ``scenarios/`` and ``solvers/``.
+
+    Installed, that is the package ``graphmocap.configs`` (the repository's ``configs/`` shipped in the
+    wheel); run from a source tree (``python -m pytest`` in a checkout), it is ``configs/`` beside
+    the ``graphmocap`` package.
+    """
+    try:
+        return Path(str(resources.files("graphmocap.configs")))
+    except ModuleNotFoundError:
+        import graphmocap
+
+        return Path(graphmocap.__file__).resolve().parent.parent / "configs"
 
 
 def config_path(name: str | Path) -> Path:
