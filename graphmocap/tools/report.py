@@ -45,12 +45,13 @@ def sweep_table(res: dict) -> str:
     """Translation RMSE (mm) of every method and the CRLB per camera count."""
     counts = res["camera_counts"]
     names = list(res["methods"]) + ["CRLB"]
-    head = f"{'cameras':>8}" + "".join(f"{n:>14}" for n in names)
+    w = max(14, max(len(n) for n in names) + 2)
+    head = f"{'cameras':>8}" + "".join(f"{n:>{w}}" for n in names)
     lines = [f"scenario: {res.get('scenario')}  translation RMSE (mm)", head, "-" * len(head)]
     for i, n in enumerate(counts):
         row = f"{n:>8d}"
         for m in res["methods"].values():
-            row += _f(m["rmse_translation_mm"][i], ".4f", 14)
-        row += _f(res["crlb"]["rmse_translation_mm"][i], ".4f", 14)
+            row += _f(m["rmse_translation_mm"][i], ".4f", w)
+        row += _f(res["crlb"]["rmse_translation_mm"][i], ".4f", w)
         lines.append(row)
     return "\n".join(lines)
