@@ -77,7 +77,7 @@ def test_fixed_lag_with_lag_longer_than_take_equals_batch():
 
 def test_batch_reaches_gtsam_levenberg_marquardt_optimum():
     take = make_take(frames=60, seed=5, wrong_id_rate=0.05)
-    cfg = SmootherConfig(covariance=False)
+    cfg = SmootherConfig(covariance=False, q_rotation=0.5, q_translation=0.05)
     problem = build_batch_problem(BodyFrames(take, take.bodies[0]), cfg)
     ours, _, err = gauss_newton(problem.graph, problem.initial, 50, 1e-12)
     params = gtsam.LevenbergMarquardtParams()
@@ -146,7 +146,7 @@ def test_empty_frames_and_underdetermined_start_run_clean():
 
 def test_push_returns_filtered_and_lagged_with_covariance():
     take = make_take(frames=40, seed=2)
-    cfg = SmootherConfig(lag_s=0.02, realtime_covariance=True)
+    cfg = SmootherConfig(lag_s=0.02, realtime_covariance=True, q_rotation=0.5, q_translation=0.05)
     tracker = FixedLagTracker(cfg, take.rate_hz)
     frames = BodyFrames(take, take.bodies[0])
     lagged = []
@@ -166,7 +166,7 @@ def test_push_returns_filtered_and_lagged_with_covariance():
 
 def test_frames_must_arrive_in_order():
     take = make_take(frames=5, seed=2)
-    tracker = FixedLagTracker(SmootherConfig(), take.rate_hz)
+    tracker = FixedLagTracker(SmootherConfig(q_rotation=0.5, q_translation=0.05), take.rate_hz)
     frames = BodyFrames(take, take.bodies[0])
     tracker.push(frames[2])
     with pytest.raises(ValueError, match="in order"):
@@ -218,3 +218,20 @@ def test_batch_covariance_is_honest_when_the_motion_is_wnoa(rig_center):
     e = nees(track, take.truth["plate"])
     assert np.isfinite(e).all()
     assert 5.0 < e.mean() < 7.0, e.mean()
+
+
+def test_live_tracker_refuses_auto_q():
+    with pytest.raises(ValueError, match="numeric q"):
+        FixedLagTracker(SmootherConfig(), 300.0)
+
+
+def test_auto_q_recovers_the_psd_of_a_wnoa_motion(rig_center):
+    from graphmocap.engine.qestimate import resolve_q
+
+    q_rot, q_trans = 2.0, 0.2
+    motion = WnoaMotion(np.random.default_rng(4), rig_center, q_rot, q_trans, 300, 1500)
+    take = make_take(frames=1500, seed=4, motion=motion)
+    cfg, _ = resolve_q(SmootherConfig(), take, take.bodies[0])
+    # a random-walk twist sampled 1500 times: the estimate is good to a few tens of percent
+    assert q_rot / 1.5 < cfg.q_rotation < q_rot * 1.5, cfg.q_rotation
+    assert q_trans / 1.5 < cfg.q_translation < q_trans * 1.5, cfg.q_translation

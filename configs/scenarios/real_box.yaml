@@ -13,3 +13,4 @@ motion:
       - {name: box, labels: "boite:*"}
     gaps: true
     placement: {center: [0.0, 0.0, 1.0], up_axis: z}
+    smooth_hz: 12          # low-pass the fitted motion: the recording's marker jitter is not motion

@@ -13,3 +13,4 @@ motion:
       - {name: head, labels: "Head*"}
     gaps: true
     placement: {center: [0.0, 2.5, 1.0], up_axis: y}
+    smooth_hz: 12          # low-pass the fitted motion: the recording's marker jitter is not motion

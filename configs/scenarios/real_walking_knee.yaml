@@ -17,3 +17,4 @@ motion:
     label_swaps:
       - {frame: 1952, a: Foot_Marker3, b: Foot_Marker5}
     placement: {center: [0.0, 0.0, 1.0], up_axis: z}   # this export is z-up (the walker moves in x-y)
+    smooth_hz: 12          # low-pass the fitted motion: the recording's marker jitter is not motion

@@ -15,3 +15,4 @@ motion:
     frames: [1500, 2170]
     gaps: true
     placement: {center: [0.0, 0.0, 1.0], up_axis: z, detrend_s: 1.0}
+    smooth_hz: 12          # low-pass the fitted motion: the recording's marker jitter is not motion

@@ -3,8 +3,8 @@
 baseline: {}
 smoother:
   lag_s: 0.1              # fixed-lag window (s)
-  q_rotation: 0.5         # WNOA PSD of angular acceleration, (rad/s^2)^2/Hz
-  q_translation: 0.05     # WNOA PSD of linear acceleration, (m/s^2)^2/Hz
+  q_rotation: auto        # WNOA PSD of angular acceleration, (rad/s^2)^2/Hz, or auto (estimated per body)
+  q_translation: auto     # WNOA PSD of linear acceleration, (m/s^2)^2/Hz, or auto
   kernel: cauchy          # robust kernel on each plane: none|huber|cauchy|tukey|geman_mcclure
   kernel_param: 3.0       # kernel threshold in plane sigmas
   covariance: true        # 6x6 marginal covariances of the output poses

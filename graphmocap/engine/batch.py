@@ -10,14 +10,12 @@ reaches the same optimum as GTSAM's LM on a small take.
 
 from __future__ import annotations
 
-import dataclasses
 import time as _time
 from dataclasses import dataclass
 
 import gtsam
 import numpy as np
 
-from graphmocap.baseline.tracker import BaselineConfig, track_baseline
 from graphmocap.core.geometry import quat_to_rotmat
 from graphmocap.core.model import RigidBody, Take
 from graphmocap.core.result import BodyTrack, TrackResult
@@ -37,6 +35,7 @@ from graphmocap.engine.graph import (
     predict,
     strobe_split,
 )
+from graphmocap.engine.qestimate import baseline_pass, resolve_q
 
 __all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "initial_poses", "track_batch"]
 
@@ -89,7 +88,7 @@ def _newton_inits(frames: BodyFrames, cfg: SmootherConfig):
     return inits, ok, iterations
 
 
-def initial_poses(take: Take, body: RigidBody, frames: BodyFrames, cfg: SmootherConfig):
+def initial_poses(take: Take, body: RigidBody, frames: BodyFrames, cfg: SmootherConfig, base_track=None):
     """Per-frame initial poses from the baseline's forward pass (the per-frame Newton solve).
 
     Returns
@@ -98,9 +97,7 @@ def initial_poses(take: Take, body: RigidBody, frames: BodyFrames, cfg: Smoother
     ok : (F,) bool, the frame's own planes fixed the pose (baseline ``solved``, >= ``min_planes``)
     iterations : (F,) int, Newton iterations
     """
-    sub = dataclasses.replace(take, bodies=(body,), observations=take.observations_of(body), truth={}, meta={})
-    # three passes of the noise filter: one (the document) leaves wrong IDs in, and GN starts there
-    track = track_baseline(sub, BaselineConfig(min_planes=max(6, cfg.min_planes), filter_passes=3)).tracks[body.name]
+    track = base_track if base_track is not None else baseline_pass(take, body, cfg.min_planes)
     n = frames.n_frames
     ok = (track.status == "solved") & (frames.counts() >= cfg.min_planes)
     inits: list[gtsam.Pose3 | None] = [None] * n
@@ -121,7 +118,9 @@ def initial_poses(take: Take, body: RigidBody, frames: BodyFrames, cfg: Smoother
     return inits, ok, np.asarray(track.iterations, np.int64)
 
 
-def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, take: Take | None = None) -> BatchProblem | None:
+def build_batch_problem(
+    frames: BodyFrames, cfg: SmootherConfig, take: Take | None = None, base_track=None
+) -> BatchProblem | None:
     """Initialise every frame and build the graph of one body.
 
     Initial poses come from the baseline's forward pass when ``take`` is given (fast, compiled), else
@@ -132,7 +131,7 @@ def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, take: Take | No
     times = frames.frame_times
     status = np.full(n, "failed", dtype="<U12")
     if take is not None:
-        inits, ok, iterations = initial_poses(take, frames.body, frames, cfg)
+        inits, ok, iterations = initial_poses(take, frames.body, frames, cfg, base_track)
     else:
         inits, ok, iterations = _newton_inits(frames, cfg)
     good = np.flatnonzero(ok)
@@ -238,12 +237,14 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
     for body in take.bodies:
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
-        problem = build_batch_problem(frames, cfg, take)
+        cfg_b, base = resolve_q(cfg, take, body)
+        info.setdefault("q", {})[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
+        problem = build_batch_problem(frames, cfg_b, take, base)
         if problem is None:
             tracks[body.name] = track
             continue
         try:
-            values, iters, err = gauss_newton(problem.graph, problem.initial, cfg.max_iterations, cfg.tolerance)
+            values, iters, err = gauss_newton(problem.graph, problem.initial, cfg_b.max_iterations, cfg_b.tolerance)
         except RuntimeError:
             # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
             values, iters, err = problem.initial, 0, float("nan")
@@ -266,7 +267,7 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
             track.position[k] = row[:3]
             track.quat[k] = row[3:]
             fp = frames[k]
-            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, values.atVector(V(k)))
+            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg_b, values.atVector(V(k)))
             track.planes_used[k] = used
             track.planes_rejected[k] = flagged_n
             track.residual_rms_m[k] = rms

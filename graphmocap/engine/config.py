@@ -19,9 +19,12 @@ class SmootherConfig:
     ----------
     lag_s : float
         Fixed-lag window length (s).
-    q_rotation : float
-        WNOA power spectral density of the angular acceleration, (rad/s²)²/Hz, per axis.
-    q_translation : float
+    q_rotation : float or "auto"
+        WNOA power spectral density of the angular acceleration, (rad/s²)²/Hz, per axis. ``auto``
+        estimates it per body from the baseline's per-frame track of the take
+        (:func:`graphmocap.engine.qestimate.estimate_wnoa_psd`); a live
+        :class:`~graphmocap.engine.fixed_lag.FixedLagTracker` needs numbers.
+    q_translation : float or "auto"
         WNOA power spectral density of the linear acceleration, (m/s²)²/Hz, per axis.
     kernel : str
         Robust kernel on each plane: none, huber, cauchy, tukey or geman_mcclure.
@@ -62,8 +65,8 @@ class SmootherConfig:
     """
 
     lag_s: float = 0.1
-    q_rotation: float = 0.5
-    q_translation: float = 0.05
+    q_rotation: float | str = "auto"
+    q_translation: float | str = "auto"
     kernel: str = "cauchy"
     kernel_param: float = 3.0
     default_plane_sigma_m: float = 1e-4
@@ -87,14 +90,30 @@ class SmootherConfig:
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
             raise ValueError(f"unknown robust kernel {self.kernel!r}; choose one of {', '.join(KERNELS)}")
-        for name in ("lag_s", "q_rotation", "q_translation", "kernel_param", "default_plane_sigma_m"):
+        for name in ("q_rotation", "q_translation"):
+            v = getattr(self, name)
+            if isinstance(v, str):
+                if v != "auto":
+                    raise ValueError(f"solver setting {name} must be a positive number or 'auto', got {v!r}")
+                continue
+            setattr(self, name, float(v))
+        for name in ("lag_s", "kernel_param", "default_plane_sigma_m") + tuple(
+            n for n in ("q_rotation", "q_translation") if not isinstance(getattr(self, n), str)
+        ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"solver setting {name} must be positive, got {v}")
 
     @property
+    def q_is_auto(self) -> bool:
+        """Either PSD is still ``auto`` (to be estimated from the take)."""
+        return isinstance(self.q_rotation, str) or isinstance(self.q_translation, str)
+
+    @property
     def q_psd(self) -> np.ndarray:
         """(6,) WNOA PSD diagonal in GTSAM's Pose3 tangent order ``[ω, v]``."""
+        if self.q_is_auto:
+            raise ValueError("q_rotation/q_translation are 'auto': estimate them from the take first")
         return np.array([self.q_rotation] * 3 + [self.q_translation] * 3, dtype=float)
 
     @classmethod

@@ -32,6 +32,7 @@ from graphmocap.engine.graph import (
     predict,
     strobe_split,
 )
+from graphmocap.engine.qestimate import resolve_q
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker", "track_fixed_lag"]
 
@@ -83,7 +84,12 @@ class FixedLagTracker:
     """
 
     def __init__(self, config: SmootherConfig | None = None, rate_hz: float = 300.0) -> None:
-        self.cfg = config or SmootherConfig()
+        self.cfg = config or SmootherConfig(q_rotation=0.5, q_translation=0.05)
+        if self.cfg.q_is_auto:
+            raise ValueError(
+                "FixedLagTracker needs numeric q_rotation/q_translation ('auto' estimates them from a whole "
+                "take: use track_fixed_lag, or estimate them on a calibration take)"
+            )
         self.rate_hz = float(rate_hz)
         # frames whose timestamp is at least lag old are marginalised by GTSAM; keep one frame of margin
         self.lag_frames = max(1, int(np.floor(self.cfg.lag_s * self.rate_hz + 1e-9)))
@@ -287,6 +293,7 @@ def track_fixed_lag(
     tracks: dict[str, BodyTrack] = {}
     latencies_all = []
     resets = {}
+    q_used: dict[str, list[float]] = {}
     for body in take.bodies:
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
@@ -299,7 +306,9 @@ def track_fixed_lag(
         poses: dict[int, gtsam.Pose3] = {}  # smoothed at the lag
         rt_poses: dict[int, gtsam.Pose3] = {}  # zero latency
         twists = np.full((take.n_frames, 6), np.nan)
-        tracker = FixedLagTracker(cfg, take.rate_hz)
+        cfg_b = resolve_q(cfg, take, body)[0]
+        q_used[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
+        tracker = FixedLagTracker(cfg_b, take.rate_hz)
         for k in range(take.n_frames):
             t0 = _time.perf_counter()
             est = tracker.push(frames[k])
@@ -332,7 +341,7 @@ def track_fixed_lag(
             track.quat[k] = row[3:]
             fp = frames[k]
             tw = twists[k] if np.isfinite(twists[k]).all() else None
-            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, tw)
+            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg_b, tw)
             track.planes_used[k] = used
             track.planes_rejected[k] = flagged_n
             track.residual_rms_m[k] = rms
@@ -358,6 +367,7 @@ def track_fixed_lag(
         "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
         "latency_ms_mean": float(lat.mean() * 1e3) if lat.size else float("nan"),
         "resets": resets,
+        "q": q_used,
         "config": cfg.to_dict(),
     }
     return TrackResult("fixed-lag", tracks, seconds=_time.perf_counter() - t_start, info=info)

@@ -44,7 +44,7 @@ from graphmocap.core.model import LinearCamera, ModelError, Rig, RigidBody, Take
 from graphmocap.io.c3d_motion import load_cluster, placement_transform, read_c3d_points, resolve_real_motion_file
 from graphmocap.io.configs import config_path
 from graphmocap.sim.bodies import ID_STRIDE, offset_marker_ids
-from graphmocap.sim.motion import SampledMotion
+from graphmocap.sim.motion import SampledMotion, lowpass_poses
 from graphmocap.sim.rigs import rig_volume_center
 from graphmocap.sim.simulate import simulate
 
@@ -83,7 +83,7 @@ _TOP_KEYS = {
 }
 _DROPOUT_KEYS = {"bursts", "length_s", "max_planes", "margin_s"}
 _OCCLUSION_KEYS = {"facing", "spans"}
-_C3D_KEYS = {"file", "clusters", "frames", "gaps", "label_swaps", "placement", "min_markers"}
+_C3D_KEYS = {"file", "clusters", "frames", "gaps", "label_swaps", "placement", "min_markers", "smooth_hz"}
 _PLACEMENT_KEYS = {"center", "up_axis", "yaw_deg", "detrend_s"}
 _CAMERA_KEYS = {
     "id",
@@ -312,13 +312,21 @@ def _real_motion(sc: dict, rig: Rig) -> tuple[dict, list[RigidBody], list[Sample
         mean_t = np.mean(trans, axis=0)
         drift = _moving_average(mean_t, int(round(float(detrend_s) * rate))) - center
         trans = [t - drift for t in trans]
+    rots = [np.einsum("ab,fbc->fac", A, f.rotations) for f in fits]  # R' = A R
+    smooth_hz = params.get("smooth_hz")
+    if smooth_hz:
+        # the recording's own marker noise (0.3-2 mm cluster jitter) is not motion: low-pass the fitted
+        # trajectory, as a biomechanics lab filters its marker data, before using it as the truth
+        _num(f"{sc['path']}: motion.params.smooth_hz", smooth_hz, lo=0.1)
+        sm = [lowpass_poses(rate, t, Rr, float(smooth_hz)) for t, Rr in zip(trans, rots, strict=True)]
+        trans, rots = [s[0] for s in sm], [s[1] for s in sm]
     times = np.arange(n_frames) / rate
     bodies, motions, gaps = [], [], []
     labels_of_id: dict[int, str] = {}
     for k, (c, f, t) in enumerate(zip(params["clusters"], fits, trans, strict=True)):
         ids = ID_STRIDE * k + np.arange(1, len(f.labels) + 1)
         bodies.append(RigidBody(str(c["name"]), ids, f.body_points))
-        motions.append(SampledMotion(times, t, np.einsum("ab,fbc->fac", A, f.rotations)))  # R' = A R
+        motions.append(SampledMotion(times, t, rots[k]))
         gaps.append(f.visible if params.get("gaps", True) else np.ones_like(f.visible))
         labels_of_id.update({int(i): lab for i, lab in zip(ids, f.labels, strict=True)})
     id_of_label = {lab: i for i, lab in labels_of_id.items()}
@@ -333,6 +341,7 @@ def _real_motion(sc: dict, rig: Rig) -> tuple[dict, list[RigidBody], list[Sample
         "file": path.name,
         "frames": [start, start + n_frames],
         "placement": {"rotation": A.tolist(), "shift_m": shift.tolist(), "detrend_s": detrend_s},
+        "smooth_hz": smooth_hz,
         "marker_labels": {str(i): lab for i, lab in labels_of_id.items()},
         "clusters": {
             b.name: {

@@ -5,7 +5,8 @@ Folder layout
 ``take.yaml``
     ``rate_hz`` (frame rate, required, > 0), ``frames`` (frame count, optional, default: last observed
     frame + 1), ``start_time`` (seconds, default 0), ``meta`` (optional free-form mapping, kept in
-    :attr:`Take.meta`). Frame ``k`` is at ``start_time + k / rate_hz``.
+    :attr:`Take.meta`). Frame ``k`` is at ``start_time + k / rate_hz``; these times must increase in
+    double precision over the whole take, and a take has at most 10**8 frames.
 ``bodies.yaml``
     ``bodies: [{name: str, markers: {ID: [x, y, z]}}]``, marker positions in the body frame (metres).
     Marker IDs are unique across all bodies; a body needs at least 3 markers (fewer cannot fix a
@@ -39,7 +40,8 @@ Normals
 -------
 A normal whose norm differs from 1 by more than 1e-12 is rescaled together with its offset,
 ``(n, d) ← (n, d) / |n|``; closer ones are unit to rounding already and are kept bit-exact (so that a
-write/read round trip is exact). A normal with ``|n| < 1e-9`` is an error.
+write/read round trip is exact). A normal with ``|n| < 1e-9`` is an error, and so is a plane whose
+normalised offset ``d/|n|`` overflows, or a raw reading so far off the sensor that its plane does.
 
 Errors
 ------

@@ -12,9 +12,9 @@ from typing import Protocol
 
 import numpy as np
 
-from graphmocap.core.geometry import canonical_quat, quat_to_rotmat, rotmat_to_quat, so3_exp
+from graphmocap.core.geometry import canonical_quat, quat_to_rotmat, rotmat_to_quat, so3_exp, so3_log
 
-__all__ = ["Motion", "SyntheticMotion", "SampledMotion", "pose7", "slerp"]
+__all__ = ["Motion", "SyntheticMotion", "SampledMotion", "pose7", "slerp", "lowpass_poses"]
 
 
 class Motion(Protocol):
@@ -202,3 +202,43 @@ class SampledMotion:
 
 def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v)
+
+
+def lowpass_poses(
+    rate_hz: float, translations: np.ndarray, rotations: np.ndarray, cutoff_hz: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-phase Gaussian low-pass of a sampled pose trajectory (−3 dB at ``cutoff_hz``).
+
+    Translations are averaged directly; rotations on the manifold, around each sample:
+    ``R_s(k) = R(k)·Exp(Σ_j g_j Log(R(k)ᵀ R(k+j)))``. Ends are handled by clamping the index.
+
+    Parameters
+    ----------
+    rate_hz : sample rate (Hz)
+    translations : (F, 3) m
+    rotations : (F, 3, 3)
+    cutoff_hz : −3 dB frequency (Hz) of the Gaussian, ``σ_t = sqrt(2 ln 2)/(2π f_c)``
+
+    Returns
+    -------
+    (F, 3) translations, (F, 3, 3) rotations
+    """
+    t = np.asarray(translations, float)
+    R = np.asarray(rotations, float)
+    F = t.shape[0]
+    sigma = np.sqrt(2.0 * np.log(2.0)) / (2.0 * np.pi * float(cutoff_hz)) * float(rate_hz)  # in samples
+    if sigma < 0.3 or F < 3:
+        return t.copy(), R.copy()
+    half = int(np.ceil(3.0 * sigma))
+    offs = np.arange(-half, half + 1)
+    g = np.exp(-0.5 * (offs / sigma) ** 2)
+    g /= g.sum()
+    k = np.arange(F)
+    t_s = np.zeros_like(t)
+    w = np.zeros((F, 3))
+    Rt = np.swapaxes(R, 1, 2)
+    for gj, j in zip(g, offs, strict=True):
+        idx = np.clip(k + j, 0, F - 1)
+        t_s += gj * t[idx]
+        w += gj * so3_log(Rt @ R[idx])
+    return t_s, R @ so3_exp(w)

@@ -1,0 +1,131 @@
+"""Estimate the WNOA power spectral densities from a per-frame track (``q: auto``).
+
+Under the white-noise-on-acceleration prior the body twist ``ξ = [ω, v]`` is a random walk with PSD
+``q``. The difference of the mean twists over two adjacent windows of length ``τ``,
+
+    D = (Log(T_k⁻¹ T_{k+h}) − Log(T_{k−h}⁻¹ T_k)) / τ,   τ = h·Δt,
+
+then has, per component, ``E[D²] = (2/3)·q·τ + 6·σ²/τ²`` (``σ`` the per-frame pose noise). Trimmed
+second moments of ``D`` at several strides ``h`` are fitted with ``A·τ + B/τ²`` and ``q = 1.5·A``.
+A motion that is smoother than a random walk (``E[D²] ∝ τ²``) gets the ``q`` that matches it at the
+fitted time scales (up to ``max_window_s``), which is where the smoother averages.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graphmocap.core.geometry import quat_to_rotmat, so3_log
+
+__all__ = ["estimate_wnoa_psd", "baseline_pass", "resolve_q"]
+
+
+def _trimmed_mean(x: np.ndarray, trim: float = 0.005) -> float:
+    """Mean without the largest ``trim`` fraction: keeps bursts of real motion (a median would read a
+    mostly still body as no motion at all), drops isolated spikes of a bad per-frame solve."""
+    v = np.sort(np.asarray(x, float).ravel())
+    n = max(1, int(np.ceil(v.size * (1.0 - trim))))
+    return float(v[:n].mean())
+
+
+def _relative_twists(R: np.ndarray, t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(K, 6) ``[ω, ρ]`` of ``T_a⁻¹ T_b`` to first order (rotation vector, body-frame translation)."""
+    Ra, Rb = R[a], R[b]
+    w = so3_log(np.swapaxes(Ra, 1, 2) @ Rb)
+    v = np.einsum("kji,kj->ki", Ra, t[b] - t[a])
+    return np.concatenate([w, v], axis=1)
+
+
+def estimate_wnoa_psd(
+    times: np.ndarray,
+    poses: np.ndarray,
+    valid: np.ndarray,
+    *,
+    max_window_s: float = 0.1,
+    floor: tuple[float, float] = (1e-4, 1e-5),
+) -> tuple[float, float]:
+    """``(q_rotation, q_translation)`` that fit a per-frame track.
+
+    Parameters
+    ----------
+    times : (F,) frame times (s), uniformly spaced
+    poses : (F, 7) ``[tx, ty, tz, qx, qy, qz, qw]``
+    valid : (F,) bool, frames whose pose came from their own planes
+    max_window_s : longest window ``τ`` used (s)
+    floor : smallest returned ``(q_rotation, q_translation)``
+
+    Returns
+    -------
+    q_rotation ((rad/s²)²/Hz), q_translation ((m/s²)²/Hz); ``(nan, nan)`` if the track is too short.
+    """
+    F = len(times)
+    if F < 8 or valid.sum() < 8:
+        return float("nan"), float("nan")
+    dt = float(np.median(np.diff(times)))
+    ok = valid & np.all(np.isfinite(poses), axis=1)
+    R = np.full((F, 3, 3), np.nan)
+    R[ok] = quat_to_rotmat(poses[ok, 3:])
+    t = poses[:, :3]
+    h_max = max(2, int(round(max_window_s / dt)))
+    strides = sorted({int(round(h)) for h in np.geomspace(1, h_max, 6)})
+    taus, m_rot, m_tr = [], [], []
+    for h in strides:
+        k = np.arange(h, F - h)
+        k = k[ok[k - h] & ok[k] & ok[k + h]]
+        if k.size < 20:
+            continue
+        tau = h * dt
+        D = (_relative_twists(R, t, k, k + h) - _relative_twists(R, t, k - h, k)) / tau
+        taus.append(tau)
+        m_rot.append(_trimmed_mean(D[:, :3] ** 2))
+        m_tr.append(_trimmed_mean(D[:, 3:] ** 2))
+    if len(taus) < 2:
+        return float("nan"), float("nan")
+    tau = np.array(taus)
+    out = []
+    for m, lo in ((np.array(m_rot), floor[0]), (np.array(m_tr), floor[1])):
+        # relative least squares of m(τ) ≈ A τ + B / τ² (each stride weighted by 1/m)
+        M = np.stack([tau, 1.0 / tau**2], axis=1) / m[:, None]
+        coef, *_ = np.linalg.lstsq(M, np.ones_like(m), rcond=None)
+        A = coef[0]
+        if not np.isfinite(A) or A <= 0:
+            A = m[-1] / tau[-1]  # noise-free or degenerate fit: the longest window alone
+        out.append(max(1.5 * float(A), lo))  # q = (3/2) A since E[D²] = (2/3) q τ
+    return out[0], out[1]
+
+
+def baseline_pass(take, body, min_planes: int = 6):
+    """The baseline's forward track of one body (three passes of the deviation filter).
+
+    One pass (the document) leaves wrong IDs in some frames; the smoothers start from and estimate
+    their motion prior on this track, so they use the stricter filter.
+    """
+    import dataclasses
+
+    from graphmocap.baseline.tracker import BaselineConfig, track_baseline
+
+    sub = dataclasses.replace(take, bodies=(body,), observations=take.observations_of(body), truth={}, meta={})
+    return track_baseline(sub, BaselineConfig(min_planes=max(6, min_planes), filter_passes=3)).tracks[body.name]
+
+
+def resolve_q(cfg, take, body, base_track=None):
+    """``(cfg with numeric q, baseline track)``: ``auto`` PSDs estimated from the body's baseline track.
+
+    Estimates that fail (too short a take) fall back to ``q_rotation = 0.5``, ``q_translation = 0.05``.
+    """
+    import dataclasses
+
+    if not cfg.q_is_auto:
+        return cfg, base_track
+    if base_track is None:
+        base_track = baseline_pass(take, body, cfg.min_planes)
+    poses = np.concatenate([base_track.position, base_track.quat], axis=1)
+    q_rot, q_tr = estimate_wnoa_psd(take.frame_times, poses, base_track.status == "solved")
+    q_rot = 0.5 if not np.isfinite(q_rot) else q_rot
+    q_tr = 0.05 if not np.isfinite(q_tr) else q_tr
+    out = dataclasses.replace(
+        cfg,
+        q_rotation=q_rot if isinstance(cfg.q_rotation, str) else cfg.q_rotation,
+        q_translation=q_tr if isinstance(cfg.q_translation, str) else cfg.q_translation,
+    )
+    return out, base_track
