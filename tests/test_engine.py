@@ -226,12 +226,14 @@ def test_live_tracker_refuses_auto_q():
 
 
 def test_auto_q_recovers_the_psd_of_a_wnoa_motion(rig_center):
+    from graphmocap.engine.batch import init_pass
     from graphmocap.engine.qestimate import resolve_q
 
     q_rot, q_trans = 2.0, 0.2
     motion = WnoaMotion(np.random.default_rng(4), rig_center, q_rot, q_trans, 300, 1500)
     take = make_take(frames=1500, seed=4, motion=motion)
-    cfg, _ = resolve_q(SmootherConfig(), take, take.bodies[0])
+    ip = init_pass(BodyFrames(take, take.bodies[0]), SmootherConfig())
+    cfg = resolve_q(SmootherConfig(), take.frame_times, ip.poses(), ip.ok)
     # a random-walk twist sampled 1500 times: the estimate is good to a few tens of percent
     assert q_rot / 1.5 < cfg.q_rotation < q_rot * 1.5, cfg.q_rotation
     assert q_trans / 1.5 < cfg.q_translation < q_trans * 1.5, cfg.q_translation

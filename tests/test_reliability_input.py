@@ -27,6 +27,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
+from hypothesis.control import currently_in_test_context
 
 from graphmocap.core.geometry import quat_to_rotmat
 from graphmocap.core.model import Take
@@ -226,7 +227,8 @@ def same_take(a: Take, b: Take) -> bool:
 def load_all_engines(files: dict[str, bytes | None]):
     """Load with every CSV engine; they must agree. Returns the (common) outcome."""
     kind, value = _load_all_engines(files)
-    event(f"load: {kind}")
+    if currently_in_test_context():  # hypothesis statistics: how many examples load
+        event(f"load: {kind}")
     return kind, value
 
 
@@ -371,7 +373,9 @@ def hostile_bodies_yaml(draw) -> bytes:
     for _ in range(draw(st.integers(0, 3))):
         markers = {}
         for _ in range(draw(st.integers(0, 5))):
-            mid = draw(st.one_of(st.sampled_from([1, 2, 3, 4, 101, 102, 103]), st.integers(-5, 2**64), st.text(max_size=2)))
+            mid = draw(
+                st.one_of(st.sampled_from([1, 2, 3, 4, 101, 102, 103]), st.integers(-5, 2**64), st.text(max_size=2))
+            )
             xyz = draw(st.lists(FLOATS, min_size=2, max_size=4))
             markers[mid] = xyz
         bodies.append({"name": draw(st.sampled_from(names)), "markers": markers})
@@ -449,7 +453,9 @@ def accepted_csv_edits(draw, lines: list[bytes]) -> list[bytes]:
     for _ in range(draw(st.integers(1, 6))):
         i = draw(st.integers(1, len(lines) - 1))
         f = lines[i].split(b",")
-        op = draw(st.sampled_from(["duplicate", "marker", "offset", "scale", "axis", "sigma", "drop_frame", "sigma_all"]))
+        op = draw(
+            st.sampled_from(["duplicate", "marker", "offset", "scale", "axis", "sigma", "drop_frame", "sigma_all"])
+        )
         if op == "duplicate":
             lines[i + 1 : i + 1] = [lines[i]] * draw(st.integers(1, 20))
             continue
@@ -494,6 +500,10 @@ def check_tracks(take: Take, method: str) -> None:
 @given(data=st.data())
 def test_hostile_but_valid_takes_track_without_raising(data: st.DataObject) -> None:
     """Whatever loads is tracked by every method: no exception, one output row per frame, valid statuses."""
+    track_hostile(data)
+
+
+def track_hostile(data: st.DataObject) -> None:
     files: dict[str, bytes | None] = dict(template()["planes"])
     lines = template()["planes"]["observations.csv"].rstrip(b"\n").split(b"\n")
     files["observations.csv"] = b"\n".join(data.draw(accepted_csv_edits(lines))) + b"\n"
@@ -627,6 +637,17 @@ def test_extreme_but_finite_numbers_give_a_valid_plane_or_an_error() -> None:
     assert kind == "ok"  # far off the sensor, but still a plane
 
 
+def test_control_characters_in_yaml_name_their_line() -> None:
+    """YAML refuses NUL and other control characters: one line of text at the character's line."""
+    for name in ("take.yaml", "bodies.yaml", "rig.yaml"):
+        data = template()["planes"][name]
+        starts = [0] + [i + 1 for i in range(len(data) - 1) if data[i] == 10]  # line starts
+        line = min(3, len(starts))  # the character goes at the start of line 3 (or the last line)
+        pos = starts[line - 1]
+        for ch in (b"\x00", b"\x07", b"\x1b"):
+            expect_error(with_csv(csv_lines(), other={name: data[:pos] + ch + data[pos:]}), name, line, "invalid YAML")
+
+
 def test_huge_frame_indices_and_degenerate_frame_times_are_errors() -> None:
     L = csv_lines()
     no_frames = yaml.safe_dump({"rate_hz": RATE_HZ}).encode()
@@ -650,3 +671,17 @@ def test_unusual_frame_rates_track(rate_hz: float) -> None:
     assert kind == "ok", take
     for method in ("baseline", "fixed-lag", "batch"):
         check_tracks(take, method)
+
+
+@pytest.mark.slow
+@settings(HYPO, max_examples=1500)
+@given(files=hostile_files())
+def test_slow_many_hostile_folders(files: dict[str, bytes | None]) -> None:
+    load_all_engines(files)
+
+
+@pytest.mark.slow
+@settings(HYPO, max_examples=300)
+@given(data=st.data())
+def test_slow_many_hostile_but_valid_takes_track(data: st.DataObject) -> None:
+    track_hostile(data)

@@ -16,28 +16,28 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from graphmocap.core.geometry import quat_to_rotmat
-from graphmocap.core.model import RigidBody, Take
+from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import (
     V,
     X,
+    better_start,
     first_state_priors,
     frame_diagnostics,
     interpolated_plane_factor,
+    is_jump,
     motion_factor,
     newton_init,
     plane_factor,
-    pose3,
     pose_to_row,
     predict,
     strobe_split,
 )
-from graphmocap.engine.qestimate import baseline_pass, resolve_q
+from graphmocap.engine.qestimate import resolve_q
 
-__all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "initial_poses", "track_batch"]
+__all__ = ["BatchProblem", "InitPass", "build_batch_problem", "gauss_newton", "init_pass", "track_batch"]
 
 
 @dataclass
@@ -62,78 +62,91 @@ class BatchProblem:
     iterations: np.ndarray
 
 
-def _newton_inits(frames: BodyFrames, cfg: SmootherConfig):
-    """Forward pass of the engine's own Newton initialisation (constant-velocity prediction in gaps)."""
+@dataclass
+class InitPass:
+    """Forward pass of the per-frame Newton initialisation over one body's frames.
+
+    Attributes
+    ----------
+    inits : list of gtsam.Pose3 or None (frames before the first fix)
+    ok : (F,) bool, the frame's own planes fixed the pose
+    iterations : (F,) int, Newton iterations
+    jumps : (F,) bool, the body jumped at this frame (no motion prior across it)
+    """
+
+    inits: list
+    ok: np.ndarray
+    iterations: np.ndarray
+    jumps: np.ndarray
+
+    def poses(self) -> np.ndarray:
+        """(F, 7) rows of the initial poses (NaN where none)."""
+        out = np.full((len(self.inits), 7), np.nan)
+        for k, p in enumerate(self.inits):
+            if p is not None:
+                out[k] = pose_to_row(p)
+        return out
+
+
+def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
+    """Per-frame Newton solves from the constant-velocity prediction (the engine's initialisation).
+
+    Frames that are not fixed by their own planes start on the geodesic between the fixes around
+    them, ``T_a·Exp(s·Log(T_a⁻¹T_b))`` (after the last fix: held), never on an extrapolation that a
+    few wrong planes could drag away.
+    """
     n = frames.n_frames
     times = frames.frame_times
     iterations = np.zeros(n, np.int64)
     inits: list[gtsam.Pose3 | None] = [None] * n
     ok = np.zeros(n, bool)
+    jumps = np.zeros(n, bool)
     pose_prev, vel_prev, t_prev = None, np.zeros(6), None
     for k in range(n):
         fp = frames[k]
         pred = predict(pose_prev, vel_prev, times[k] - t_prev) if pose_prev is not None else None
         init = newton_init(fp, pred, cfg)
         iterations[k] = init.iterations
+        jump = is_jump(pred, init, fp)
+        if not jump:
+            init = better_start(pred, init, fp)
         if init.ok:
             ok[k] = True
-            if k > 0 and ok[k - 1]:
+            jumps[k] = jump
+            if k > 0 and ok[k - 1] and not jumps[k]:
                 # finite-difference body twist, only between consecutive well-determined frames
                 vel_prev = gtsam.Pose3.Logmap(pose_prev.between(init.pose)) / (times[k] - t_prev)
+            elif jumps[k]:
+                vel_prev = np.zeros(6)
             inits[k] = init.pose
             pose_prev, t_prev = init.pose, times[k]
         elif pose_prev is not None:
-            inits[k] = pred
             pose_prev, t_prev = pred, times[k]
-    return inits, ok, iterations
-
-
-def initial_poses(take: Take, body: RigidBody, frames: BodyFrames, cfg: SmootherConfig, base_track=None):
-    """Per-frame initial poses from the baseline's forward pass (the per-frame Newton solve).
-
-    Returns
-    -------
-    inits : list of gtsam.Pose3 or None (frames before the first estimate)
-    ok : (F,) bool, the frame's own planes fixed the pose (baseline ``solved``, >= ``min_planes``)
-    iterations : (F,) int, Newton iterations
-    """
-    track = base_track if base_track is not None else baseline_pass(take, body, cfg.min_planes)
-    n = frames.n_frames
-    ok = (track.status == "solved") & (frames.counts() >= cfg.min_planes)
-    inits: list[gtsam.Pose3 | None] = [None] * n
     good = np.flatnonzero(ok)
-    for k in good:
-        inits[k] = pose3(quat_to_rotmat(track.quat[k]), track.position[k])
-    # frames between two fixes start on the geodesic between them, T_a·Exp(s·Log(T_a⁻¹T_b)): the
-    # baseline's own extrapolation through a gap can drift far (wrong IDs among the few planes left), and
-    # Gauss–Newton with a redescending kernel would then settle in a wrong minimum
     for a, b in zip(good[:-1], good[1:], strict=True):
-        if b - a > 1:
+        if b - a > 1 and not jumps[b]:
             xi = gtsam.Pose3.Logmap(inits[a].between(inits[b]))
             for k in range(a + 1, b):
                 inits[k] = inits[a].compose(gtsam.Pose3.Expmap(xi * (k - a) / (b - a)))
+        elif b - a > 1:
+            for k in range(a + 1, b):
+                inits[k] = inits[a]
     if good.size:
-        for k in range(good[-1] + 1, n):  # after the last fix: hold it (the motion prior moves it)
+        for k in range(good[-1] + 1, n):
             inits[k] = inits[good[-1]]
-    return inits, ok, np.asarray(track.iterations, np.int64)
+    return InitPass(inits, ok, iterations, jumps)
 
 
-def build_batch_problem(
-    frames: BodyFrames, cfg: SmootherConfig, take: Take | None = None, base_track=None
-) -> BatchProblem | None:
-    """Initialise every frame and build the graph of one body.
+def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, init: InitPass | None = None) -> BatchProblem | None:
+    """Initialise every frame (:func:`init_pass`) and build the graph of one body.
 
-    Initial poses come from the baseline's forward pass when ``take`` is given (fast, compiled), else
-    from the engine's own per-frame Newton initialisation (:func:`~graphmocap.engine.graph.newton_init`).
     Returns ``None`` when no frame of the take is well determined (nothing can fix the pose).
     """
     n = frames.n_frames
     times = frames.frame_times
     status = np.full(n, "failed", dtype="<U12")
-    if take is not None:
-        inits, ok, iterations = initial_poses(take, frames.body, frames, cfg, base_track)
-    else:
-        inits, ok, iterations = _newton_inits(frames, cfg)
+    init = init if init is not None else init_pass(frames, cfg)
+    inits, ok, iterations, jumps = list(init.inits), init.ok, init.iterations, init.jumps
     good = np.flatnonzero(ok)
     if good.size == 0:
         return None
@@ -163,8 +176,12 @@ def build_batch_problem(
         if later.any():
             # strobed planes: on the WNOA interpolation between this frame's state and the next
             graph.add(interpolated_plane_factor(k, times[k], k + 1, times[k + 1], fp.subset(later), cfg))
-        if k > first:
+        if k > first and not jumps[k]:
             graph.add(motion_factor(k - 1, times[k - 1], k, times[k], cfg))
+        elif k > first:
+            # the body jumped: a new segment with its own weak priors, no motion prior across the jump
+            for f in first_state_priors(k, inits[k], np.zeros(6), cfg):
+                graph.add(f)
         values.insert(X(k), inits[k])
     # velocity initial values: finite differences of the initial poses
     for k in range(first, last + 1):
@@ -237,9 +254,10 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
     for body in take.bodies:
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
-        cfg_b, base = resolve_q(cfg, take, body)
+        ip = init_pass(frames, cfg)
+        cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
         info.setdefault("q", {})[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
-        problem = build_batch_problem(frames, cfg_b, take, base)
+        problem = build_batch_problem(frames, cfg_b, ip)
         if problem is None:
             tracks[body.name] = track
             continue
@@ -271,6 +289,8 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
             track.planes_used[k] = used
             track.planes_rejected[k] = flagged_n
             track.residual_rms_m[k] = rms
+            if track.status[k] == "solved" and flagged_n > used:
+                track.status[k] = "predicted"  # its own planes disagree with the pose: not fixed by them
             if flagged_n:
                 track.flagged.extend(
                     (k, int(c), int(m)) for c, m in zip(fp.cameras[flagged], fp.markers[flagged], strict=True)

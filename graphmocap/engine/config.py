@@ -60,6 +60,9 @@ class SmootherConfig:
         by far less than a micrometre per iteration).
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
+    max_predicted_s : float
+        Fixed-lag: after this long without a well-determined frame the body is declared lost (status
+        ``failed``) until a frame fixes it again; the prior alone no longer says where it is.
     reset_after_failures : int
         Fixed-lag: consecutive smoother failures before a full reset (always resets on an indeterminate system).
     """
@@ -85,6 +88,7 @@ class SmootherConfig:
     max_iterations: int = 20
     tolerance: float = 1e-7
     strobe_interpolation: bool = True
+    max_predicted_s: float = 0.5
     reset_after_failures: int = 1
 
     def __post_init__(self) -> None:

@@ -21,10 +21,12 @@ from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.graph import (
     V,
     X,
+    better_start,
     first_state_priors,
     frame_covariance,
     frame_diagnostics,
     interpolated_plane_factor,
+    is_jump,
     motion_factor,
     newton_init,
     plane_factor,
@@ -103,6 +105,7 @@ class FixedLagTracker:
         self._pending: tuple[FramePlanes, gtsam.Pose3, int] | None = None  # first fix, held one frame
         self._last_in: tuple[int, float] | None = None
         self._carry: FramePlanes | None = None  # strobed planes measured after the newest state
+        self._t_last_fix = -np.inf  # time of the last frame fixed by its own planes
         self.resets = 0
 
     def _new_smoother(self) -> None:
@@ -147,6 +150,19 @@ class FixedLagTracker:
                 return FixedLagEstimate(k, "failed", iterations=init.iterations)
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
 
+        init = better_start(pred, init, fp)
+        if init.ok and is_jump(pred, init, fp):
+            # the body jumped (teleport, or lost and found elsewhere): restart the window at the new
+            # pose rather than let the motion prior drag the frames on both sides of the jump
+            self.resets += 1
+            self._new_smoother()
+            est = self._start(fp, init.pose, init.iterations, np.zeros(6))
+            est.reset = True
+            return est
+        if not init.ok and t - self._t_last_fix > self.cfg.max_predicted_s:
+            # too long on the prior alone: declare the body lost until a frame fixes it again
+            self._lose()
+            return FixedLagEstimate(k, "failed", iterations=init.iterations, reset=True)
         pose0 = init.pose if init.ok else pred
         graph = gtsam.NonlinearFactorGraph()
         carried = self._carry
@@ -194,6 +210,16 @@ class FixedLagTracker:
         self.started = True
         return self._after_update(k, t, pose, vel, "solved" if fp.n >= self.cfg.min_planes else "predicted", iterations)
 
+    def _lose(self) -> None:
+        """Forget the body: the next well-determined frame starts a new track."""
+        self.resets += 1
+        self._new_smoother()
+        self.started = False
+        self._pending = None
+        self._carry = None
+        self._window.clear()
+        self.vel_last = np.zeros(6)
+
     def _split(self, fp: FramePlanes) -> FramePlanes:
         """Planes to put on this frame's pose now; strobed ones wait for the next state (``_carry``)."""
         self._carry = None
@@ -218,6 +244,8 @@ class FixedLagTracker:
         self, k: int, t: float, pose: gtsam.Pose3, vel: np.ndarray, status: str, iterations: int
     ) -> FixedLagEstimate:
         self.k_last, self.t_last, self.pose_last, self.vel_last = k, t, pose, np.asarray(vel, float)
+        if status == "solved":
+            self._t_last_fix = t
         self._window.append((k, t))
         est = FixedLagEstimate(k, status, pose=pose, velocity=self.vel_last, iterations=iterations)
         if self.cfg.realtime_covariance:
@@ -306,7 +334,13 @@ def track_fixed_lag(
         poses: dict[int, gtsam.Pose3] = {}  # smoothed at the lag
         rt_poses: dict[int, gtsam.Pose3] = {}  # zero latency
         twists = np.full((take.n_frames, 6), np.nan)
-        cfg_b = resolve_q(cfg, take, body)[0]
+        if cfg.q_is_auto:
+            from graphmocap.engine.batch import init_pass
+
+            ip = init_pass(frames, cfg)
+            cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
+        else:
+            cfg_b = cfg
         q_used[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
         tracker = FixedLagTracker(cfg_b, take.rate_hz)
         for k in range(take.n_frames):
@@ -345,6 +379,8 @@ def track_fixed_lag(
             track.planes_used[k] = used
             track.planes_rejected[k] = flagged_n
             track.residual_rms_m[k] = rms
+            if status[k] == "solved" and flagged_n > used:
+                status[k] = "predicted"  # its own planes disagree with the pose: not fixed by them
             if flagged_n:
                 track.flagged.extend(
                     (k, int(c), int(m)) for c, m in zip(fp.cameras[flagged], fp.markers[flagged], strict=True)

@@ -85,7 +85,9 @@ class BodyFrames:
         self._points = body.points[idx[sel]]
         sig = obs.sigma[sel]
         # a missing or non-positive sigma falls back to the configured default
-        self._sigmas = np.where(np.isfinite(sig) & (sig > 0), sig, default_sigma_m)
+        sig = np.where(np.isfinite(sig) & (sig > 0), sig, default_sigma_m)
+        # clipped to [1 nm, 1 km]: weights 1/σ² outside would underflow or overflow
+        self._sigmas = np.clip(sig, 1e-9, 1e3)
         self._cameras = obs.camera[sel]
         self._markers = obs.marker[sel]
         self._times = obs.time[sel]

@@ -32,6 +32,9 @@ __all__ = [
     "first_state_priors",
     "newton_init",
     "frame_covariance",
+    "inlier_fraction",
+    "is_jump",
+    "better_start",
     "strobe_split",
     "interpolated_plane_factor",
     "STROBE_TOL_S",
@@ -149,6 +152,14 @@ def bootstrap_solve(fp: FramePlanes, weights: np.ndarray):
     return bs.frame(a) if np.isfinite(cost[a]) else None
 
 
+def _inliers(sol, fp: FramePlanes, threshold: float = 5.0) -> float:
+    """Fraction of planes within ``threshold`` sigmas of a solve's pose (0 for an unusable solve)."""
+    r = np.asarray(sol.residuals, float)
+    if r.shape[0] != fp.n or not np.all(np.isfinite(r)):
+        return 0.0
+    return float(np.mean(np.abs(r) < threshold * fp.sigmas))
+
+
 def newton_init(fp: FramePlanes, pred: gtsam.Pose3 | None, cfg: SmootherConfig) -> FrameInit:
     """Per-frame Newton solve started at the prediction, with the document's deviation filter.
 
@@ -166,6 +177,12 @@ def newton_init(fp: FramePlanes, pred: gtsam.Pose3 | None, cfg: SmootherConfig) 
             return FrameInit(False, None, 0, none)
     else:
         sol = solve_frame(fp.normals, fp.offsets, fp.points, pred.rotation().matrix(), pred.translation(), weights=w)
+        if (not sol.ok or not sol.converged) and fp.n >= 9 and _inliers(sol, fp) < 0.5:
+            # Newton from the prediction did not settle and explains few planes: the prediction may be
+            # too far off (the body jumped). Start from the cube group; keep what explains more planes.
+            boot = bootstrap_solve(fp, w)
+            if boot is not None and _inliers(boot, fp) > max(_inliers(sol, fp), 0.7):
+                sol = boot
     iters = int(sol.iterations)
     if not sol.ok:
         return FrameInit(False, None, iters, none)
@@ -181,7 +198,68 @@ def newton_init(fp: FramePlanes, pred: gtsam.Pose3 | None, cfg: SmootherConfig) 
             sol = sol2
     else:
         rejected = none
+    if pred is not None and _inliers(sol, fp) < 0.8:
+        # many planes disagree (an outlier storm): iteratively reweighted Newton from the prediction
+        # with the graph's robust kernel keeps the planes that agree with each other near it
+        rsol, rit = _irls_from(pred, fp, cfg)
+        iters += rit
+        if rsol is not None and _inliers(rsol, fp) > _inliers(sol, fp):
+            sol = rsol
     return FrameInit(True, pose3(sol.R, sol.t), iters, rejected)
+
+
+def _irls_from(pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig, passes: int = 5):
+    """Robust per-frame solve: Newton with weights ``w(u_i)/σ_i²`` recomputed from the residuals."""
+    kernel = cfg.kernel if cfg.kernel != "none" else "cauchy"
+    R, t = pose.rotation().matrix(), pose.translation()
+    best, iters = None, 0
+    for _ in range(passes):
+        r = np.einsum("ij,ij->i", fp.normals, fp.points @ R.T + t) - fp.offsets  # e = n·(R X + t) − d
+        w = robust_weight(r / fp.sigmas, kernel, cfg.kernel_param) / fp.sigmas**2
+        if np.count_nonzero(w > 1e-12 * w.max(initial=0.0)) < cfg.min_planes:
+            break
+        sol = solve_frame(fp.normals, fp.offsets, fp.points, R, t, weights=w)
+        iters += int(sol.iterations)
+        if not sol.ok:
+            break
+        step = np.linalg.norm(sol.t - t)
+        R, t, best = sol.R, sol.t, sol
+        if step < 1e-9:
+            break
+    if best is None:
+        return None, iters
+    # residuals of every plane at the robust pose (the solve reports them for all rows)
+    return best, iters
+
+
+def inlier_fraction(pose: gtsam.Pose3, fp: FramePlanes, threshold: float = 5.0) -> float:
+    """Fraction of the frame's planes within ``threshold`` sigmas of ``pose`` (1.0 for no planes)."""
+    if fp.n == 0:
+        return 1.0
+    r = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
+    return float(np.mean(np.abs(r) < threshold * fp.sigmas))
+
+
+def better_start(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes) -> FrameInit:
+    """``init``, unless the prediction explains more of the frame's planes than the Newton solution.
+
+    With many wrong IDs (an outlier storm) least squares settles between the right and the wrong
+    planes and explains neither; the motion-prior prediction is then the better starting point, and
+    the robust kernels in the graph decide. The frame then does not count as fixed by its own planes.
+    """
+    if pred is None or not init.ok:
+        return init
+    if inlier_fraction(pred, fp) > inlier_fraction(init.pose, fp):
+        return FrameInit(False, None, init.iterations, init.rejected)
+    return init
+
+
+def is_jump(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes) -> bool:
+    """The body jumped (teleport, lost and found elsewhere): the frame's own solution explains its
+    planes while the motion-prior prediction explains almost none of them."""
+    if pred is None or not init.ok:
+        return False
+    return inlier_fraction(pred, fp) < 0.3 and inlier_fraction(init.pose, fp) > 0.7
 
 
 def frame_covariance(pose: gtsam.Pose3, fp: FramePlanes) -> np.ndarray | None:

@@ -17,7 +17,7 @@ import numpy as np
 
 from graphmocap.core.geometry import quat_to_rotmat, so3_log
 
-__all__ = ["estimate_wnoa_psd", "baseline_pass", "resolve_q"]
+__all__ = ["estimate_wnoa_psd", "resolve_q"]
 
 
 def _trimmed_mean(x: np.ndarray, trim: float = 0.005) -> float:
@@ -94,38 +94,25 @@ def estimate_wnoa_psd(
     return out[0], out[1]
 
 
-def baseline_pass(take, body, min_planes: int = 6):
-    """The baseline's forward track of one body (three passes of the deviation filter).
+def resolve_q(cfg, times: np.ndarray, poses: np.ndarray, valid: np.ndarray):
+    """``cfg`` with numeric PSDs: ``auto`` ones estimated from a per-frame track.
 
-    One pass (the document) leaves wrong IDs in some frames; the smoothers start from and estimate
-    their motion prior on this track, so they use the stricter filter.
-    """
-    import dataclasses
-
-    from graphmocap.baseline.tracker import BaselineConfig, track_baseline
-
-    sub = dataclasses.replace(take, bodies=(body,), observations=take.observations_of(body), truth={}, meta={})
-    return track_baseline(sub, BaselineConfig(min_planes=max(6, min_planes), filter_passes=3)).tracks[body.name]
-
-
-def resolve_q(cfg, take, body, base_track=None):
-    """``(cfg with numeric q, baseline track)``: ``auto`` PSDs estimated from the body's baseline track.
+    Parameters
+    ----------
+    cfg : SmootherConfig
+    times : (F,) frame times (s); poses : (F, 7); valid : (F,) bool frames fixed by their own planes
 
     Estimates that fail (too short a take) fall back to ``q_rotation = 0.5``, ``q_translation = 0.05``.
     """
     import dataclasses
 
     if not cfg.q_is_auto:
-        return cfg, base_track
-    if base_track is None:
-        base_track = baseline_pass(take, body, cfg.min_planes)
-    poses = np.concatenate([base_track.position, base_track.quat], axis=1)
-    q_rot, q_tr = estimate_wnoa_psd(take.frame_times, poses, base_track.status == "solved")
+        return cfg
+    q_rot, q_tr = estimate_wnoa_psd(times, poses, valid)
     q_rot = 0.5 if not np.isfinite(q_rot) else q_rot
     q_tr = 0.05 if not np.isfinite(q_tr) else q_tr
-    out = dataclasses.replace(
+    return dataclasses.replace(
         cfg,
         q_rotation=q_rot if isinstance(cfg.q_rotation, str) else cfg.q_rotation,
         q_translation=q_tr if isinstance(cfg.q_translation, str) else cfg.q_translation,
     )
-    return out, base_track

@@ -213,7 +213,10 @@ class _Doc:
             line = None if mark is None else min(mark.line + 1, text.count("\n") + 1)
             self.fail(line, f"invalid YAML: {what}")
         except yaml.YAMLError as exc:
-            self.fail(None, f"invalid YAML: {exc}")
+            pos = getattr(exc, "position", None)  # a ReaderError: a character YAML does not allow (NUL, ...)
+            line = None if pos is None else text.count("\n", 0, pos) + 1
+            what = str(exc).splitlines()[0] if str(exc).strip() else "syntax error"  # one line: no "in <string>"
+            self.fail(line, f"invalid YAML: {what}")
         if doc is None:
             self.fail(None, "empty file")
         if not isinstance(doc, _YMap):
@@ -1014,7 +1017,7 @@ class _Csv:
                         break
                     v = int(f)
                     if abs(v) >= 2**63:
-                        error = self.error(lineno, f"{name} {v} is out of range")
+                        error = self.error(lineno, f"{name} {_token(f)} is out of range")
                         break
                     irow.append(v)
                 else:
