@@ -66,7 +66,10 @@ def estimate_wnoa_psd(
     R = np.full((F, 3, 3), np.nan)
     R[ok] = quat_to_rotmat(poses[ok, 3:])
     t = poses[:, :3]
-    h_max = max(2, int(round(max_window_s / dt)))
+    if not (np.isfinite(dt) and dt > 0):
+        return float("nan"), float("nan")
+    # strides up to max_window_s, but never beyond a quarter of the take (and finite for any rate)
+    h_max = int(max(2, min(max_window_s / dt, F // 4)))
     strides = sorted({int(round(h)) for h in np.geomspace(1, h_max, 6)})
     taus, m_rot, m_tr = [], [], []
     for h in strides:
