@@ -166,27 +166,35 @@ def _build(
     name, k = resolve_kernel(kernel, kernel_param)
     rho_fn, weight_fn = kernel_split(name, k)
     robust = name != "none"
-    A = _design_matrix(n, d, X, s)
     M = len(keys)
 
     if M == 1:
-        A_all = np.ascontiguousarray(A.reshape(7 * N, 16))  # rows: u (N), J_ω (3N), J_v (3N)
-        A_u = np.ascontiguousarray(A[0])  # (N, 16): residual rows only, for error()
+        # one pose: evaluate directly from ν = n/σ, X and d/σ (3 numbers a plane kept, not a 7×16 map:
+        # a batch graph holds thousands of these factors, and building the map cost more than using it)
+        nu = np.ascontiguousarray(n / s[:, None])  # ν = n/σ
+        Xc = np.ascontiguousarray(X)
+        dw = d / s
+        x0, x1, x2 = Xc[:, 0], Xc[:, 1], Xc[:, 2]
 
         def error_func(this: gtsam.CustomFactor, values: gtsam.Values, jacobians: gtsam.JacobianVector | None):
-            T = values.atPose3(this.keys()[0]).matrix().ravel()
+            T = values.atPose3(this.keys()[0]).matrix()
+            Rn = nu @ T[:3, :3]  # rows (Rᵀν)ᵀ
+            u = np.einsum("ij,ij->i", Rn, Xc) + nu @ T[:3, 3] - dw  # u = (n·(R X + t) − d)/σ
             if jacobians is None:
-                u = A_u @ T  # u = (n·(R X + t) − d)/σ
                 if not robust:
                     return u
                 return np.copysign(np.sqrt(2.0 * rho_fn(u)), u)  # r = sign(u) sqrt(2ρ(u)) ⇒ ½r² = ρ
-            out = (A_all @ T).reshape(7, N)
-            u = out[0]
+            J = np.empty((N, 6))
+            r0, r1, r2 = Rn[:, 0], Rn[:, 1], Rn[:, 2]
+            J[:, 0] = x1 * r2 - x2 * r1  # J_ω = X × (Rᵀν)
+            J[:, 1] = x2 * r0 - x0 * r2
+            J[:, 2] = x0 * r1 - x1 * r0
+            J[:, 3:] = Rn  # J_v = Rᵀν
             if not robust:
-                jacobians[0] = out[1:].T  # rows de/dξ / σ
+                jacobians[0] = J  # rows de/dξ / σ
                 return u
             sw = np.sqrt(weight_fn(u))  # sqrt(w(u)), Robust::WhitenSystem's row scale
-            jacobians[0] = (out[1:] * sw).T  # rows sqrt(w)/σ · de/dξ
+            jacobians[0] = J * sw[:, None]  # rows sqrt(w)/σ · de/dξ
             return sw * u  # r = sqrt(w) u
 
         return gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(N), keys, error_func)
@@ -194,6 +202,7 @@ def _build(
     # Several poses (e.g. WNOA-interpolated strobe times): plane i sits on keys[pose_index[i]]. All planes
     # are evaluated on all M poses in one product, then each plane's own column is picked.
     assert pose_index is not None
+    A = _design_matrix(n, d, X, s)
     sel = pose_index.copy()
     A_all = np.ascontiguousarray(A.reshape(7 * N, 16))
     A_u = np.ascontiguousarray(A[0])  # (N, 16)
