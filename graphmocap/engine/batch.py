@@ -107,7 +107,7 @@ def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
         pred = predict(pose_prev, vel_prev, times[k] - t_prev) if pose_prev is not None else None
         init = newton_init(fp, pred, cfg)
         iterations[k] = init.iterations
-        jump = k > 0 and bool(ok[k - 1]) and is_jump(pred, init, fp)  # drift after a gap is no jump
+        jump = k > 0 and bool(ok[k - 1]) and is_jump(pred, init, fp, cfg)  # drift after a gap is no jump
         if not jump:
             init = better_start(pred, init, fp)
         if init.ok:

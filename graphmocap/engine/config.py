@@ -60,6 +60,9 @@ class SmootherConfig:
         by far less than a micrometre per iteration).
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
+    jump_m, jump_rad : float
+        A well-determined frame this far (m, rad) from the motion-prior prediction is a jump of the body
+        (teleport): the smoother restarts there instead of dragging the frames around it.
     max_predicted_s : float
         Fixed-lag: after this long without a well-determined frame the body is declared lost (status
         ``failed``) until a frame fixes it again; the prior alone no longer says where it is.
@@ -88,6 +91,8 @@ class SmootherConfig:
     max_iterations: int = 20
     tolerance: float = 1e-7
     strobe_interpolation: bool = True
+    jump_m: float = 0.05
+    jump_rad: float = 0.5
     max_predicted_s: float = 0.5
     reset_after_failures: int = 1
 

@@ -154,7 +154,7 @@ class FixedLagTracker:
         # a jump is only told apart from drift when the previous frame was fixed: after a gap the
         # prediction is expected to be off, and the Newton start plus the graph absorb that
         recent_fix = t - self._t_last_fix <= 2.5 / self.rate_hz
-        if init.ok and recent_fix and is_jump(pred, init, fp):
+        if init.ok and recent_fix and is_jump(pred, init, fp, self.cfg):
             # the body jumped (teleport, or lost and found elsewhere): restart the window at the new
             # pose rather than let the motion prior drag the frames on both sides of the jump
             self.resets += 1

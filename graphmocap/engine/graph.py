@@ -254,12 +254,15 @@ def better_start(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes) -> 
     return init
 
 
-def is_jump(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes) -> bool:
-    """The body jumped (teleport, lost and found elsewhere): the frame's own solution explains its
-    planes while the motion-prior prediction explains almost none of them."""
+def is_jump(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes, cfg: SmootherConfig) -> bool:
+    """The body jumped (teleport, or lost and found elsewhere): the frame's own solution explains its
+    planes and lies farther from the motion-prior prediction than any motion between two frames
+    (``cfg.jump_m`` or ``cfg.jump_rad``) — a drifting prediction is corrected by the graph instead."""
     if pred is None or not init.ok:
         return False
-    return inlier_fraction(pred, fp) < 0.3 and inlier_fraction(init.pose, fp) > 0.7
+    d = pred.between(init.pose)
+    far = np.linalg.norm(d.translation()) > cfg.jump_m or np.linalg.norm(gtsam.Rot3.Logmap(d.rotation())) > cfg.jump_rad
+    return bool(far and inlier_fraction(init.pose, fp) > 0.7)
 
 
 def frame_covariance(pose: gtsam.Pose3, fp: FramePlanes) -> np.ndarray | None:
