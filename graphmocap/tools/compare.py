@@ -44,6 +44,25 @@ class Comparison:
         return self.report
 
 
+_WARM = False
+
+
+def _warm_up() -> None:
+    """Load (or, on a first install, compile) the numba kernels before anything is timed, so that the
+    frames/s of the first method does not include compilation."""
+    global _WARM
+    if _WARM:
+        return
+    from graphmocap.baseline.bench import ring_take
+    from graphmocap.engine.config import SmootherConfig
+    from graphmocap.engine.fixed_lag import track_fixed_lag
+
+    take = ring_take(6, 4, 30, np.random.default_rng(0))
+    run_method(take, "baseline")
+    track_fixed_lag(take, SmootherConfig(q_rotation=0.5, q_translation=0.05, covariance=False))
+    _WARM = True
+
+
 def realtime_track(track: BodyTrack) -> BodyTrack:
     """The zero-latency output of a fixed-lag track as a track of its own."""
     rt = copy.copy(track)
@@ -74,6 +93,7 @@ def compare(
     (translation RMSE ÷ the baseline's), and ``crlb`` (per-frame Cramér–Rao bound RMS) when the
     take has truth and plane sigmas.
     """
+    _warm_up()
     results: dict[str, TrackResult] = {}
     for m in methods:
         cb = (lambda n, m=m: progress(m, n)) if progress is not None else None
