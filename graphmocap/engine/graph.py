@@ -236,8 +236,9 @@ def inlier_fraction(pose: gtsam.Pose3, fp: FramePlanes, threshold: float = 5.0) 
     """Fraction of the frame's planes within ``threshold`` sigmas of ``pose`` (1.0 for no planes)."""
     if fp.n == 0:
         return 1.0
-    r = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
-    return float(np.mean(np.abs(r) < threshold * fp.sigmas))
+    M = pose.matrix()
+    r = np.einsum("ij,ij->i", fp.normals, fp.points @ M[:3, :3].T + M[:3, 3]) - fp.offsets  # e = n·(R X + t) − d
+    return float(np.count_nonzero(np.abs(r) < threshold * fp.sigmas) / fp.n)
 
 
 def better_start(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes) -> FrameInit:
@@ -249,7 +250,8 @@ def better_start(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes) -> 
     """
     if pred is None or not init.ok:
         return init
-    if inlier_fraction(pred, fp) > inlier_fraction(init.pose, fp):
+    fi = inlier_fraction(init.pose, fp)
+    if fi < 0.95 and inlier_fraction(pred, fp) > fi:  # (a solve that explains ~all planes stands)
         return FrameInit(False, None, init.iterations, init.rejected)
     return init
 
