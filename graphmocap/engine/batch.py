@@ -25,7 +25,6 @@ from graphmocap.engine.graph import (
     X,
     better_start,
     first_state_priors,
-    frame_diagnostics,
     interpolated_plane_factor,
     is_jump,
     motion_factor,
@@ -33,6 +32,7 @@ from graphmocap.engine.graph import (
     plane_factor,
     pose_to_row,
     predict,
+    record_frame,
     strobe_split,
 )
 from graphmocap.engine.qestimate import resolve_q
@@ -281,20 +281,7 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
                 cov = None
         for k in range(problem.first, problem.last + 1):
             pose = values.atPose3(X(k))
-            row = pose_to_row(pose)
-            track.position[k] = row[:3]
-            track.quat[k] = row[3:]
-            fp = frames[k]
-            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg_b, values.atVector(V(k)))
-            track.planes_used[k] = used
-            track.planes_rejected[k] = flagged_n
-            track.residual_rms_m[k] = rms
-            if track.status[k] == "solved" and flagged_n > used:
-                track.status[k] = "predicted"  # its own planes disagree with the pose: not fixed by them
-            if flagged_n:
-                track.flagged.extend(
-                    (k, int(c), int(m)) for c, m in zip(fp.cameras[flagged], fp.markers[flagged], strict=True)
-                )
+            record_frame(track, k, pose, frames[k], cfg_b, values.atVector(V(k)))
             if progress is not None:
                 progress(1)
         if cov is not None:

@@ -24,7 +24,6 @@ from graphmocap.engine.graph import (
     better_start,
     first_state_priors,
     frame_covariance,
-    frame_diagnostics,
     interpolated_plane_factor,
     is_jump,
     motion_factor,
@@ -32,6 +31,7 @@ from graphmocap.engine.graph import (
     plane_factor,
     pose_to_row,
     predict,
+    record_frame,
     strobe_split,
 )
 from graphmocap.engine.qestimate import resolve_q
@@ -372,23 +372,10 @@ def track_fixed_lag(
             if k not in poses:
                 poses[k] = pose
                 lag_std[k] = rt_std[k]
-        for k, pose in poses.items():
-            row = pose_to_row(pose)
-            track.position[k] = row[:3]
-            track.quat[k] = row[3:]
-            fp = frames[k]
-            tw = twists[k] if np.isfinite(twists[k]).all() else None
-            used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg_b, tw)
-            track.planes_used[k] = used
-            track.planes_rejected[k] = flagged_n
-            track.residual_rms_m[k] = rms
-            if status[k] == "solved" and flagged_n > used:
-                status[k] = "predicted"  # its own planes disagree with the pose: not fixed by them
-            if flagged_n:
-                track.flagged.extend(
-                    (k, int(c), int(m)) for c, m in zip(fp.cameras[flagged], fp.markers[flagged], strict=True)
-                )
         track.status = status
+        for k, pose in poses.items():
+            tw = twists[k] if np.isfinite(twists[k]).all() else None
+            record_frame(track, k, pose, frames[k], cfg_b, tw)
         if cfg.covariance:
             track.std = lag_std
         track.extra["realtime_position"] = rt[:, :3]

@@ -39,6 +39,7 @@ __all__ = [
     "interpolated_plane_factor",
     "STROBE_TOL_S",
     "frame_diagnostics",
+    "record_frame",
 ]
 
 
@@ -304,3 +305,24 @@ def frame_diagnostics(
     ru = r[used]
     rms = float(np.sqrt(np.mean(ru**2))) if ru.size else float("nan")
     return int(used.sum()), int(flagged.sum()), rms, flagged
+
+
+def record_frame(
+    track, k: int, pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig, twist: np.ndarray | None = None
+) -> None:
+    """Write frame ``k``'s pose and plane diagnostics into a :class:`~graphmocap.core.result.BodyTrack`.
+
+    A ``solved`` frame whose flagged planes outnumber its used ones becomes ``predicted``: its own
+    planes disagree with the pose, so they did not fix it.
+    """
+    row = pose_to_row(pose)
+    track.position[k] = row[:3]
+    track.quat[k] = row[3:]
+    used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, twist)
+    track.planes_used[k] = used
+    track.planes_rejected[k] = flagged_n
+    track.residual_rms_m[k] = rms
+    if track.status[k] == "solved" and flagged_n > used:
+        track.status[k] = "predicted"
+    if flagged_n:
+        track.flagged.extend((k, int(c), int(m)) for c, m in zip(fp.cameras[flagged], fp.markers[flagged], strict=True))
