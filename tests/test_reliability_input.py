@@ -151,7 +151,9 @@ def write_folder(folder: Path, files: dict[str, bytes | None]) -> None:
 # ----------------------------------------------------------------------------------------------
 
 
-def check_error(e: TakeFormatError, folder: Path, files: dict[str, bytes | None]) -> None:
+def check_error(
+    e: TakeFormatError, folder: Path, files: dict[str, bytes | None], first_line_check: bool = False
+) -> None:
     """One clear error: names a file of the folder, a line inside it, one line of text, no chained traceback."""
     assert isinstance(e, TakeFormatError)
     rel = Path(e.path).resolve().relative_to(folder.resolve()) if e.path != folder else Path(".")
@@ -165,7 +167,19 @@ def check_error(e: TakeFormatError, folder: Path, files: dict[str, bytes | None]
     else:
         assert text == f"{e.display}:{e.line}: {e.message}"
         data = files.get(name) or b""
-        assert 1 <= e.line <= data.count(b"\n") + 1, (text, data.count(b"\n"))
+        lines = data.split(b"\n")
+        assert 1 <= e.line <= len(lines), (text, len(lines))
+        if first_line_check and name == "observations.csv":
+            # the named line is the *first* bad one: without it and what follows, the file reads past
+            # every earlier line (any remaining error names no earlier line of observations.csv)
+            cut = dict(files, **{name: b"\n".join(lines[: e.line - 1]) + (b"\n" if e.line > 1 else b"")})
+            with tempfile.TemporaryDirectory() as tmp:
+                write_folder(Path(tmp), cut)
+                try:
+                    read_take(Path(tmp))
+                except TakeFormatError as e2:
+                    if Path(e2.path).name == name and e2.line is not None:
+                        assert e2.line >= e.line, f"{text} but the lines before it already fail: {e2}"
     # a raw numpy / yaml exception chained underneath would print its traceback too
     assert e.__cause__ is None, f"{text} caused by {e.__cause__!r}"
     assert e.__context__ is None or e.__suppress_context__, f"{text} raised while handling {e.__context__!r}"
@@ -210,7 +224,7 @@ def load(folder: Path, files: dict[str, bytes | None], engine: str):
     try:
         take = read_take(folder, engine=engine)
     except TakeFormatError as e:
-        check_error(e, folder, files)
+        check_error(e, folder, files, first_line_check=engine == ENGINES[0])
         return "error", str(e)
     check_take(take)
     return "ok", take
