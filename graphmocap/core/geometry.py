@@ -21,6 +21,7 @@ __all__ = [
     "so3_exp",
     "so3_log",
     "kabsch",
+    "relative_twist",
 ]
 
 
@@ -171,3 +172,20 @@ def kabsch(body_points: np.ndarray, world_points: np.ndarray) -> tuple[np.ndarra
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
     R = Vt.T @ D @ U.T
     return R, qc - R @ pc
+
+
+def relative_twist(Ra: np.ndarray, ta: np.ndarray, Rb: np.ndarray, tb: np.ndarray) -> np.ndarray:
+    """``[ω, v]`` of ``T_a⁻¹ T_b`` in the frame of ``T_a``, to first order: ``ω = Log(R_aᵀ R_b)``,
+    ``v = R_aᵀ (t_b − t_a)`` (GTSAM's right-perturbation tangent order).
+
+    Parameters
+    ----------
+    Ra, Rb : (K, 3, 3) rotations; ta, tb : (K, 3) translations (m)
+
+    Returns
+    -------
+    (K, 6) array (rad, m)
+    """
+    w = so3_log(np.swapaxes(Ra, -1, -2) @ Rb)
+    v = np.einsum("kji,kj->ki", Ra, tb - ta)
+    return np.concatenate([w, v], axis=-1)

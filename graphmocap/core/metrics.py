@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graphmocap.core.geometry import quat_to_rotmat, so3_log
+from graphmocap.core.geometry import quat_to_rotmat, relative_twist
 from graphmocap.core.result import BodyTrack
 
 __all__ = ["pose_errors", "summarize", "nees"]
@@ -115,8 +115,6 @@ def nees(track: BodyTrack, truth: np.ndarray) -> np.ndarray:
         return out
     Re = quat_to_rotmat(est[ok, 3:])
     Rt = quat_to_rotmat(truth[ok, 3:])
-    w = so3_log(np.swapaxes(Re, 1, 2) @ Rt)  # ω = Log(R_estᵀ R_true)
-    v = np.einsum("fji,fj->fi", Re, truth[ok, :3] - est[ok, :3])  # v = R_estᵀ (t_true − t_est)
-    xi = np.concatenate([w, v], axis=1)
+    xi = relative_twist(Re, est[ok, :3], Rt, truth[ok, :3])  # ξ = [Log(R_estᵀ R_true), R_estᵀ (t_true − t_est)]
     out[ok] = np.einsum("fi,fi->f", xi, np.linalg.solve(cov[ok], xi[..., None])[..., 0])  # ξᵀ Σ⁻¹ ξ
     return out

@@ -17,6 +17,7 @@ from factors.interp import InterpolatedPlaneFactor
 from factors.kernels import weight as robust_weight
 from graphmocap.baseline.reference import cube_rotations
 from graphmocap.baseline.solver import solve_frame, solve_frames
+from graphmocap.core.crlb import pose_crlb
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import FramePlanes
 
@@ -153,12 +154,22 @@ def bootstrap_solve(fp: FramePlanes, weights: np.ndarray):
     return bs.frame(a) if np.isfinite(cost[a]) else None
 
 
-def _inliers(sol, fp: FramePlanes, threshold: float = 5.0) -> float:
-    """Fraction of planes within ``threshold`` sigmas of a solve's pose (0 for an unusable solve)."""
+def _residuals(R: np.ndarray, t: np.ndarray, fp: FramePlanes) -> np.ndarray:
+    """(N,) plane residuals (m) of a pose; the frame's arrays are already validated."""
+    return np.einsum("ij,ij->i", fp.normals, fp.points @ R.T + t) - fp.offsets  # e = n·(R X + t) − d
+
+
+def _within(r: np.ndarray, fp: FramePlanes, threshold: float = 5.0) -> float:
+    """Fraction of the residuals ``r`` within ``threshold`` plane sigmas."""
+    return float(np.count_nonzero(np.abs(r) < threshold * fp.sigmas) / fp.n)
+
+
+def _inliers(sol, fp: FramePlanes) -> float:
+    """Fraction of planes within 5 sigmas of a solve's pose (0 for an unusable solve)."""
     r = np.asarray(sol.residuals, float)
     if r.shape[0] != fp.n or not np.all(np.isfinite(r)):
         return 0.0
-    return float(np.mean(np.abs(r) < threshold * fp.sigmas))
+    return _within(r, fp)
 
 
 def newton_init(fp: FramePlanes, pred: gtsam.Pose3 | None, cfg: SmootherConfig) -> FrameInit:
@@ -215,7 +226,7 @@ def _irls_from(pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig, passes: 
     R, t = pose.rotation().matrix(), pose.translation()
     best, iters = None, 0
     for _ in range(passes):
-        r = np.einsum("ij,ij->i", fp.normals, fp.points @ R.T + t) - fp.offsets  # e = n·(R X + t) − d
+        r = _residuals(R, t, fp)
         w = robust_weight(r / fp.sigmas, kernel, cfg.kernel_param) / fp.sigmas**2
         if np.count_nonzero(w > 1e-12 * w.max(initial=0.0)) < cfg.min_planes:
             break
@@ -238,8 +249,7 @@ def inlier_fraction(pose: gtsam.Pose3, fp: FramePlanes, threshold: float = 5.0) 
     if fp.n == 0:
         return 1.0
     M = pose.matrix()
-    r = np.einsum("ij,ij->i", fp.normals, fp.points @ M[:3, :3].T + M[:3, 3]) - fp.offsets  # e = n·(R X + t) − d
-    return float(np.count_nonzero(np.abs(r) < threshold * fp.sigmas) / fp.n)
+    return _within(_residuals(M[:3, :3], M[:3, 3], fp), fp, threshold)
 
 
 def better_start(pred: gtsam.Pose3 | None, init: FrameInit, fp: FramePlanes) -> FrameInit:
@@ -272,12 +282,8 @@ def frame_covariance(pose: gtsam.Pose3, fp: FramePlanes) -> np.ndarray | None:
     """(6, 6) covariance ``(JᵀΣ⁻¹J)⁻¹`` of a pose fixed by one frame's planes alone (``[ω, v]``, body frame)."""
     if fp.n < 6:
         return None
-    Rn = fp.normals @ pose.rotation().matrix()  # rows (Rᵀn)ᵀ
-    J = np.hstack([np.cross(fp.points, Rn), Rn]) / fp.sigmas[:, None]  # de/dξ = [(X × Rᵀn)ᵀ, (Rᵀn)ᵀ] / σ
-    info = J.T @ J
-    if np.linalg.cond(info) > 1e12:
-        return None
-    return np.linalg.inv(info)
+    cov = pose_crlb(fp.normals, fp.points, fp.sigmas, pose.rotation().matrix(), pose.translation())
+    return cov if np.all(np.isfinite(cov)) else None  # singular information: no covariance
 
 
 def frame_diagnostics(

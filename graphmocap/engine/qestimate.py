@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from graphmocap.core.geometry import quat_to_rotmat, so3_log
+from graphmocap.core.geometry import quat_to_rotmat, relative_twist
 
 __all__ = ["estimate_wnoa_psd", "resolve_q"]
 
@@ -29,11 +29,8 @@ def _trimmed_mean(x: np.ndarray, trim: float = 0.005) -> float:
 
 
 def _relative_twists(R: np.ndarray, t: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(K, 6) ``[ω, ρ]`` of ``T_a⁻¹ T_b`` to first order (rotation vector, body-frame translation)."""
-    Ra, Rb = R[a], R[b]
-    w = so3_log(np.swapaxes(Ra, 1, 2) @ Rb)
-    v = np.einsum("kji,kj->ki", Ra, t[b] - t[a])
-    return np.concatenate([w, v], axis=1)
+    """(K, 6) ``[ω, ρ]`` of ``T_a⁻¹ T_b`` for frame index arrays ``a``, ``b``."""
+    return relative_twist(R[a], t[a], R[b], t[b])
 
 
 def estimate_wnoa_psd(
