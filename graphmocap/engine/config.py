@@ -66,8 +66,6 @@ class SmootherConfig:
     max_predicted_s : float
         Fixed-lag: after this long without a well-determined frame the body is declared lost (status
         ``failed``) until a frame fixes it again; the prior alone no longer says where it is.
-    reset_after_failures : int
-        Fixed-lag: consecutive smoother failures before a full reset (always resets on an indeterminate system).
     """
 
     lag_s: float = 0.1
@@ -94,7 +92,6 @@ class SmootherConfig:
     jump_m: float = 0.05
     jump_rad: float = 0.5
     max_predicted_s: float = 0.5
-    reset_after_failures: int = 1
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
