@@ -36,7 +36,7 @@ from graphmocap.engine.graph import (
 )
 from graphmocap.engine.qestimate import resolve_q
 
-__all__ = ["FixedLagEstimate", "FixedLagTracker", "track_fixed_lag"]
+__all__ = ["FixedLagEstimate", "FixedLagRecorder", "FixedLagTracker", "track_fixed_lag"]
 
 
 @dataclass
@@ -306,10 +306,156 @@ def _std_from_cov(cov: np.ndarray | None) -> np.ndarray:
     return np.sqrt(np.clip(np.diag(cov), 0, None))
 
 
+class FixedLagRecorder:
+    """One body's :class:`FixedLagTracker` plus the per-frame bookkeeping of its output track.
+
+    Both :func:`track_fixed_lag` (a whole take) and ``graphmocap live`` (one frame at a time, as
+    samples arrive) push frames through this class, so that live and offline give the same numbers.
+
+    Parameters
+    ----------
+    body : str, body name
+    config : SmootherConfig with numeric ``q_rotation``/``q_translation``
+    rate_hz : float, nominal frame rate
+    capacity : int, rows allocated up front (grows as needed)
+
+    Notes
+    -----
+    Frames are pushed in order, one per frame index ``0, 1, 2, ...`` (a frame without planes is an
+    empty :class:`FramePlanes`). A frame's row is *final* once it left the window: it then holds the
+    smoothed pose (or, when the window was dropped by a reset or the smoothed pose was already
+    marginalised, the zero-latency pose) and the plane diagnostics of that pose. :meth:`pop_final`
+    hands out the final rows and forgets them (a long live session keeps only the window in memory);
+    :meth:`finish` flushes the window and returns the rows not popped yet.
+    """
+
+    def __init__(self, body: str, config: SmootherConfig, rate_hz: float, capacity: int = 1024) -> None:
+        self.body = body
+        self.cfg = config
+        self.tracker = FixedLagTracker(config, rate_hz)
+        self.first_frame = 0  # frame index of row 0 of the buffers
+        self.n_pushed = 0  # frames pushed so far (= the next frame index)
+        self.n_final = 0  # frames [0, n_final) are final
+        self._buf = self._alloc(max(1, int(capacity)))
+        # per frame with a zero-latency pose and no final row yet: (planes, pose, twist or None)
+        self._open: dict[int, tuple[FramePlanes, gtsam.Pose3, np.ndarray | None]] = {}
+
+    def _alloc(self, n: int) -> BodyTrack:
+        track = BodyTrack.empty(self.body, np.full(n, np.nan))
+        track.std = np.full((n, 6), np.nan)
+        track.extra["realtime_position"] = np.full((n, 3), np.nan)
+        track.extra["realtime_quat"] = np.full((n, 4), np.nan)
+        track.extra["realtime_std"] = np.full((n, 6), np.nan)
+        track.extra["reset"] = np.zeros(n, bool)
+        track.extra["latency_s"] = np.zeros(n)
+        return track
+
+    def _grow(self, need: int) -> None:
+        old = self._buf
+        if need <= old.n_frames:
+            return
+        new = self._alloc(max(need, 2 * old.n_frames))
+        _copy_rows(old, new, 0, old.n_frames, 0)
+        new.flagged = old.flagged
+        self._buf = new
+
+    def push(self, fp: FramePlanes) -> FixedLagEstimate:
+        """Track frame ``fp`` (its index must be :attr:`n_pushed`) and record its outputs."""
+        k = fp.frame
+        if k != self.n_pushed:
+            raise ValueError(f"FixedLagRecorder({self.body!r}): expected frame {self.n_pushed}, got {k}")
+        i = k - self.first_frame
+        self._grow(i + 1)
+        buf = self._buf
+        t0 = _time.perf_counter()
+        est = self.tracker.push(fp)
+        buf.extra["latency_s"][i] = _time.perf_counter() - t0
+        buf.time[i] = fp.time
+        buf.status[i] = est.status
+        buf.iterations[i] = est.iterations
+        buf.extra["reset"][i] = est.reset
+        if est.pose is not None:
+            row = pose_to_row(est.pose)
+            buf.extra["realtime_position"][i] = row[:3]
+            buf.extra["realtime_quat"][i] = row[3:]
+            buf.extra["realtime_std"][i] = _std_from_cov(est.covariance)
+            self._open[k] = (fp, est.pose, est.velocity)
+        if est.lagged_frame is not None and est.lagged_frame in self._open:
+            self._record(est.lagged_frame, est.lagged_pose, _std_from_cov(est.lagged_covariance))
+        self.n_pushed = k + 1
+        # the frame leaving the window now is lag_frames older than this one: older frames are done
+        self._close_upto(self.n_pushed - self.tracker.lag_frames)
+        return est
+
+    def _record(self, k: int, pose: gtsam.Pose3, std: np.ndarray) -> None:
+        fp, _, twist = self._open.pop(k)
+        tw = twist if twist is not None and np.isfinite(twist).all() else None
+        i = k - self.first_frame
+        record_frame(self._buf, i, pose, fp, self.cfg, tw)
+        self._buf.std[i] = std
+
+    def _close_upto(self, stop: int) -> None:
+        """Frames below ``stop`` that never got a smoothed pose keep their zero-latency one."""
+        for k in range(self.n_final, max(self.n_final, stop)):
+            if k in self._open:
+                self._record(k, self._open[k][1], self._buf.extra["realtime_std"][k - self.first_frame])
+        self.n_final = max(self.n_final, stop)
+
+    def pop_final(self) -> BodyTrack:
+        """The final rows not handed out yet, frames ``[first_frame, n_final)`` (``first_frame`` advances).
+
+        ``flagged`` entries are numbered within the returned rows (row 0 = the old ``first_frame``).
+        """
+        m = self.n_final - self.first_frame
+        buf = self._buf
+        out = self._alloc(m)
+        _copy_rows(buf, out, 0, m, 0)
+        out.flagged = [f for f in buf.flagged if f[0] < m]
+        rest = buf.n_frames - m
+        keep = self._alloc(max(rest, 1))
+        _copy_rows(buf, keep, m, buf.n_frames, 0)
+        keep.flagged = [(f - m, c, mk) for f, c, mk in buf.flagged if f >= m]
+        self._buf = keep
+        self.first_frame = self.n_final
+        return self._finish_rows(out)
+
+    def _finish_rows(self, track: BodyTrack) -> BodyTrack:
+        if not self.cfg.covariance:
+            track.std = None
+        return track
+
+    def finish(self, final_updates: int = 0) -> BodyTrack:
+        """Flush the window (``final_updates``: see :meth:`FixedLagTracker.flush`); the rows not popped yet."""
+        for kl, pose, cov in self.tracker.flush(final_updates):
+            if kl in self._open:
+                self._record(kl, pose, _std_from_cov(cov))
+        self._close_upto(self.n_pushed)
+        return self.pop_final()
+
+
+def _copy_rows(src: BodyTrack, dst: BodyTrack, a: int, b: int, at: int) -> None:
+    """Rows ``[a, b)`` of ``src`` into ``dst`` from row ``at`` (every per-frame array, not ``flagged``)."""
+    n = b - a
+    for name in (
+        "time",
+        "position",
+        "quat",
+        "status",
+        "planes_used",
+        "planes_rejected",
+        "residual_rms_m",
+        "iterations",
+    ):
+        getattr(dst, name)[at : at + n] = getattr(src, name)[a:b]
+    dst.std[at : at + n] = src.std[a:b]
+    for name, arr in src.extra.items():
+        dst.extra[name][at : at + n] = arr[a:b]
+
+
 def track_fixed_lag(
     take: Take, config: SmootherConfig | None = None, progress=None, final_updates: int = 0
 ) -> TrackResult:
-    """Run one :class:`FixedLagTracker` per body over a whole take.
+    """Run one :class:`FixedLagRecorder` per body over a whole take.
 
     ``final_updates``: extra iSAM2 iterations at the end of the take (see :meth:`FixedLagTracker.flush`).
 
@@ -322,21 +468,10 @@ def track_fixed_lag(
     cfg = config or SmootherConfig()
     t_start = _time.perf_counter()
     tracks: dict[str, BodyTrack] = {}
-    latencies_all = []
     resets = {}
     q_used: dict[str, list[float]] = {}
     for body in take.bodies:
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
-        track = BodyTrack.empty(body.name, take.frame_times)
-        rt = np.full((take.n_frames, 7), np.nan)
-        rt_std = np.full((take.n_frames, 6), np.nan)
-        lag_std = np.full((take.n_frames, 6), np.nan)
-        reset_mask = np.zeros(take.n_frames, bool)
-        latency = np.zeros(take.n_frames)
-        status = np.full(take.n_frames, "failed", dtype="<U12")
-        poses: dict[int, gtsam.Pose3] = {}  # smoothed at the lag
-        rt_poses: dict[int, gtsam.Pose3] = {}  # zero latency
-        twists = np.full((take.n_frames, 6), np.nan)
         if cfg.q_is_auto:
             from graphmocap.engine.batch import init_pass
 
@@ -345,49 +480,21 @@ def track_fixed_lag(
         else:
             cfg_b = cfg
         q_used[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
-        tracker = FixedLagTracker(cfg_b, take.rate_hz)
+        recorder = FixedLagRecorder(body.name, cfg_b, take.rate_hz, capacity=take.n_frames)
         for k in range(take.n_frames):
-            t0 = _time.perf_counter()
-            est = tracker.push(frames[k])
-            latency[k] = _time.perf_counter() - t0
-            status[k] = est.status
-            track.iterations[k] = est.iterations
-            reset_mask[k] = est.reset
-            if est.velocity is not None:
-                twists[k] = est.velocity
-            if est.pose is not None:
-                rt_poses[k] = est.pose
-                rt[k] = pose_to_row(est.pose)
-                rt_std[k] = _std_from_cov(est.covariance)
-            if est.lagged_frame is not None:
-                poses[est.lagged_frame] = est.lagged_pose
-                lag_std[est.lagged_frame] = _std_from_cov(est.lagged_covariance)
+            recorder.push(frames[k])
             if progress is not None:
                 progress(1)
-        for kl, pose, cov in tracker.flush(final_updates):
-            poses[kl] = pose
-            lag_std[kl] = _std_from_cov(cov)
-        # a reset drops the old window: those frames keep their zero-latency estimate
-        for k, pose in rt_poses.items():
-            if k not in poses:
-                poses[k] = pose
-                lag_std[k] = rt_std[k]
-        track.status = status
-        for k, pose in poses.items():
-            tw = twists[k] if np.isfinite(twists[k]).all() else None
-            record_frame(track, k, pose, frames[k], cfg_b, tw)
-        if cfg.covariance:
-            track.std = lag_std
-        track.extra["realtime_position"] = rt[:, :3]
-        track.extra["realtime_quat"] = rt[:, 3:]
-        track.extra["realtime_std"] = rt_std
-        track.extra["reset"] = reset_mask
-        track.extra["latency_s"] = latency
-        tracks[body.name] = track
-        latencies_all.append(latency)
-        resets[body.name] = int(tracker.resets)
-    lat = np.concatenate(latencies_all) if latencies_all else np.zeros(0)
-    info = {
+        tracks[body.name] = recorder.finish(final_updates)
+        resets[body.name] = int(recorder.tracker.resets)
+    info = fixed_lag_info(cfg, [t.extra["latency_s"] for t in tracks.values()], resets, q_used)
+    return TrackResult("fixed-lag", tracks, seconds=_time.perf_counter() - t_start, info=info)
+
+
+def fixed_lag_info(cfg: SmootherConfig, latencies: list[np.ndarray], resets: dict, q_used: dict) -> dict:
+    """``TrackResult.info`` of a fixed-lag run: lag, update-time percentiles (ms), resets and q per body."""
+    lat = np.concatenate(latencies) if latencies else np.zeros(0)
+    return {
         "lag_s": cfg.lag_s,
         "latency_ms_p50": float(np.percentile(lat, 50) * 1e3) if lat.size else float("nan"),
         "latency_ms_p99": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
@@ -396,4 +503,3 @@ def track_fixed_lag(
         "q": q_used,
         "config": cfg.to_dict(),
     }
-    return TrackResult("fixed-lag", tracks, seconds=_time.perf_counter() - t_start, info=info)

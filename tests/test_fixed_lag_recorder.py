@@ -1,0 +1,77 @@
+"""FixedLagRecorder: the per-frame bookkeeping shared by track_fixed_lag and ``graphmocap live``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.fixed_lag import FixedLagRecorder, track_fixed_lag
+from graphmocap.engine.frames import BodyFrames
+from graphmocap.sim import document_rig, plate_6, simulate
+
+
+def _take(frames: int, seed: int):
+    # dropout bursts (frames down to no planes) and wrong IDs exercise predicted frames and resets
+    spec = {
+        "rate_hz": 300,
+        "frames": frames,
+        "noise_px": 0.1,
+        "seed": seed,
+        "wrong_id_rate": 0.05,
+        "dropouts": {"bursts": 2, "length_s": [0.05, 0.08], "max_planes": [0, 2], "margin_s": 0.1},
+    }
+    return simulate(spec, np.random.default_rng(seed), rig=document_rig(), bodies=[plate_6()])
+
+
+@pytest.mark.parametrize("pop_every", [1, 7])
+def test_rows_popped_while_tracking_equal_the_whole_take(pop_every):
+    take = _take(150, seed=2)
+    # a short max_predicted_s loses the body in the empty bursts: its window is dropped (rows keep
+    # the zero-latency pose) and the track restarts
+    cfg = SmootherConfig(lag_s=0.03, q_rotation=0.5, q_translation=0.05, covariance=True, max_predicted_s=0.02)
+    offline = track_fixed_lag(take, cfg).tracks["plate"]
+    rec = FixedLagRecorder("plate", cfg, take.rate_hz, capacity=4)
+    frames = BodyFrames(take, take.bodies[0], cfg.default_plane_sigma_m)
+    chunks, flagged = [], []
+    for k in range(take.n_frames):
+        rec.push(frames[k])
+        if k % pop_every == 0:
+            first = rec.first_frame
+            chunk = rec.pop_final()
+            assert rec.first_frame == first + chunk.n_frames
+            # only frames that left the window are handed out
+            assert rec.first_frame <= k + 1 - rec.tracker.lag_frames or rec.first_frame == 0
+            flagged += [(f + first, c, m) for f, c, m in chunk.flagged]
+            chunks.append(chunk)
+    first = rec.first_frame
+    last = rec.finish()
+    flagged += [(f + first, c, m) for f, c, m in last.flagged]
+    chunks.append(last)
+    assert sum(c.n_frames for c in chunks) == take.n_frames
+    assert {"solved", "predicted", "failed"} <= set(offline.status) and offline.extra["reset"].any()
+    for name in (
+        "time",
+        "position",
+        "quat",
+        "status",
+        "planes_used",
+        "planes_rejected",
+        "residual_rms_m",
+        "iterations",
+    ):
+        got = np.concatenate([getattr(c, name) for c in chunks])
+        np.testing.assert_array_equal(got, getattr(offline, name), err_msg=name)
+    np.testing.assert_array_equal(np.concatenate([c.std for c in chunks]), offline.std)
+    for name in ("realtime_position", "realtime_quat", "realtime_std", "reset"):
+        np.testing.assert_array_equal(np.concatenate([c.extra[name] for c in chunks]), offline.extra[name])
+    assert sorted(flagged) == sorted(offline.flagged) and flagged
+
+
+def test_frames_must_come_in_order():
+    take = _take(5, seed=1)
+    rec = FixedLagRecorder("plate", SmootherConfig(q_rotation=0.5, q_translation=0.05), take.rate_hz)
+    frames = BodyFrames(take, take.bodies[0])
+    rec.push(frames[0])
+    with pytest.raises(ValueError, match="expected frame 1, got 2"):
+        rec.push(frames[2])
