@@ -280,3 +280,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_demo(sub)
     _add_sweep(sub)
     _add_export(sub)
+    from graphmocap.cli import live, replay
+
+    replay.register(sub)
+    live.register(sub)

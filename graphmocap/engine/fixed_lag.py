@@ -411,11 +411,11 @@ class FixedLagRecorder:
         out = self._alloc(m)
         _copy_rows(buf, out, 0, m, 0)
         out.flagged = [f for f in buf.flagged if f[0] < m]
-        rest = buf.n_frames - m
-        keep = self._alloc(max(rest, 1))
-        _copy_rows(buf, keep, m, buf.n_frames, 0)
-        keep.flagged = [(f - m, c, mk) for f, c, mk in buf.flagged if f >= m]
-        self._buf = keep
+        if m:
+            rest = self.n_pushed - self.n_final  # rows still open
+            _copy_rows(buf, buf, m, m + rest, 0)  # shift the open rows to the front (numpy copes with the overlap)
+            _clear_rows(buf, rest, rest + m)
+            buf.flagged = [(f - m, c, mk) for f, c, mk in buf.flagged if f >= m]
         self.first_frame = self.n_final
         return self._finish_rows(out)
 
@@ -450,6 +450,17 @@ def _copy_rows(src: BodyTrack, dst: BodyTrack, a: int, b: int, at: int) -> None:
     dst.std[at : at + n] = src.std[a:b]
     for name, arr in src.extra.items():
         dst.extra[name][at : at + n] = arr[a:b]
+
+
+def _clear_rows(t: BodyTrack, a: int, b: int) -> None:
+    """Rows ``[a, b)`` back to an unused frame (``failed``, no pose)."""
+    for arr in (t.time, t.position, t.quat, t.residual_rms_m, t.std):
+        arr[a:b] = np.nan
+    t.status[a:b] = "failed"
+    for arr in (t.planes_used, t.planes_rejected, t.iterations):
+        arr[a:b] = 0
+    for name, arr in t.extra.items():
+        arr[a:b] = False if arr.dtype == bool else (0.0 if name == "latency_s" else np.nan)
 
 
 def track_fixed_lag(

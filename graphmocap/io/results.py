@@ -30,11 +30,13 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import time
 from pathlib import Path
 
 import numpy as np
 
-from graphmocap.core.model import RigidBody, Take
+from graphmocap.core.model import Observations, RigidBody, Take
 from graphmocap.core.result import STATUSES, BodyTrack, TrackResult
 from graphmocap.io.errors import TakeFormatError
 from graphmocap.io.take_io import (
@@ -48,9 +50,9 @@ from graphmocap.io.take_io import (
     write_rig,
     write_take_yaml,
 )
-from graphmocap.io.tum import read_tum_rows, write_tum
+from graphmocap.io.tum import TUM_HEADER, read_tum_rows, tum_lines
 
-__all__ = ["write_result", "read_result", "RESULT_COLUMNS", "STD_COLUMNS", "RESULT_JSON"]
+__all__ = ["write_result", "read_result", "ResultAppender", "RESULT_COLUMNS", "STD_COLUMNS", "RESULT_JSON"]
 
 RESULT_JSON = "result.json"
 RESULT_COLUMNS = (
@@ -103,24 +105,12 @@ def write_result(result: TrackResult, out_dir: str | Path, take: Take) -> Path:
         write_rig(take.rig, out / RIG_FILE)
     for name, track in result.tracks.items():
         _write_track_csv(out / f"{name}.csv", track)
-        valid = track.valid & np.all(np.isfinite(track.position), axis=1) & np.all(np.isfinite(track.quat), axis=1)
-        write_tum(out / f"{name}.tum", track.time[valid], np.hstack([track.position, track.quat])[valid])
-        rt_p = track.extra.get("realtime_position")
-        rt_q = track.extra.get("realtime_quat")
-        if rt_p is not None and rt_q is not None:
-            rt = np.hstack([np.asarray(rt_p, float), np.asarray(rt_q, float)])
-            have = np.all(np.isfinite(rt), axis=1)
-            write_tum(out / f"{name}.realtime.tum", track.time[have], rt[have])
-    seconds = float(result.seconds)
-    doc = {
-        "format": _FORMAT,
-        "version": _VERSION,
-        "method": str(result.method),
-        "seconds": seconds if math.isfinite(seconds) else None,
-        "bodies": list(result.tracks),
-        "info": to_plain(result.info, json_safe=True),
-    }
-    (out / RESULT_JSON).write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+        lagged, realtime = _tum_rows(track)
+        (out / f"{name}.tum").write_text(TUM_HEADER + "\n" + lagged, encoding="ascii")
+        if realtime is not None:
+            (out / f"{name}.realtime.tum").write_text(TUM_HEADER + "\n" + realtime, encoding="ascii")
+    text = _result_doc(result.method, float(result.seconds), list(result.tracks), result.info)
+    (out / RESULT_JSON).write_text(text, encoding="utf-8")
     return out
 
 
@@ -202,13 +192,20 @@ def _float_texts(values: np.ndarray) -> list[str]:
     return ["" if x != x else repr(x) for x in np.asarray(values, dtype=float).tolist()]
 
 
-def _write_track_csv(path: Path, t: BodyTrack) -> None:
+def _csv_header(t: BodyTrack) -> str:
+    return ",".join(list(RESULT_COLUMNS) + (list(STD_COLUMNS) if t.std is not None else []) + [FLAGGED_COLUMN]) + "\n"
+
+
+def _csv_rows(t: BodyTrack, first_frame: int = 0) -> str:
+    """The CSV lines of every row of ``t`` (row ``i`` is frame ``first_frame + i``), each ending in a newline.
+
+    ``t.flagged`` frames are numbered within ``t`` (0 = its first row).
+    """
     n = t.n_frames
-    columns = list(RESULT_COLUMNS) + (list(STD_COLUMNS) if t.std is not None else []) + [FLAGGED_COLUMN]
     flagged: dict[int, list[str]] = {}
     for f, cam, marker in t.flagged:
         flagged.setdefault(int(f), []).append(f"{int(cam)}:{int(marker)}")
-    cols: list[list[str]] = [list(map(str, range(n))), _float_texts(t.time)]
+    cols: list[list[str]] = [list(map(str, range(first_frame, first_frame + n))), _float_texts(t.time)]
     cols += [_float_texts(t.position[:, j]) for j in range(3)]
     cols += [_float_texts(t.quat[:, j]) for j in range(4)]
     cols.append([str(s) for s in np.asarray(t.status).tolist()])
@@ -219,8 +216,138 @@ def _write_track_csv(path: Path, t: BodyTrack) -> None:
     if t.std is not None:
         cols += [_float_texts(np.asarray(t.std)[:, j]) for j in range(6)]
     cols.append([";".join(flagged.get(k, ())) for k in range(n)])
-    body = "\n".join(map(",".join, zip(*cols, strict=True)))
-    path.write_text(",".join(columns) + "\n" + body + ("\n" if n else ""), encoding="ascii")
+    return "".join(line + "\n" for line in map(",".join, zip(*cols, strict=True)))
+
+
+def _write_track_csv(path: Path, t: BodyTrack) -> None:
+    path.write_text(_csv_header(t) + _csv_rows(t), encoding="ascii")
+
+
+def _tum_rows(track: BodyTrack) -> tuple[str, str | None]:
+    """TUM lines of the frames with a pose, and of the real-time output (None when the track has none)."""
+    valid = track.valid & np.all(np.isfinite(track.position), axis=1) & np.all(np.isfinite(track.quat), axis=1)
+    lagged = tum_lines(track.time[valid], np.hstack([track.position, track.quat])[valid])
+    rt_p = track.extra.get("realtime_position")
+    rt_q = track.extra.get("realtime_quat")
+    if rt_p is None or rt_q is None:
+        return lagged, None
+    rt = np.hstack([np.asarray(rt_p, float), np.asarray(rt_q, float)])
+    have = np.all(np.isfinite(rt), axis=1)
+    return lagged, tum_lines(track.time[have], rt[have])
+
+
+def _result_doc(method: str, seconds: float, bodies: list[str], info: dict) -> str:
+    doc = {
+        "format": _FORMAT,
+        "version": _VERSION,
+        "method": str(method),
+        "seconds": seconds if math.isfinite(seconds) else None,
+        "bodies": list(bodies),
+        "info": to_plain(info, json_safe=True),
+    }
+    return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+
+
+def _replace_file(path: Path, write) -> None:
+    """``write(tmp)`` then rename ``tmp`` to ``path``: a reader (or a crash) never sees half a file."""
+    tmp = path.with_name(path.name + ".tmp")
+    write(tmp)
+    os.replace(tmp, path)
+
+
+class ResultAppender:
+    """Write a result folder while tracking runs: the same files as :func:`write_result`, appended row by row.
+
+    Parameters
+    ----------
+    out_dir : destination folder (created; files of the same names are replaced).
+    take : the take header: rate, start time (of frame 0), bodies, rig (its observations are not used).
+    method : result method name.
+    with_std : the CSV has the std columns.
+    realtime : the tracks have a real-time output (``<body>.realtime.tum``).
+    flush_s : at most this long between writes to disk (s): a crash loses at most this much.
+
+    Notes
+    -----
+    Rows arrive through :meth:`append` in frame order. Every ``flush_s`` (and on :meth:`close`) the
+    files are flushed and ``take.yaml``/``result.json`` rewritten (atomically) with the frames so far,
+    so a folder left by a killed process reads back with :func:`read_result` up to its last flush.
+    """
+
+    def __init__(
+        self,
+        out_dir: str | Path,
+        take: Take,
+        method: str,
+        *,
+        with_std: bool,
+        realtime: bool = True,
+        flush_s: float = 0.5,
+    ) -> None:
+        self.out = Path(out_dir)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.take = take
+        self.method = method
+        self.flush_s = float(flush_s)
+        self.n_rows = {b.name: 0 for b in take.bodies}
+        self._t_flush = time.monotonic()
+        write_bodies(take.bodies, self.out / BODIES_FILE)
+        if take.rig is not None:
+            write_rig(take.rig, self.out / RIG_FILE)
+        header = BodyTrack.empty("", np.zeros(0))
+        header.std = np.zeros((0, 6)) if with_std else None
+        self._files: dict[str, tuple] = {}
+        for b in take.bodies:
+            csv = open(self.out / f"{b.name}.csv", "w", encoding="ascii")
+            csv.write(_csv_header(header))
+            tum = open(self.out / f"{b.name}.tum", "w", encoding="ascii")
+            tum.write(TUM_HEADER + "\n")
+            rt = None
+            if realtime:
+                rt = open(self.out / f"{b.name}.realtime.tum", "w", encoding="ascii")
+                rt.write(TUM_HEADER + "\n")
+            self._files[b.name] = (csv, tum, rt)
+        self.flush({}, float("nan"))
+
+    def append(self, name: str, rows: BodyTrack, first_frame: int) -> None:
+        """Append the final rows ``rows`` of body ``name``, frames ``first_frame ...`` (must follow the last)."""
+        if first_frame != self.n_rows[name]:
+            raise ValueError(f"ResultAppender: {name}: rows from frame {first_frame}, expected {self.n_rows[name]}")
+        _check_track(name, rows)
+        csv, tum, rt = self._files[name]
+        csv.write(_csv_rows(rows, first_frame))
+        lagged, realtime = _tum_rows(rows)
+        tum.write(lagged)
+        if rt is not None and realtime is not None:
+            rt.write(realtime)
+        self.n_rows[name] += rows.n_frames
+
+    def due(self) -> bool:
+        """True when the last flush is ``flush_s`` or more ago."""
+        return time.monotonic() - self._t_flush >= self.flush_s
+
+    def flush(self, info: dict, seconds: float) -> None:
+        """Push the rows to disk; rewrite ``take.yaml`` and ``result.json`` with ``info`` and the frame count."""
+        for files in self._files.values():
+            for f in files:
+                if f is not None:
+                    f.flush()
+        n = min(self.n_rows.values(), default=0)
+        t = self.take
+        head = Take(t.rate_hz, n, t.start_time, t.bodies, Observations.empty(), t.rig, {}, t.meta)
+        _replace_file(self.out / TAKE_FILE, lambda p: write_take_yaml(head, p))
+        doc = _result_doc(self.method, seconds, list(self.n_rows), info)
+        _replace_file(self.out / RESULT_JSON, lambda p: p.write_text(doc, encoding="utf-8"))
+        self._t_flush = time.monotonic()
+
+    def close(self, info: dict, seconds: float) -> Path:
+        """Final flush; closes the files. Returns the folder."""
+        self.flush(info, seconds)
+        for files in self._files.values():
+            for f in files:
+                if f is not None:
+                    f.close()
+        return self.out
 
 
 # ----------------------------------------------------------------------------------------------

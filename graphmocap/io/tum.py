@@ -20,7 +20,7 @@ import numpy as np
 
 from graphmocap.io.errors import TakeFormatError
 
-__all__ = ["read_tum", "write_tum", "TUM_HEADER"]
+__all__ = ["read_tum", "write_tum", "tum_lines", "TUM_HEADER"]
 
 #: Comment line written at the top of every TUM file.
 TUM_HEADER = "# timestamp tx ty tz qx qy qz qw"
@@ -116,6 +116,15 @@ def write_tum(path: str | Path, times: np.ndarray, poses: np.ndarray, *, header:
     ValueError
         Shapes do not match or a value is not finite (filter failed frames out before writing).
     """
+    body = tum_lines(times, poses)
+    text = (TUM_HEADER + "\n" if header else "") + body
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="ascii")
+
+
+def tum_lines(times: np.ndarray, poses: np.ndarray) -> str:
+    """The TUM lines of :func:`write_tum` (each ending in a newline; no header)."""
     times = np.asarray(times, dtype=float).reshape(-1)
     poses = np.asarray(poses, dtype=float)
     if poses.ndim != 2 or poses.shape != (times.shape[0], 7):
@@ -124,11 +133,7 @@ def write_tum(path: str | Path, times: np.ndarray, poses: np.ndarray, *, header:
         raise ValueError("write_tum: non-finite time or pose value (drop those rows before writing)")
     cols = [list(map("%.9f".__mod__, times.tolist()))]
     cols += [list(map(repr, poses[:, j].tolist())) for j in range(7)]
-    body = "\n".join(map(" ".join, zip(*cols, strict=True)))
-    text = (TUM_HEADER + "\n" if header else "") + body + ("\n" if body else "")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text, encoding="ascii")
+    return "".join(line + "\n" for line in map(" ".join, zip(*cols, strict=True)))
 
 
 def _fast_parse(data: bytes) -> np.ndarray | None:

@@ -1,0 +1,108 @@
+"""Play a take out as an LSL source stream at its real timing (the stand-in for the capture hardware)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from graphmocap.core.model import Take
+from graphmocap.live.layout import END_OF_TAKE, layout_for_take, take_samples
+from graphmocap.live.lsl import import_pylsl, rig_text, source_info
+
+__all__ = ["replay"]
+
+
+def replay(
+    take: Take,
+    readings: np.ndarray | None,
+    *,
+    name: str = "graphmocap-source",
+    source_id: str | None = None,
+    speed: float = 1.0,
+    loop: bool = False,
+    start_frame: int = 0,
+    wait_s: float = 0.0,
+    nominal_range_m: dict[int, float] | None = None,
+    buffer_s: float = 30.0,
+    stop: threading.Event | None = None,
+    on_ready: Callable[[str], None] | None = None,
+) -> dict:
+    """Stream ``take`` one sample per frame: frame ``k`` at ``t0 + (k − start_frame) / (rate_hz · speed)``.
+
+    Parameters
+    ----------
+    take, readings : the take and (raw-readings takes) its readings ``u`` (px), else None (planes form)
+    name, source_id : LSL stream name and source_id (default ``source_id`` = ``name``)
+    speed : playback speed factor (2 = twice as fast; the frame counter and tracker times are unchanged)
+    loop : start over after the last frame, the frame counter continuing (``k + n·n_frames``)
+    start_frame : first frame to send (a source that comes back mid-take)
+    wait_s : wait up to this long for a consumer before the first frame
+    nominal_range_m : per-camera range behind raw-reading sigmas (from ``rig.yaml``), for the description
+    buffer_s : the outlet keeps at most this many seconds for a slow consumer
+    stop : set it to end the stream early (an end-of-take sample is still sent)
+    on_ready : called with a one-line description once the outlet exists
+
+    Returns
+    -------
+    dict with ``frames_sent`` and ``seconds`` (wall time of the playback).
+
+    Notes
+    -----
+    Each sample is stamped with its scheduled time (``pylsl.local_clock`` base): the measurement time
+    of the frame. After the last frame (without ``loop``) one sample with frame ``-1`` ends the take.
+    """
+    pylsl = import_pylsl()
+    if not (np.isfinite(speed) and speed > 0):
+        raise ValueError(f"--speed must be positive, got {speed}")
+    n = take.n_frames
+    if not 0 <= start_frame < max(n, 1):
+        raise ValueError(f"--start-frame {start_frame} is outside the take (0 .. {n - 1})")
+    layout = layout_for_take(take, readings)
+    rig_yaml = rig_text(take.rig, nominal_range_m) if take.rig is not None else None
+    info = source_info(layout, name, source_id or name, rig_yaml)
+    outlet = pylsl.StreamOutlet(info, 0, max(1, int(np.ceil(buffer_s))))
+    if on_ready is not None:
+        on_ready(
+            f"replay: {name!r} ({layout.form}, {layout.n_channels} channels, {take.rate_hz:g} Hz x {speed:g}, "
+            f"{n - start_frame} frames{', looping' if loop else ''})"
+        )
+    stop = stop or threading.Event()
+    if wait_s > 0:
+        outlet.wait_for_consumers(wait_s)
+    period = 1.0 / (take.rate_hz * speed)
+    block = max(1, int(round(take.rate_hz)))  # frames encoded at a time (about one second)
+    t0 = pylsl.local_clock()
+    wall0 = time.monotonic()
+    sent = 0
+    k = start_frame
+    offset = 0  # frame counter of take frame k is k + offset (looping continues the counter)
+    cache = (None, None)
+    try:
+        while not stop.is_set() and n:
+            if k >= n:
+                if not loop:
+                    break
+                k, offset = 0, offset + n
+            a = (k // block) * block
+            if cache[0] != (a, offset):
+                cache = ((a, offset), take_samples(take, readings, layout, a, min(a + block, n), offset))
+            due_end = k + int(np.floor((pylsl.local_clock() - t0) / period)) - sent + 1
+            stop_at = min(due_end, a + block, n)
+            if stop_at <= k:
+                next_due = t0 + sent * period
+                stop.wait(min(max(next_due - pylsl.local_clock(), 0.0), 0.05))
+                continue
+            stamps = [t0 + (sent + j) * period for j in range(stop_at - k)]
+            outlet.push_chunk(cache[1][k - a : stop_at - a], stamps)
+            sent += stop_at - k
+            k = stop_at
+        end = np.full(layout.n_channels, np.nan)
+        end[0] = END_OF_TAKE
+        outlet.push_sample(end, t0 + sent * period)
+        time.sleep(1.0)  # let the last samples leave before the outlet goes (a lost inlet drops its buffer)
+    finally:
+        del outlet
+    return {"frames_sent": sent, "seconds": time.monotonic() - wall0}

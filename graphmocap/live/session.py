@@ -1,0 +1,607 @@
+"""``graphmocap live``: track the bodies of a live LSL source frame by frame and publish their poses.
+
+Per sample (one frame): decode the channels (:mod:`graphmocap.live.layout`), turn the readings into
+planes exactly as a take's are (:func:`~graphmocap.io.take_io.planes_from_readings`,
+:class:`~graphmocap.engine.frames.BodyFrames` of a one-frame take), push each body's planes through its
+:class:`~graphmocap.engine.fixed_lag.FixedLagRecorder` (the code behind ``graphmocap track --method
+fixed-lag``), publish the zero-latency poses, and append the rows that left the window to the result
+folder (and to the ``<name>-smoothed`` stream). Every sample is processed, in order; the numbers do not
+depend on timing.
+
+Faults
+------
+* frame counter gap of at most ``max_gap_s``: the missing frames get rows (empty frames: ``predicted``,
+  then ``failed`` after ``max_predicted_s``) — ``frames_missing``;
+* source lost (its outlet went away): the missing frames come as a gap when it returns; no stream for
+  ``end_after`` s ends the session;
+* malformed samples are counted per kind (``malformed`` in ``result.json``, one warning line per kind):
+  ``bad frame number`` (not an integer; skipped), ``frame number going backwards or repeated`` (skipped),
+  ``frame number jumping`` (beyond ``max_gap_s``; skipped — three samples in a row that continue each
+  other are taken as a restarted counter, and tracking goes on from the next row), ``timestamp going
+  backwards`` (tracked; the poses carry the source's stamp), ``non-finite reading`` (the reading is
+  dropped), ``unknown camera or marker in an extra slot`` (dropped), ``wrong channel count`` (a
+  stream that came back under the source's name with another layout; its samples are skipped).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import signal
+import sys
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from graphmocap.core.model import Observations, Rig, RigidBody, Take
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.fixed_lag import FixedLagRecorder, fixed_lag_info
+from graphmocap.engine.frames import BodyFrames, FramePlanes
+from graphmocap.engine.graph import pose_to_row
+from graphmocap.io.results import ResultAppender
+from graphmocap.io.take_io import planes_from_readings
+from graphmocap.live.layout import END_OF_TAKE, DecodedFrame, check_against
+from graphmocap.live.lsl import SOURCE_TYPE, import_pylsl, layout_of, read_rig_text, resolve, rig_yaml_of
+
+__all__ = ["LiveOptions", "LiveSession", "LiveError", "STATUS_CONFIDENCE", "pose_channels"]
+
+#: Value of a body's status channel in the pose streams.
+STATUS_CONFIDENCE = {"solved": 1.0, "extrapolated": 0.75, "predicted": 0.5, "failed": 0.0}
+_RESTART_RUN = 3  # samples in a row that continue each other: a restarted frame counter
+_NORMAL_MIN = 1e-9  # |n| below this is no plane (as the take reader)
+_NORMAL_RENORM_TOL = 1e-12  # | |n| - 1 | above this: rescale (n, d), as the take reader
+
+
+class LiveError(Exception):
+    """A problem to report as one line before (or instead of) tracking (exit status 2)."""
+
+
+@dataclass
+class LiveOptions:
+    """Settings of one live session (see ``graphmocap live --help``)."""
+
+    source: str
+    bodies: tuple[RigidBody, ...]
+    out: Path
+    configs: dict[str, SmootherConfig]  # per body, numeric q
+    rig: Rig | None = None
+    nominal_range_m: dict[int, float] = field(default_factory=dict)
+    publish: str = "graphmocap-poses"
+    duration_s: float | None = None
+    timeout_s: float = 10.0
+    end_after_s: float = 10.0
+    max_gap_s: float = 10.0
+    inlet_buffer_s: float = 60.0
+    outlet_buffer_s: float = 10.0
+    flush_s: float = 0.5
+    final_updates: int = 0
+    status_line: bool = False
+
+
+def pose_channels(bodies: tuple[RigidBody, ...]) -> list[dict[str, str]]:
+    """Channels of the pose streams: ``frame``, then per body X, Y, Z, OrientationA–D, status."""
+    out = [{"label": "frame", "type": "FrameIndex", "unit": "count"}]
+    for b in bodies:
+        for axis in "XYZ":
+            out.append({"label": f"{b.name}_{axis}", "object": b.name, "type": f"Position{axis}", "unit": "meters"})
+        for part, comp in zip("ABCD", "wxyz", strict=True):
+            out.append(
+                {
+                    "label": f"{b.name}_Orientation{part}",
+                    "object": b.name,
+                    "type": f"Orientation{part}",
+                    "unit": "normalized",
+                    "component": comp,
+                }
+            )
+        out.append({"label": f"{b.name}_status", "object": b.name, "type": "Confidence", "unit": "normalized"})
+    return out
+
+
+class _Series:
+    """A growing float array (latencies)."""
+
+    def __init__(self) -> None:
+        self.data = np.zeros(1024)
+        self.n = 0
+
+    def add(self, x: float) -> None:
+        if self.n == self.data.shape[0]:
+            self.data = np.concatenate([self.data, np.zeros(self.n)])
+        self.data[self.n] = x
+        self.n += 1
+
+    def stats_ms(self, prefix: str) -> dict[str, float]:
+        x = self.data[: self.n] * 1e3
+        if not x.size:
+            return {f"{prefix}_p50": float("nan"), f"{prefix}_p99": float("nan"), f"{prefix}_max": float("nan")}
+        p50, p99 = np.percentile(x, [50, 99])
+        return {f"{prefix}_p50": float(p50), f"{prefix}_p99": float(p99), f"{prefix}_max": float(x.max())}
+
+
+class LiveSession:
+    """One ``graphmocap live`` run: resolve, check, track until the end, finish the folder.
+
+    Parameters
+    ----------
+    options : LiveOptions
+    log : one-line messages (warnings, notes), default: stderr
+    """
+
+    def __init__(self, options: LiveOptions, log: Callable[[str], None] | None = None) -> None:
+        self.o = options
+        self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.pylsl = import_pylsl()
+        self.stop = threading.Event()
+        self.stop_reason = ""
+        # counters
+        self.frames_received = 0
+        self.frames_missing = 0
+        self.samples_malformed = 0
+        self.malformed: dict[str, int] = {}
+        self.counter_restarts: list[list[int]] = []
+        self.gaps_logged = 0
+        self.latency = _Series()  # sample taken from the inlet → its pose pushed (s)
+        self.age = _Series()  # sample's timestamp → its pose pushed (s)
+        self.update_s: list[np.ndarray] = []
+
+    # ------------------------------------------------------------------ setup
+    def _connect(self, timeout: float):
+        info = resolve(self.o.source, timeout, stream_type=SOURCE_TYPE)
+        if info is None:
+            return None, None
+        inlet = self.pylsl.StreamInlet(
+            info,
+            max_buflen=max(1, int(np.ceil(self.o.inlet_buffer_s))),
+            recover=True,  # a lost inlet keeps its buffered samples; a restarted source is picked up again
+            processing_flags=self.pylsl.proc_clocksync,
+            as_numpy=True,
+        )
+        full = inlet.info(max(timeout, 2.0))
+        # the first clock-offset estimate takes ~0.6 s: get it before the data flows, not on the first sample
+        inlet.time_correction(max(timeout, 2.0))
+        inlet.open_stream(max(timeout, 2.0))
+        return inlet, full
+
+    def _setup(self) -> None:
+        o = self.o
+        inlet, full = self._connect(o.timeout_s)
+        if inlet is None:
+            raise LiveError(f"no LSL stream named (or with source_id) {o.source!r} appeared within {o.timeout_s:g} s")
+        self.inlet = inlet
+        try:
+            self.layout = layout_of(full)
+        except ValueError as exc:
+            raise LiveError(str(exc)) from None
+        rig, nominal = o.rig, o.nominal_range_m
+        if rig is None and self.layout.form == "readings":
+            text = rig_yaml_of(full)
+            if text is not None:
+                rig, nominal = read_rig_text(text)
+        try:
+            check_against(self.layout, o.bodies, rig)
+        except ValueError as exc:
+            raise LiveError(str(exc)) from None
+        self.rig, self.nominal = rig, nominal
+        self.known_cameras = np.unique(self.layout.cameras) if rig is None else rig.ids
+        self.source_meta = {
+            "name": full.name(),
+            "source_id": full.source_id(),
+            "hostname": full.hostname(),
+            "uid": full.uid(),
+            "channels": full.channel_count(),
+            "form": self.layout.form,
+        }
+        missing = [b.name for b in o.bodies if b.name not in o.configs]
+        if missing:
+            raise LiveError(f"no smoother settings for body {missing[0]!r}")
+        self.recorders = {b.name: FixedLagRecorder(b.name, o.configs[b.name], self.layout.rate_hz) for b in o.bodies}
+        self.lag_frames = next(iter(self.recorders.values())).tracker.lag_frames if o.bodies else 0
+        self._make_outlets()
+
+    def _make_outlets(self) -> None:
+        o, pylsl = self.o, self.pylsl
+        channels = pose_channels(o.bodies)
+        self.outlets = []
+        for name, lagged in ((o.publish, False), (f"{o.publish}-smoothed", True)):
+            info = pylsl.StreamInfo(name, "MoCap", len(channels), self.layout.rate_hz, pylsl.cf_double64, name)
+            desc = info.desc()
+            chs = desc.append_child("channels")
+            for ch in channels:
+                node = chs.append_child("channel")
+                for k, v in ch.items():
+                    node.append_child_value(k, v)
+            codes = desc.append_child("status_codes")
+            for st, val in STATUS_CONFIDENCE.items():
+                codes.append_child_value(st, repr(val))
+            acq = desc.append_child("acquisition")
+            acq.append_child_value("manufacturer", "graphmocap")
+            acq.append_child_value("model", "fixed-lag smoother, smoothed output" if lagged else "fixed-lag smoother")
+            acq.append_child_value("source", self.source_meta["name"])
+            acq.append_child_value("source_id", self.source_meta["source_id"])
+            lag_s = self.lag_frames / self.layout.rate_hz
+            # stamps are the frames' measurement times: the processing lag is compensated in them
+            acq.append_child_value("compensated_lag", repr(lag_s if lagged else 0.0))
+            if lagged:
+                sm = desc.append_child("smoothing")
+                sm.append_child_value("lag_s", repr(lag_s))
+                sm.append_child_value("lag_frames", str(self.lag_frames))
+            self.outlets.append(pylsl.StreamOutlet(info, 0, max(1, int(np.ceil(o.outlet_buffer_s)))))
+        self.pose_outlet, self.smoothed_outlet = self.outlets
+
+    # ------------------------------------------------------------------ per frame
+    def _planes(self, d: DecodedFrame, row: int, equiv: int) -> dict[str, FramePlanes]:
+        """Each body's planes of frame ``row`` (tracker time of counter ``equiv``), as a take's would be."""
+        t = self.layout.frame_time(equiv)
+        if self.layout.form == "readings":
+            keep = np.isin(d.camera, self.rig.ids)
+            camera, marker, dt = d.camera[keep], d.marker[keep], d.dt[keep]
+            with np.errstate(all="ignore"):
+                normal, offset, sigma = planes_from_readings(self.rig, camera, d.values[keep, 0], self.nominal)
+        else:
+            camera, marker, dt = d.camera, d.marker, d.dt
+            normal, offset, sigma = d.values[:, :3].copy(), d.values[:, 3].copy(), d.values[:, 4].copy()
+            norm = np.linalg.norm(normal, axis=1)
+            fix = np.abs(norm - 1.0) > _NORMAL_RENORM_TOL  # (n, d) ← (n, d)/|n|, the take reader's rule
+            with np.errstate(all="ignore"):
+                normal[fix] /= norm[fix, None]
+                offset[fix] /= norm[fix]
+            offset[norm < _NORMAL_MIN] = np.nan
+        ok = np.isfinite(normal).all(axis=1) & np.isfinite(offset)
+        if not ok.all():
+            self._malformed("non-finite reading", row, int((~ok).sum()), count_sample=False)
+            camera, marker, dt, normal, offset, sigma = (a[ok] for a in (camera, marker, dt, normal, offset, sigma))
+        obs = Observations(np.zeros(len(camera), np.int64), t + dt, camera, marker, normal, offset, sigma)
+        take = Take(self.layout.rate_hz, 1, t, self.o.bodies, obs, self.rig)
+        return {
+            b.name: dataclasses.replace(BodyFrames(take, b, self.o.configs[b.name].default_plane_sigma_m)[0], frame=row)
+            for b in self.o.bodies
+        }
+
+    def _malformed(self, kind: str, where: int | str, n: int = 1, *, count_sample: bool = True) -> None:
+        if kind not in self.malformed:
+            self.log(
+                f"graphmocap live: warning: {kind} (at frame {where}); "
+                f"further ones are counted in result.json (malformed.{kind.replace(' ', '_')})"
+            )
+        self.malformed[kind] = self.malformed.get(kind, 0) + n
+        if count_sample:
+            self.samples_malformed += 1
+
+    def _track(self, planes: dict[str, FramePlanes] | None, row: int, stamp: float, equiv: int) -> None:
+        """Push frame ``row`` (``planes`` None: nothing arrived for it) and publish its outputs."""
+        if planes is None:
+            planes = self._planes(self._empty, row, equiv)
+        sample = np.full(self.pose_outlet.channel_count, np.nan)
+        sample[0] = row
+        j = 1
+        for b in self.o.bodies:
+            est = self.recorders[b.name].push(planes[b.name])
+            if est.pose is not None:
+                r = pose_to_row(est.pose)
+                sample[j : j + 3] = r[:3]
+                sample[j + 3 : j + 7] = (r[6], r[3], r[4], r[5])  # w, x, y, z
+            sample[j + 7] = STATUS_CONFIDENCE[est.status]
+            self.status_now[b.name] = est.status
+            j += 8
+        self.pose_outlet.push_sample(sample, stamp)
+        self.stamps.append((row, stamp))
+        self.next_row = row + 1
+        self._emit_final()
+
+    def _emit_final(self, final: bool = False) -> None:
+        """Rows that left the window (``final``: all rows, the window flushed): to the folder and the smoothed stream."""
+        chunks = {}
+        for b in self.o.bodies:
+            rec = self.recorders[b.name]
+            f0 = rec.first_frame
+            rows = rec.finish(self.o.final_updates) if final else rec.pop_final()
+            if rows.n_frames:
+                chunks[b.name] = (rows, f0)
+                self.writer.append(b.name, rows, f0)
+                self.update_s.append(rows.extra["latency_s"].copy())
+        if not chunks:
+            return
+        rows0, first = next(iter(chunks.values()))
+        n = rows0.n_frames
+        out = np.full((n, self.smoothed_outlet.channel_count), np.nan)
+        out[:, 0] = np.arange(first, first + n)
+        j = 1
+        for b in self.o.bodies:
+            rows, _ = chunks[b.name]
+            out[:, j : j + 3] = rows.position
+            out[:, j + 3] = rows.quat[:, 3]  # w
+            out[:, j + 4 : j + 7] = rows.quat[:, :3]  # x, y, z
+            out[:, j + 7] = [STATUS_CONFIDENCE[s] for s in rows.status.tolist()]
+            j += 8
+        stamps = []
+        while self.stamps and self.stamps[0][0] < first + n:
+            r, stamp = self.stamps.popleft()
+            if r >= first:
+                stamps.append(stamp)
+        self.smoothed_outlet.push_chunk(out, stamps)
+        self.frames_out = first + n
+
+    def _counter(self, k: int) -> tuple[str, int]:
+        """Classify frame counter ``k``: (``ok``|``gap``|``skip``, counter in tracker numbering)."""
+        if self.last_equiv is None:
+            return "ok", k
+        equiv = k + self.shift
+        if equiv == self.last_equiv + 1:
+            self._run = None
+            return "ok", equiv
+        if self.last_equiv + 1 < equiv <= self.last_equiv + self.max_gap:
+            self._run = None
+            return "gap", equiv
+        # backwards, repeated or a far jump: a restarted counter once a few samples continue each other
+        if self._run is not None and k == self._run[0] + 1:
+            self._run = (k, self._run[1] + 1)
+        else:
+            self._run = (k, 1)
+        if self._run[1] >= _RESTART_RUN:
+            self.shift = self.last_equiv + 1 - k
+            self.counter_restarts.append([self.next_row, int(k)])
+            self.log(
+                f"graphmocap live: warning: the source's frame counter restarted (now {k}); "
+                f"rows go on from frame {self.next_row}"
+            )
+            self._run = None
+            return "ok", k + self.shift
+        kind = "frame number jumping" if equiv > self.last_equiv else "frame number going backwards or repeated"
+        self._malformed(kind, k)
+        return "skip", equiv
+
+    def _on_sample(self, x: np.ndarray, ts: float, taken: float) -> None:
+        self.frames_received += 1
+        if x.shape[0] != self.layout.n_channels:
+            self._malformed("wrong channel count", "?")
+            return
+        d = self.layout.decode(x, self.known_cameras)
+        if d.frame == END_OF_TAKE:
+            self.stop_reason = "end of take"
+            self.stop.set()
+            return
+        if d.frame < 0:
+            self._malformed("bad frame number", "?")
+            return
+        action, equiv = self._counter(d.frame)
+        if action == "skip":
+            return
+        if self.first_equiv is None:
+            self.first_equiv = equiv
+            self._start_writer(equiv)
+        if self.last_ts is not None and ts < self.last_ts:
+            self._malformed("timestamp going backwards", d.frame)
+        elif d.problems:
+            for kind, n in d.problems.items():
+                self._malformed(kind, d.frame, n, count_sample=False)
+            self.samples_malformed += 1
+        row = equiv - self.first_equiv  # a restarted counter is shifted to continue (self.shift)
+        if action == "gap":
+            gap = equiv - self.last_equiv - 1
+            self.frames_missing += gap
+            if self.gaps_logged < 20:
+                self.log(
+                    f"graphmocap live: frames {self.next_row}..{row - 1} missing from the source (rows predicted/failed)"
+                )
+                self.gaps_logged += 1
+            for g in range(gap):
+                # stamps of the missing frames: between the last sample's and this one's
+                stamp = self.last_ts + (ts - self.last_ts) * (g + 1) / (gap + 1)
+                self._track(None, self.next_row, stamp, self.last_equiv + 1 + g)
+        self._track(self._planes(d, row, equiv), row, ts, equiv)
+        self.last_equiv, self.last_ts = equiv, ts
+        now = self.pylsl.local_clock()
+        self.latency.add(now - taken)
+        self.age.add(now - ts)
+
+    def _start_writer(self, equiv: int) -> None:
+        head = Take(
+            self.layout.rate_hz,
+            0,
+            self.layout.frame_time(equiv),
+            self.o.bodies,
+            Observations.empty(),
+            self.rig,
+            {},
+            {"lsl_source": self.source_meta, "source_first_frame": int(equiv)},
+        )
+        with_std = any(c.covariance for c in self.o.configs.values())
+        self.writer = ResultAppender(self.o.out, head, "fixed-lag", with_std=with_std, flush_s=self.o.flush_s)
+
+    # ------------------------------------------------------------------ info / status
+    def info(self) -> dict:
+        cfg = next(iter(self.o.configs.values())) if self.o.configs else SmootherConfig()
+        upd = self.update_s or [np.zeros(0)]
+        info = fixed_lag_info(cfg, upd, {n: int(r.tracker.resets) for n, r in self.recorders.items()}, {})
+        info["q"] = {n: [c.q_rotation, c.q_translation] for n, c in self.o.configs.items()}
+        # offline's latency_ms_* is the update time; live reports arrival → pose pushed under those names
+        info["update_ms_p50"] = info.pop("latency_ms_p50")
+        info["update_ms_p99"] = info.pop("latency_ms_p99")
+        info["update_ms_mean"] = info.pop("latency_ms_mean")
+        info.update(self.latency.stats_ms("latency_ms"))
+        info.update(self.age.stats_ms("age_ms"))
+        info.update(
+            {
+                "live": True,
+                "source": self.source_meta,
+                "publish": [self.o.publish, f"{self.o.publish}-smoothed"],
+                "frames_received": self.frames_received,
+                "frames_out": self.frames_out,
+                "samples_malformed": self.samples_malformed,
+                "frames_missing": self.frames_missing,
+                "malformed": {k.replace(" ", "_"): v for k, v in self.malformed.items()},
+                "counter_restarts": self.counter_restarts,
+                "stopped_by": self.stop_reason or "running",
+                "final_updates": self.o.final_updates,
+            }
+        )
+        return info
+
+    def _status(self, force: bool = False) -> None:
+        if not self.o.status_line:
+            return
+        now = time.monotonic()
+        if not force and now - self._t_status < 0.5:
+            return
+        rate = (self.frames_received - self._n_status) / max(now - self._t_status, 1e-9)
+        self._t_status, self._n_status = now, self.frames_received
+        lat = self.latency.stats_ms("l")
+        bodies = " ".join(f"{n}:{s}" for n, s in self.status_now.items())
+        line = (
+            f"{rate:7.1f} frames/s  latency p50 {lat['l_p50']:.2f} ms p99 {lat['l_p99']:.2f} ms  "
+            f"missing {self.frames_missing}  malformed {self.samples_malformed}  {bodies}"
+        )
+        sys.stdout.write("\r" + line[:200] + "\x1b[K")
+        sys.stdout.flush()
+
+    # ------------------------------------------------------------------ run
+    def run(self) -> dict:
+        """Track until end of take, ``duration_s``, SIGINT/SIGTERM or the source gone for ``end_after_s``.
+
+        Returns ``result.json``'s info. Raises :class:`LiveError` before tracking starts.
+        """
+        self._setup()
+        o = self.o
+        self.max_gap = max(1, int(round(o.max_gap_s * self.layout.rate_hz)))
+        self.last_equiv = self.first_equiv = self.last_ts = None
+        self.shift, self._run, self.next_row, self.frames_out = 0, None, 0, 0
+        self.stamps: deque[tuple[int, float]] = deque()
+        self.status_now = {b.name: "-" for b in o.bodies}
+        self._t_status, self._n_status = time.monotonic(), 0
+        self._empty = DecodedFrame(0, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 1)), np.zeros(0))
+        if self.layout.form == "planes":
+            self._empty.values = np.zeros((0, 5))
+        self.writer = None
+        self._lost_at: float | None = None  # when the source was found gone (None: present)
+        self._last_sample = time.monotonic()
+        self._last_probe = 0.0
+        self._refused: set[str] = set()
+        old = self._install_signals()
+        t_start = time.monotonic()
+        try:
+            while not self.stop.is_set():
+                now = time.monotonic()
+                if o.duration_s is not None and now - t_start >= o.duration_s:
+                    self.stop_reason = "duration"
+                    break
+                if self._lost_at is not None and now - self._lost_at >= o.end_after_s:
+                    self.stop_reason = "source gone"
+                    self.log(f"graphmocap live: source gone for {o.end_after_s:g} s: finishing")
+                    break
+                if self.inlet is None:
+                    self._reconnect()
+                    continue
+                try:
+                    x, ts = self.inlet.pull_sample(timeout=0.1)
+                except (self.pylsl.util.LostError, self.pylsl.util.TimeoutError, RuntimeError):
+                    self._gone("source lost")
+                    self._close_inlet()
+                    continue
+                if x is None:
+                    if now - self._last_sample >= 1.0 and now - self._last_probe >= 1.0:
+                        self._probe()
+                    self._status()
+                    continue
+                if self._lost_at is not None:
+                    self.log(f"graphmocap live: source back (frame counter {int(x[0]) if np.isfinite(x[0]) else x[0]})")
+                self._lost_at = None
+                self._last_sample = time.monotonic()
+                self._on_sample(x, ts, self.pylsl.local_clock())
+                if self.writer is not None and self.writer.due():
+                    self.writer.flush(self.info(), time.monotonic() - t_start)
+                self._status()
+            if self.stop.is_set() and not self.stop_reason:
+                self.stop_reason = "signal"
+            return self._finish(time.monotonic() - t_start)
+        finally:
+            self._restore_signals(old)
+            self._close_inlet()
+            for outlet in getattr(self, "outlets", []):
+                del outlet
+            self.outlets = []
+            self.pose_outlet = self.smoothed_outlet = None
+
+    def _gone(self, what: str) -> None:
+        if self._lost_at is None:
+            self._lost_at = time.monotonic()
+            self.log(
+                f"graphmocap live: {what} after frame {self.next_row - 1}; "
+                f"waiting up to {self.o.end_after_s:g} s for it to come back"
+            )
+
+    def _probe(self) -> None:
+        """No samples for a while: is the source still there (quiet), gone, or restarted under its name?"""
+        self._last_probe = time.monotonic()
+        info = resolve(self.o.source, 0.3, stream_type=SOURCE_TYPE)
+        if info is None:
+            self._gone("source gone")
+        elif info.uid() != self.source_meta["uid"]:
+            # a new outlet under the source's name: connect to it ourselves (checking its layout)
+            self._gone("source restarted")
+            self._close_inlet()
+
+    def _reconnect(self) -> None:
+        if self._lost_at is None:
+            self._lost_at = time.monotonic()
+        inlet, full = self._connect(0.5)
+        if inlet is None:
+            return
+        try:
+            layout = layout_of(full)
+        except ValueError:
+            layout = None
+        if layout is None or (layout.to_dict(), layout.channels()) != (self.layout.to_dict(), self.layout.channels()):
+            if full.uid() not in self._refused:
+                self._refused.add(full.uid())
+                self._malformed("wrong channel count", self.next_row, count_sample=False)
+                self.log(
+                    f"graphmocap live: warning: {self.o.source!r} came back with {full.channel_count()} channels "
+                    f"(expected {self.layout.n_channels} in this layout): not tracked, waiting for the source"
+                )
+            inlet.close_stream()
+            del inlet
+            time.sleep(0.2)
+            return
+        self.inlet = inlet
+        self.source_meta["uid"] = full.uid()
+        self._last_sample = time.monotonic()
+
+    def _close_inlet(self) -> None:
+        inlet = getattr(self, "inlet", None)
+        self.inlet = None
+        if inlet is not None:
+            try:
+                inlet.close_stream()
+            except Exception:  # noqa: BLE001 - a lost stream may refuse; the inlet goes anyway
+                pass
+            del inlet
+
+    def _finish(self, seconds: float) -> dict:
+        if self.writer is None:  # not one frame arrived: an empty but complete folder
+            self._start_writer(0)
+        self._emit_final(final=True)
+        self._status(force=True)
+        if self.o.status_line:
+            sys.stdout.write("\n")
+        info = self.info()
+        self.writer.close(info, seconds)
+        return info
+
+    def _install_signals(self):
+        if threading.current_thread() is not threading.main_thread():
+            return None
+
+        def handler(signum, frame):
+            self.stop_reason = signal.Signals(signum).name
+            self.stop.set()
+
+        return {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def _restore_signals(self, old) -> None:
+        for s, h in (old or {}).items():
+            signal.signal(s, h)
