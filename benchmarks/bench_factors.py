@@ -4,9 +4,9 @@ Run: ``python benchmarks/bench_factors.py [--planes 240] [--repeat 2000] [--fram
 
 Reports, per robust kernel, microseconds per call of
 
-* ``error()`` and ``linearize()`` of one :func:`factors.StackedPlaneFactor` holding every plane;
+* ``error()`` and ``linearize()`` of one :func:`graphmocap.factors.StackedPlaneFactor` holding every plane;
 * the same through ``gtsam.WnoaInterpFactorPose3`` (planes at 4 strobe times between two states);
-* a graph of per-plane :func:`factors.PointOnPlaneFactor` with ``noiseModel.Robust`` (the reference);
+* a graph of per-plane :func:`graphmocap.factors.PointOnPlaneFactor` with ``noiseModel.Robust`` (the reference);
 
 and the mean wall time of one iSAM2 update adding a frame (WNOA motion prior + one stacked factor),
 for the stacked factor and for per-plane factors.
@@ -21,8 +21,8 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import V, X
 
-from factors import KERNELS, PointOnPlaneFactor, StackedPlaneFactor, plane_residuals, robust_noise_model
-from factors.interp import InterpolatedPlaneFactor
+from graphmocap.factors import KERNELS, PointOnPlaneFactor, StackedPlaneFactor, plane_residuals, robust_noise_model
+from graphmocap.factors.interp import InterpolatedPlaneFactor
 
 Q_PSD = np.array([50.0, 50.0, 50.0, 5.0, 5.0, 5.0])
 DT = 1.0 / 240.0

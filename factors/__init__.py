@@ -5,13 +5,13 @@
   computed inside one ``CustomFactor`` (equal to the per-plane factors with ``noiseModel.Robust``).
 * :func:`MultiPoseStackedPlaneFactor` — the same over several pose keys (strobe-time interpolation).
 * :func:`plane_residuals`, :func:`plane_weights` — diagnostics at a pose.
-* :mod:`factors.kernels` — the M-estimators, equal to GTSAM's ``noiseModel.mEstimator``.
-* :mod:`factors.interp` — WNOA-interpolated plane factors (``gtsam.WnoaInterpFactorPose3``).
+* :mod:`graphmocap.factors.kernels` — the M-estimators, equal to GTSAM's ``noiseModel.mEstimator``.
+* :mod:`graphmocap.factors.interp` — WNOA-interpolated plane factors (``gtsam.WnoaInterpFactorPose3``).
 """
 
-from factors.kernels import DEFAULT_KERNEL_PARAMS, KERNELS, robust_noise_model
-from factors.point_on_plane import PointOnPlaneFactor
-from factors.stacked import (
+from graphmocap.factors.kernels import DEFAULT_KERNEL_PARAMS, KERNELS, robust_noise_model
+from graphmocap.factors.point_on_plane import PointOnPlaneFactor
+from graphmocap.factors.stacked import (
     MultiPoseStackedPlaneFactor,
     StackedPlaneFactor,
     plane_residuals,

@@ -34,7 +34,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.stacked import MultiPoseStackedPlaneFactor, StackedPlaneFactor
+from graphmocap.factors.stacked import MultiPoseStackedPlaneFactor, StackedPlaneFactor
 
 __all__ = ["InterpolatedPlaneFactor", "DEFAULT_INTERP_SYMBOLS"]
 
@@ -62,8 +62,8 @@ def InterpolatedPlaneFactor(  # noqa: N802 - named like a GTSAM factor
 
     Planes whose time is within ``time_tol`` of ``t_a`` (``t_b``) sit directly on ``state_a.pose``
     (``state_b.pose``); every other distinct time ``τ`` gets one WNOA-interpolated pose. When no
-    plane needs interpolation the plain :func:`~factors.stacked.StackedPlaneFactor` (or a
-    two-key :func:`~factors.stacked.MultiPoseStackedPlaneFactor`) is returned.
+    plane needs interpolation the plain :func:`~graphmocap.factors.stacked.StackedPlaneFactor` (or a
+    two-key :func:`~graphmocap.factors.stacked.MultiPoseStackedPlaneFactor`) is returned.
 
     Parameters
     ----------
@@ -71,7 +71,7 @@ def InterpolatedPlaneFactor(  # noqa: N802 - named like a GTSAM factor
         Bordering estimated states (pose key, velocity key, time in s), ``t_a < t_b``.
     times : (N,) or scalar, time of each plane (s), ``t_a ≤ τ ≤ t_b``.
     normals, offsets, points_body, sigmas, kernel, kernel_param
-        As :func:`~factors.stacked.StackedPlaneFactor`.
+        As :func:`~graphmocap.factors.stacked.StackedPlaneFactor`.
     q_psd_diag : (6,) WNOA power spectral density, order ``[ω, v]``
         ((rad/s²)²/Hz, (m/s²)²/Hz); the same as the graph's ``WnoaMotionFactorPose3``. Required
         when a plane needs interpolation.

@@ -33,8 +33,8 @@ from collections.abc import Sequence
 import gtsam
 import numpy as np
 
-from factors.kernels import kernel_functions, kernel_split, resolve_kernel
-from factors.point_on_plane import check_plane_arrays
+from graphmocap.factors.kernels import kernel_functions, kernel_split, resolve_kernel
+from graphmocap.factors.point_on_plane import check_plane_arrays
 
 __all__ = [
     "StackedPlaneFactor",
@@ -243,7 +243,7 @@ def StackedPlaneFactor(  # noqa: N802 - named like a GTSAM factor
     """All planes of one body in one frame as a single robust ``CustomFactor`` on a ``Pose3`` key.
 
     Equal — error, linearisation and therefore every optimiser step — to N
-    :func:`~factors.point_on_plane.PointOnPlaneFactor` with
+    :func:`~graphmocap.factors.point_on_plane.PointOnPlaneFactor` with
     ``noiseModel.Robust(mEstimator(kernel_param), Isotropic.Sigma(1, σ_i))`` (or plain
     ``Isotropic.Sigma(1, σ_i)`` for ``kernel='none'``).
 
@@ -257,7 +257,7 @@ def StackedPlaneFactor(  # noqa: N802 - named like a GTSAM factor
     sigmas : (N,) or scalar, standard deviation of each plane residual (m).
     kernel : {'none', 'huber', 'cauchy', 'tukey', 'geman_mcclure'}
     kernel_param : float or None
-        Kernel threshold in units of σ (``None``: :data:`factors.kernels.DEFAULT_KERNEL_PARAMS`).
+        Kernel threshold in units of σ (``None``: :data:`graphmocap.factors.kernels.DEFAULT_KERNEL_PARAMS`).
 
     Returns
     -------

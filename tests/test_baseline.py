@@ -18,24 +18,26 @@ from graphmocap.baseline import (  # noqa: E402
     MarkerKalmanBank,
     make_filterpy_filter,
     numba_available,
+    track_baseline,
+)
+from graphmocap.core.crlb import crlb_rms  # noqa: E402
+from graphmocap.core.geometry import quat_to_rotmat, rotation_angle, so3_exp, so3_log  # noqa: E402
+from graphmocap.core.metrics import pose_errors, summarize  # noqa: E402
+from graphmocap.core.model import Observations, RigidBody, Take  # noqa: E402
+from graphmocap.perframe import (  # noqa: E402
     p_from_rotation,
     rotation_from_p,
     rotation_from_p_derivatives,
     solve_frame,
     solve_frames,
-    track_baseline,
 )
-from graphmocap.baseline.solver import (  # noqa: E402
+from graphmocap.perframe.solver import (  # noqa: E402
     newton_reduced,
     reduced_cost,
     reduced_gradient,
     reduced_jacobian,
     reduced_problem,
 )
-from graphmocap.core.crlb import crlb_rms  # noqa: E402
-from graphmocap.core.geometry import quat_to_rotmat, rotation_angle, so3_exp, so3_log  # noqa: E402
-from graphmocap.core.metrics import pose_errors, summarize  # noqa: E402
-from graphmocap.core.model import Observations, RigidBody, Take  # noqa: E402
 
 needs_numba = pytest.mark.skipif(not numba_available(), reason="numba not installed")
 
@@ -115,7 +117,7 @@ def test_F_is_the_gradient_and_its_analytic_jacobian_matches_differences():
 
 @needs_numba
 def test_numba_newton_and_exact_jacobian_match_numpy():
-    from graphmocap.baseline import _kernels as K
+    from graphmocap.perframe import _kernels as K
 
     rng = np.random.default_rng(3)
     for _ in range(5):
@@ -234,7 +236,7 @@ def test_kalman_bank_is_numerically_filterpy():
     assert isinstance(kfs[0], KalmanFilter)
     kern = None
     if numba_available():
-        from graphmocap.baseline import _kernels as K
+        from graphmocap.baseline import _tracker_kernels as K
 
         kern = (bank.x.copy(), bank.P.copy(), np.empty((3, 3)), np.empty((3, 3)))
     for step in range(60):

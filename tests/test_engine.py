@@ -226,7 +226,7 @@ def test_live_tracker_refuses_auto_q():
 
 
 def test_auto_q_recovers_the_psd_of_a_wnoa_motion(rig_center):
-    from graphmocap.engine.batch import init_pass
+    from graphmocap.engine.init import init_pass
     from graphmocap.engine.qestimate import resolve_q
 
     q_rot, q_trans = 2.0, 0.2

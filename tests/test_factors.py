@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import V, X
 
-from factors import (
+from graphmocap.factors import (
     KERNELS,
     MultiPoseStackedPlaneFactor,
     PointOnPlaneFactor,
@@ -17,8 +17,8 @@ from factors import (
     plane_whitened_residuals,
     robust_noise_model,
 )
-from factors.interp import InterpolatedPlaneFactor
-from factors.kernels import DEFAULT_KERNEL_PARAMS, gtsam_mestimator, kernel_functions
+from graphmocap.factors.interp import InterpolatedPlaneFactor
+from graphmocap.factors.kernels import DEFAULT_KERNEL_PARAMS, gtsam_mestimator, kernel_functions
 
 KEY = X(0)
 

@@ -7,7 +7,7 @@ For each frame of a body, in processing order (forward or backward in time):
    orientations relative to the latest one, ``R_pred = exp(Σ L_j θ_j) R_0`` (order 2 = constant
    acceleration, 1 = constant velocity). The Kalman filters of the markers are predicted one step.
 2. **Solve** with the frame's own planes (>= ``min_planes``) by Newton from the prediction
-   (:func:`graphmocap.baseline.solver.solve_frame`). Without a prediction (first frames, after a failure) or if
+   (:func:`graphmocap.perframe.solver.solve_frame`). Without a prediction (first frames, after a failure) or if
    Newton did not converge, the frame is *bootstrapped*: Newton from each of the 24 rotations of the cube
    group (every rotation is within 63° of one, inside the parameterisation's reach), the converged
    solution of least cost is kept; this needs ``bootstrap_min_planes`` planes.
@@ -31,25 +31,12 @@ from __future__ import annotations
 import numpy as np
 
 from graphmocap.baseline.kalman import MarkerKalmanBank
-from graphmocap.baseline.solver import solve_frame, solve_frames
 from graphmocap.core.geometry import so3_exp, so3_log
+from graphmocap.perframe.solver import cube_rotations, solve_frame, solve_frames
 
-__all__ = ["track_body_numpy", "cube_rotations", "SOLVED", "EXTRAPOLATED", "FAILED"]
+__all__ = ["track_body_numpy", "SOLVED", "EXTRAPOLATED", "FAILED"]
 
 SOLVED, EXTRAPOLATED, FAILED = 0, 1, 3
-
-
-def cube_rotations() -> np.ndarray:
-    """(24, 3, 3) the rotation group of the cube (signed permutation matrices with det +1)."""
-    out = []
-    for perm in ([0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]):
-        for signs in np.ndindex(2, 2, 2):
-            M = np.zeros((3, 3))
-            for i, j in enumerate(perm):
-                M[i, j] = 1.0 if signs[i] == 0 else -1.0
-            if np.linalg.det(M) > 0:
-                out.append(M)
-    return np.array(out)
 
 
 def _predict(hist: list, s: int, order: int) -> tuple[np.ndarray, np.ndarray]:

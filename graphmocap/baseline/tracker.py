@@ -4,7 +4,7 @@ Every body of the take is tracked independently (markers belong to exactly one b
 reported marker ID is on no body are ignored). The per-frame method — prediction, Newton on ``F(P) = 0``
 relative to the predicted orientation, the noise filter, extrapolation planes for under-determined
 frames — is described in :mod:`graphmocap.baseline.reference`; it runs compiled by numba when numba is
-installed (:mod:`graphmocap.baseline._kernels`) and in numpy otherwise; both give the same result.
+installed (:mod:`graphmocap.baseline._tracker_kernels`) and in numpy otherwise; both give the same result.
 
 Directions
 ----------
@@ -26,16 +26,17 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from graphmocap.baseline.kalman import kalman_model
-from graphmocap.baseline.reference import EXTRAPOLATED, FAILED, SOLVED, cube_rotations, track_body_numpy
-from graphmocap.baseline.solver import COST_RTOL
+from graphmocap.baseline.reference import EXTRAPOLATED, FAILED, SOLVED, track_body_numpy
 from graphmocap.core.geometry import rotmat_to_quat, so3_exp, so3_log
 from graphmocap.core.model import RigidBody, Take
 from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.perframe.solver import COST_RTOL, cube_rotations
 
 try:  # numba is optional: without it the numpy implementation runs
-    from graphmocap.baseline import _kernels
+    from graphmocap.baseline import _tracker_kernels
+    from graphmocap.perframe import _kernels
 except ImportError:  # pragma: no cover - exercised only where numba is absent
-    _kernels = None
+    _kernels = _tracker_kernels = None
 
 __all__ = ["BaselineConfig", "track_baseline", "numba_available", "DIRECTIONS"]
 
@@ -190,7 +191,7 @@ def _run_body(pts, bounds, seq, midx, nrm, off, w, cfg: BaselineConfig, dt: floa
     fp[K.FP_FLOOR] = cfg.filter_floor_m
     fp[K.FP_COST_RTOL] = COST_RTOL
     kfF, kfQ = kalman_model(dt, cfg.kalman_process_var)
-    K.track_body(
+    _tracker_kernels.track_body(
         pts, bounds, seq, midx, nrm, off, w, _ANCHORS, ip, fp, kfF, kfQ,
         out["R"], out["t"], out["status"], out["used"], out["rejected"], out["rms"], out["iterations"],
         out["iterations_first"], out["synthetic"], out["cond"], out["converged"], out["dropped"],

@@ -23,21 +23,17 @@ from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import (
     V,
     X,
-    better_start,
     first_state_priors,
     interpolated_plane_factor,
-    is_jump,
     motion_factor,
-    newton_init,
     plane_factor,
-    pose_to_row,
-    predict,
     record_frame,
     strobe_split,
 )
+from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.qestimate import resolve_q
 
-__all__ = ["BatchProblem", "InitPass", "build_batch_problem", "gauss_newton", "init_pass", "track_batch"]
+__all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
 
 
 @dataclass
@@ -60,81 +56,6 @@ class BatchProblem:
     last: int
     status: np.ndarray
     iterations: np.ndarray
-
-
-@dataclass
-class InitPass:
-    """Forward pass of the per-frame Newton initialisation over one body's frames.
-
-    Attributes
-    ----------
-    inits : list of gtsam.Pose3 or None (frames before the first fix)
-    ok : (F,) bool, the frame's own planes fixed the pose
-    iterations : (F,) int, Newton iterations
-    jumps : (F,) bool, the body jumped at this frame (no motion prior across it)
-    """
-
-    inits: list
-    ok: np.ndarray
-    iterations: np.ndarray
-    jumps: np.ndarray
-
-    def poses(self) -> np.ndarray:
-        """(F, 7) rows of the initial poses (NaN where none)."""
-        out = np.full((len(self.inits), 7), np.nan)
-        for k, p in enumerate(self.inits):
-            if p is not None:
-                out[k] = pose_to_row(p)
-        return out
-
-
-def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
-    """Per-frame Newton solves from the constant-velocity prediction (the engine's initialisation).
-
-    Frames that are not fixed by their own planes start on the geodesic between the fixes around
-    them, ``T_a·Exp(s·Log(T_a⁻¹T_b))`` (after the last fix: held), never on an extrapolation that a
-    few wrong planes could drag away.
-    """
-    n = frames.n_frames
-    times = frames.frame_times
-    iterations = np.zeros(n, np.int64)
-    inits: list[gtsam.Pose3 | None] = [None] * n
-    ok = np.zeros(n, bool)
-    jumps = np.zeros(n, bool)
-    pose_prev, vel_prev, t_prev = None, np.zeros(6), None
-    for k in range(n):
-        fp = frames[k]
-        pred = predict(pose_prev, vel_prev, times[k] - t_prev) if pose_prev is not None else None
-        init = newton_init(fp, pred, cfg)
-        iterations[k] = init.iterations
-        jump = k > 0 and bool(ok[k - 1]) and is_jump(pred, init, fp, cfg)  # drift after a gap is no jump
-        if not jump:
-            init = better_start(pred, init, fp)
-        if init.ok:
-            ok[k] = True
-            jumps[k] = jump
-            if k > 0 and ok[k - 1] and not jumps[k]:
-                # finite-difference body twist, only between consecutive well-determined frames
-                vel_prev = gtsam.Pose3.Logmap(pose_prev.between(init.pose)) / (times[k] - t_prev)
-            elif jumps[k]:
-                vel_prev = np.zeros(6)
-            inits[k] = init.pose
-            pose_prev, t_prev = init.pose, times[k]
-        elif pose_prev is not None:
-            pose_prev, t_prev = pred, times[k]
-    good = np.flatnonzero(ok)
-    for a, b in zip(good[:-1], good[1:], strict=True):
-        if b - a > 1 and not jumps[b]:
-            xi = gtsam.Pose3.Logmap(inits[a].between(inits[b]))
-            for k in range(a + 1, b):
-                inits[k] = inits[a].compose(gtsam.Pose3.Expmap(xi * (k - a) / (b - a)))
-        elif b - a > 1:
-            for k in range(a + 1, b):
-                inits[k] = inits[a]
-    if good.size:
-        for k in range(good[-1] + 1, n):
-            inits[k] = inits[good[-1]]
-    return InitPass(inits, ok, iterations, jumps)
 
 
 def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, init: InitPass | None = None) -> BatchProblem | None:

@@ -21,19 +21,17 @@ from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.graph import (
     V,
     X,
-    better_start,
     first_state_priors,
     frame_covariance,
     interpolated_plane_factor,
-    is_jump,
     motion_factor,
-    newton_init,
     plane_factor,
     pose_to_row,
     predict,
     record_frame,
     strobe_split,
 )
+from graphmocap.engine.init import better_start, init_pass, is_jump, newton_init
 from graphmocap.engine.qestimate import resolve_q
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker", "track_fixed_lag"]
@@ -338,8 +336,6 @@ def track_fixed_lag(
         rt_poses: dict[int, gtsam.Pose3] = {}  # zero latency
         twists = np.full((take.n_frames, 6), np.nan)
         if cfg.q_is_auto:
-            from graphmocap.engine.batch import init_pass
-
             ip = init_pass(frames, cfg)
             cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
         else:

@@ -36,7 +36,7 @@ import numpy as np
 from graphmocap.core.geometry import skew, so3_log
 
 try:  # the compiled twin of solve_frames (optional)
-    from graphmocap.baseline import _kernels
+    from graphmocap.perframe import _kernels
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     _kernels = None
 
@@ -54,6 +54,7 @@ __all__ = [
     "solve_frame",
     "solve_frames",
     "sym3_eigvalsh",
+    "cube_rotations",
     "P_MAX",
     "MAX_COND",
 ]
@@ -141,6 +142,19 @@ def p_from_rotation(R: np.ndarray) -> np.ndarray:
     with np.errstate(invalid="ignore", divide="ignore"):
         scale = np.where(phi < 1e-12, 1.0 - phi**2 / 6.0, np.sin(phi) / np.where(phi < 1e-12, 1.0, phi))
     return w * scale
+
+
+def cube_rotations() -> np.ndarray:
+    """(24, 3, 3) the rotation group of the cube (signed permutation matrices with det +1)."""
+    out = []
+    for perm in ([0, 1, 2], [0, 2, 1], [1, 0, 2], [1, 2, 0], [2, 0, 1], [2, 1, 0]):
+        for signs in np.ndindex(2, 2, 2):
+            M = np.zeros((3, 3))
+            for i, j in enumerate(perm):
+                M[i, j] = 1.0 if signs[i] == 0 else -1.0
+            if np.linalg.det(M) > 0:
+                out.append(M)
+    return np.array(out)
 
 
 # ----------------------------------------------------------------------------------------- 3x3 helpers
