@@ -67,6 +67,10 @@ def test_track_then_evaluate(take_dir, tmp_path, capsys, method):
     for key in ("rmse_translation_mm", "rmse_rotation_deg", "p95_translation_mm", "max_translation_mm"):
         assert np.isfinite(rep[key]) and rep[key] >= 0
     assert rep["frames"] + rep["failed_frames"] <= 160
+    # per-frame efficiency against the CRLB from the rig's reading noise, over the frames it bounds
+    assert 0 < rep["crlb_frames"] <= rep["frames"]
+    assert 0 < rep["crlb_ratio_median"] <= rep["crlb_ratio_p99"] <= rep["crlb_ratio_max"]
+    assert 0 <= rep["frames_over_20x"] <= rep["frames_over_5x"] <= rep["crlb_frames"]
     if method != "baseline":
         # the smoothers stay sub-millimetre through the burst; the baseline extrapolates through it
         # from two planes a frame and drifts by millimetres there (reported, not hidden)

@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from graphmocap.core.crlb import crlb_rms
 from graphmocap.core.geometry import quat_to_rotmat, rotmat_to_quat, so3_exp
 from graphmocap.core.metrics import pose_errors, summarize
 from graphmocap.core.result import BodyTrack
@@ -21,6 +22,11 @@ ROW_KEYS = {
     "failed_frames",
     "frames_per_second",
     "ratio_to_baseline",
+    "crlb_ratio_median",
+    "crlb_ratio_p99",
+    "crlb_ratio_max",
+    "frames_over_5x",
+    "frames_over_20x",
 }
 
 
@@ -113,7 +119,9 @@ def test_report_schema(comparison):
         assert entry[m]["latency_ms_p50"] <= entry[m]["latency_ms_p99"]
     assert "latency_ms_p50" not in entry["batch"]
     assert entry["baseline"]["ratio_to_baseline"] == 1.0
-    assert set(entry["crlb"]) == {"rmse_translation_mm", "rmse_rotation_deg"}
+    assert set(entry["crlb"]) == {"rmse_translation_mm", "rmse_rotation_deg", "frames"}
+    assert entry["crlb"]["frames"] == take.n_frames  # every frame of this clean take is bounded by its own planes
+    assert entry["batch"]["iterations"] >= 1
     assert set(c.results) == {"baseline", "fixed-lag", "batch", "fixed-lag-realtime"}
     json.dumps(rep)
 
@@ -132,3 +140,10 @@ def test_report_numbers_match_the_tracks(comparison):
         assert entry[m]["max_translation_mm"] == pytest.approx(e_mm.max(), rel=1e-12)
         assert entry[m]["failed_frames"] == int((~ok).sum())
         assert entry[m]["ratio_to_baseline"] == pytest.approx(entry[m]["rmse_translation_mm"] / base, rel=1e-12)
+        # efficiency: |t error| over each frame's own CRLB, recomputed from the per-frame bound
+        bound = crlb_rms(take, "plate")["per_frame_translation_m"]
+        ratio = np.linalg.norm(tr.position - truth[:, :3], axis=1) / bound
+        ratio = ratio[ok & np.isfinite(bound)]
+        assert entry[m]["crlb_ratio_median"] == pytest.approx(np.median(ratio), rel=1e-12)
+        assert entry[m]["crlb_ratio_max"] == pytest.approx(ratio.max(), rel=1e-12)
+        assert entry[m]["frames_over_5x"] == int(np.sum(ratio > 5))

@@ -12,9 +12,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from _synth import simple_take  # noqa: E402
 
-from graphmocap.core.crlb import crlb_rms, pose_bounds, pose_crlb  # noqa: E402
+from graphmocap.core.crlb import crlb_rms, frame_crlb, pose_bounds, pose_crlb  # noqa: E402
 from graphmocap.core.geometry import quat_to_rotmat, rotmat_to_quat, so3_exp  # noqa: E402
-from graphmocap.core.metrics import pose_errors, summarize  # noqa: E402
+from graphmocap.core.metrics import crlb_ratio_stats, crlb_ratios, pose_errors, summarize  # noqa: E402
 from graphmocap.core.result import BodyTrack  # noqa: E402
 
 
@@ -125,3 +125,51 @@ def test_summarize_counts_and_statistics():
     assert s["max_rotation_deg"] == pytest.approx(2.0) and s["median_rotation_deg"] == pytest.approx(1.0)
     with pytest.raises(ValueError):
         summarize(track, truth[:5])
+
+
+def test_frame_crlb_uses_the_rigs_reading_noise_at_the_true_pose():
+    rng = np.random.default_rng(5)
+    take = simple_take(rng, n_frames=6, noise_px=0.1)
+    body = take.bodies[0]
+    obs = take.observations
+    # a take file may report any sigma (e.g. a nominal range for raw readings): the bound must not follow it
+    lying = type(obs)(obs.frame, obs.time, obs.camera, obs.marker, obs.normal, obs.offset, 10 * obs.sigma)
+    lied = type(take)(take.rate_hz, take.n_frames, 0.0, take.bodies, lying, take.rig, take.truth, take.meta)
+    out = frame_crlb(lied, body)["translation_m"]
+    f = 3
+    r = np.flatnonzero(obs.frame == f)
+    T = take.truth["body"][f]
+    R = quat_to_rotmat(T[3:])
+    X = body.points[body.index_of(obs.marker[r])]
+    p = X @ R.T + T[:3]
+    sig = np.array([take.rig.camera(c).plane_sigma(p[i : i + 1])[0] for i, c in enumerate(obs.camera[r])])
+    assert pose_bounds(pose_crlb(obs.normal[r], X, sig, R, T[:3]))[0] == pytest.approx(out[f], rel=1e-10)
+    # without a rig the reported sigma is all there is
+    no_rig = type(take)(take.rate_hz, take.n_frames, 0.0, take.bodies, lying, None, take.truth, take.meta)
+    assert frame_crlb(no_rig, body)["translation_m"][f] == pytest.approx(
+        pose_bounds(pose_crlb(obs.normal[r], X, 10 * obs.sigma[r], R, T[:3]))[0], rel=1e-10
+    )
+
+
+def test_crlb_ratio_stats_counts_frames_over_the_limits():
+    F = 10
+    truth = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0], (F, 1))
+    track = BodyTrack.empty("b", np.arange(F) / 100.0)
+    track.status[:] = "solved"
+    track.status[8] = "predicted"
+    track.status[9] = "failed"
+    track.quat[:] = [0, 0, 0, 1]
+    track.position[:] = 0.0
+    errors_mm = np.array([1, 2, 3, 4, 6, 30, 0.5, 1, 25, 1.0])
+    track.position[:, 0] = errors_mm * 1e-3
+    bound = np.full(F, 1e-3)
+    bound[6] = np.nan  # not bounded by its own planes: not counted
+    s = crlb_ratio_stats(track, truth, bound)
+    used = errors_mm[[0, 1, 2, 3, 4, 5, 7, 8]]  # bounded and with an estimate
+    assert s["crlb_frames"] == 8
+    assert s["crlb_ratio_median"] == pytest.approx(np.median(used))
+    assert s["crlb_ratio_p99"] == pytest.approx(np.percentile(used, 99))
+    assert s["crlb_ratio_max"] == pytest.approx(30.0)
+    assert s["frames_over_5x"] == 3 and s["frames_over_20x"] == 2
+    assert s["solved_frames_over_20x"] == 1 and s["solved_crlb_ratio_max"] == pytest.approx(30.0)
+    np.testing.assert_allclose(crlb_ratios(track, truth, bound)[[0, 5]], [1.0, 30.0])

@@ -64,7 +64,7 @@ def _cmd_evaluate(args: argparse.Namespace) -> int:
     if not take.truth:
         raise ValueError(f"{args.take}: no truth/<body>.tum files to evaluate against")
     result = read_result(args.result)[0]
-    report = evaluate_result(result, take.truth)
+    report = evaluate_result(result, take.truth, take)
     keys = (
         "rmse_translation_mm",
         "rmse_rotation_deg",

@@ -19,7 +19,7 @@ import numpy as np
 from graphmocap.core.geometry import quat_to_rotmat, skew
 from graphmocap.core.model import RigidBody, Take
 
-__all__ = ["pose_crlb", "pose_bounds", "crlb_rms"]
+__all__ = ["pose_crlb", "pose_bounds", "frame_crlb", "crlb_summary", "crlb_rms", "frame_bounds"]
 
 
 def pose_crlb(
@@ -59,46 +59,71 @@ def pose_bounds(cov: np.ndarray) -> tuple[float, float]:
     return float(np.sqrt(np.trace(cov[3:, 3:]))), float(np.sqrt(np.trace(cov[:3, :3])))
 
 
-def crlb_rms(take: Take, body: RigidBody | str, min_planes: int = 6) -> dict:
-    """RMS over frames of the per-frame CRLB of ``body`` in ``take``, at the true poses.
+def frame_crlb(take: Take, body: RigidBody | str, min_planes: int = 6, *, rig_noise: bool = True) -> dict:
+    """Per-frame CRLB of ``body`` in ``take`` at the true poses, from each frame's own planes.
 
     Uses the planes whose reported marker is on the body, excluding rows listed in
-    ``take.meta['wrong_id_rows']`` (corrupted IDs); frames with fewer than ``min_planes`` such planes, with
-    no truth, or with a singular information matrix are skipped. Plane sigmas come from
-    ``take.observations.sigma`` (rows with a non-finite sigma are skipped).
+    ``take.meta['wrong_id_rows']`` (corrupted IDs). With ``rig_noise`` and a rig in the take, a plane's
+    sigma is its camera's reading noise mapped to a distance at the *true* marker position,
+    ``σ = σ_u q_z / (f √(1 + a²))`` (:meth:`~graphmocap.core.model.LinearCamera.plane_sigma`), so the bound
+    does not depend on what the take file reports; where a camera's reading noise is zero or the take
+    has no rig, the reported ``take.observations.sigma`` is used (rows with a non-finite sigma are skipped).
+
+    A frame counts as bounded by its own planes when it has at least ``min_planes`` such planes, truth,
+    and a rank-6 (well-conditioned) information matrix at the true pose.
 
     Returns
     -------
-    dict with ``translation_mm`` (RMS of ``sqrt(tr Σ_tt)``), ``rotation_deg`` (RMS of ``sqrt(tr Σ_ωω)``),
-    ``frames`` (frames used) and ``per_frame_translation_m``, ``per_frame_rotation_rad`` ((F,) arrays, NaN
-    where skipped).
+    dict with ``translation_m`` and ``rotation_rad``: (F,) arrays ``sqrt(tr Σ_tt)`` (m) and
+    ``sqrt(tr Σ_ωω)`` (rad), NaN where the frame is not bounded.
     """
     b = take.body(body) if isinstance(body, str) else body
     truth = take.truth.get(b.name)
     if truth is None:
         raise KeyError(f"no truth for body {b.name!r}")
     obs = take.observations
-    keep = np.isin(obs.marker, b.marker_ids) & np.isfinite(obs.sigma) & (obs.sigma > 0)
+    keep = np.isin(obs.marker, b.marker_ids)
     wrong = take.meta.get("wrong_id_rows")
     if wrong is not None and len(wrong):
         keep[np.asarray(wrong, np.int64)] = False
+    good_truth = np.all(np.isfinite(truth), axis=1)
+    keep &= good_truth[np.clip(obs.frame, 0, take.n_frames - 1)] & (obs.frame < take.n_frames)
     rows = np.flatnonzero(keep)
     frame = obs.frame[rows]
-    bounds = np.searchsorted(frame, np.arange(take.n_frames + 1))
     pts = b.points[b.index_of(obs.marker[rows])]
-    trans = np.full(take.n_frames, np.nan)
-    rot = np.full(take.n_frames, np.nan)
-    good_truth = np.all(np.isfinite(truth), axis=1)
     Rs = np.full((take.n_frames, 3, 3), np.nan)
     Rs[good_truth] = quat_to_rotmat(truth[good_truth, 3:])
-    for f in range(take.n_frames):
+    sig = np.array(obs.sigma[rows], float)
+    if rig_noise and take.rig is not None:
+        p_true = np.einsum("nab,nb->na", Rs[frame], pts) + truth[frame, :3]  # p = R X + t at the true pose
+        cam_of = obs.camera[rows]
+        for cam in take.rig.cameras:
+            m = cam_of == cam.id
+            if cam.noise_px > 0 and m.any():
+                sig[m] = cam.plane_sigma(p_true[m])
+    ok_sig = np.isfinite(sig) & (sig > 0)
+    rows, frame, pts, sig = rows[ok_sig], frame[ok_sig], pts[ok_sig], sig[ok_sig]
+    bounds = np.searchsorted(frame, np.arange(take.n_frames + 1))
+    trans = np.full(take.n_frames, np.nan)
+    rot = np.full(take.n_frames, np.nan)
+    for f in np.flatnonzero(np.diff(bounds) >= min_planes):
         lo, hi = bounds[f], bounds[f + 1]
-        if hi - lo < min_planes or not good_truth[f]:
-            continue
-        r = rows[lo:hi]
-        cov = pose_crlb(obs.normal[r], pts[lo:hi], obs.sigma[r], Rs[f], truth[f, :3])
+        cov = pose_crlb(obs.normal[rows[lo:hi]], pts[lo:hi], sig[lo:hi], Rs[f], truth[f, :3])
         if np.all(np.isfinite(cov)):
             trans[f], rot[f] = pose_bounds(cov)
+    return {"translation_m": trans, "rotation_rad": rot}
+
+
+def crlb_summary(per_frame: dict) -> dict:
+    """RMS over the bounded frames of a :func:`frame_crlb` result.
+
+    Returns
+    -------
+    dict with ``translation_mm`` (RMS of ``sqrt(tr Σ_tt)``), ``rotation_deg`` (RMS of ``sqrt(tr Σ_ωω)``),
+    ``frames`` (frames bounded) and ``per_frame_translation_m``, ``per_frame_rotation_rad`` ((F,) arrays, NaN
+    where the frame is not bounded by its own planes).
+    """
+    trans, rot = per_frame["translation_m"], per_frame["rotation_rad"]
     ok = np.isfinite(trans)
     return {
         "translation_mm": float(np.sqrt(np.mean(trans[ok] ** 2)) * 1e3) if ok.any() else float("nan"),
@@ -107,3 +132,20 @@ def crlb_rms(take: Take, body: RigidBody | str, min_planes: int = 6) -> dict:
         "per_frame_translation_m": trans,
         "per_frame_rotation_rad": rot,
     }
+
+
+def crlb_rms(take: Take, body: RigidBody | str, min_planes: int = 6) -> dict:
+    """RMS over frames of the per-frame CRLB of ``body`` in ``take`` at the true poses (:func:`frame_crlb`,
+    :func:`crlb_summary`)."""
+    return crlb_summary(frame_crlb(take, body, min_planes))
+
+
+def frame_bounds(take: Take, body: str) -> dict | None:
+    """Per-frame CRLB of ``body`` at the true poses, from the rig's reading noise
+    (:func:`graphmocap.core.crlb.frame_crlb`: ``translation_m``, ``rotation_rad``, (F,) arrays, NaN where the
+    frame's own planes do not bound the pose); ``None`` when the take has no truth or no plane sigma at all."""
+    if body not in take.truth:
+        return None
+    if take.rig is None and not np.isfinite(take.observations.sigma).any():
+        return None
+    return frame_crlb(take, body)

@@ -10,7 +10,7 @@ import numpy as np
 from graphmocap.core.geometry import quat_to_rotmat, relative_twist
 from graphmocap.core.result import BodyTrack
 
-__all__ = ["pose_errors", "summarize", "nees"]
+__all__ = ["pose_errors", "summarize", "nees", "crlb_ratios", "crlb_ratio_stats", "EFFICIENCY_LIMITS"]
 
 
 def pose_errors(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,4 +117,56 @@ def nees(track: BodyTrack, truth: np.ndarray) -> np.ndarray:
     Rt = quat_to_rotmat(truth[ok, 3:])
     xi = relative_twist(Re, est[ok, :3], Rt, truth[ok, :3])  # ξ = [Log(R_estᵀ R_true), R_estᵀ (t_true − t_est)]
     out[ok] = np.einsum("fi,fi->f", xi, np.linalg.solve(cov[ok], xi[..., None])[..., 0])  # ξᵀ Σ⁻¹ ξ
+    return out
+
+
+#: Ratio limits counted by :func:`crlb_ratio_stats` (``frames_over_5x``, ``frames_over_20x``).
+EFFICIENCY_LIMITS = (5.0, 20.0)
+
+
+def crlb_ratios(track: BodyTrack, truth: np.ndarray, bound_m: np.ndarray) -> np.ndarray:
+    """Per-frame efficiency ``|t_est − t_true| / sqrt(tr Σ_tt)`` against the frame's own CRLB.
+
+    Parameters
+    ----------
+    track : BodyTrack
+    truth : (F, 7) true poses
+    bound_m : (F,) per-frame translation bound ``sqrt(tr Σ_tt)`` (m) from the frame's own planes at the
+        true pose (:func:`graphmocap.core.crlb.frame_crlb`), NaN where they do not bound the pose
+
+    Returns
+    -------
+    (F,) ratio; NaN where the frame is not bounded, has no truth or no estimate (status ``failed``)
+    """
+    te, _ = pose_errors(np.concatenate([track.position, track.quat], axis=1), truth)
+    ok = np.isfinite(te) & np.isfinite(bound_m) & (bound_m > 0) & (track.status != "failed")
+    out = np.full(track.n_frames, np.nan)
+    out[ok] = te[ok] / bound_m[ok]
+    return out
+
+
+def crlb_ratio_stats(track: BodyTrack, truth: np.ndarray, bound_m: np.ndarray) -> dict:
+    """Efficiency statistics over the frames whose own planes bound the pose (see :func:`crlb_ratios`).
+
+    Returns
+    -------
+    dict with ``crlb_ratio_median``, ``crlb_ratio_p99``, ``crlb_ratio_max`` (NaN without a bounded frame),
+    ``frames_over_5x``, ``frames_over_20x``, ``crlb_frames`` (bounded frames evaluated) and, over the frames the
+    method reports ``solved``, ``solved_crlb_ratio_max`` and ``solved_frames_over_20x``.
+    """
+    r = crlb_ratios(track, truth, bound_m)
+    ok = np.isfinite(r)
+    v = r[ok]
+    nan = float("nan")
+    out = {
+        "crlb_ratio_median": float(np.median(v)) if v.size else nan,
+        "crlb_ratio_p99": float(np.percentile(v, 99)) if v.size else nan,
+        "crlb_ratio_max": float(v.max()) if v.size else nan,
+    }
+    for lim in EFFICIENCY_LIMITS:
+        out[f"frames_over_{lim:g}x"] = int(np.count_nonzero(v > lim))
+    out["crlb_frames"] = int(v.size)
+    solved = r[ok & (track.status == "solved")]
+    out["solved_crlb_ratio_max"] = float(solved.max()) if solved.size else nan
+    out["solved_frames_over_20x"] = int(np.count_nonzero(solved > EFFICIENCY_LIMITS[1]))
     return out

@@ -10,7 +10,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from graphmocap.core.metrics import pose_errors
+from graphmocap.core.crlb import frame_bounds
+from graphmocap.core.metrics import EFFICIENCY_LIMITS, crlb_ratios, pose_errors
 from graphmocap.core.model import RigidBody, Take
 from graphmocap.core.result import TrackResult
 from graphmocap.plots._data import (
@@ -120,6 +121,8 @@ def _body_column(fig: Figure, gs, take: Take, body: RigidBody, results: dict[str
         ax.set_yscale("log")
         ax.grid(alpha=0.3, which="both")
     if truth is not None:
+        fc = frame_bounds(take, body.name)
+        bound = None if fc is None else fc["translation_m"]
         for m, res in results.items():
             tr = res.tracks.get(body.name)
             if tr is None:
@@ -128,6 +131,10 @@ def _body_column(fig: Figure, gs, take: Take, body: RigidBody, results: dict[str
             te[~tr.valid] = np.nan
             re[~tr.valid] = np.nan
             ax_te.plot(t, _positive(te * 1e3), color=method_color(m), lw=0.7, label=_label(m, stats.get(m)))
+            if bound is not None:
+                over = crlb_ratios(tr, truth, bound) > EFFICIENCY_LIMITS[0]  # frames more than 5x their own bound
+                if over.any():
+                    ax_te.plot(t[over], te[over] * 1e3, "x", color=method_color(m), ms=4, mew=0.8)
             ax_re.plot(t, _positive(np.degrees(re)), color=method_color(m), lw=0.7, label=m)
         crlb = stats.get("crlb")
         if crlb and crlb.get("rmse_translation_mm") and np.isfinite(crlb["rmse_translation_mm"]):
@@ -137,6 +144,8 @@ def _body_column(fig: Figure, gs, take: Take, body: RigidBody, results: dict[str
         for ax in (ax_te, ax_re):
             ax.text(0.5, 0.5, "no ground truth", transform=ax.transAxes, ha="center", va="center")
     extra = [Patch(color="0.85", label=f"< {MIN_PLANES} planes")]
+    if truth is not None:
+        extra.append(Line2D([], [], color="0.3", marker="x", ls="", label="> 5x the frame's own CRLB"))
     if wrong_t.size:
         extra.append(Line2D([], [], color="red", marker="|", ls="", label="frames with wrong IDs"))
     _legend(ax_te, extra)

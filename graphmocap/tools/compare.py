@@ -8,8 +8,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from graphmocap.core.crlb import crlb_rms
-from graphmocap.core.metrics import summarize
+from graphmocap.core.crlb import crlb_summary, frame_bounds
+from graphmocap.core.metrics import crlb_ratio_stats, summarize
 from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.tools.track import run_method
@@ -90,8 +90,9 @@ def compare(
     ``rmse_rotation_deg``, ``p95_translation_mm``, ``max_translation_mm``, ``failed_frames``,
     ``frames_per_second`` (take frames / wall-clock seconds of the whole run, all bodies), for
     fixed-lag ``latency_ms_p50``/``latency_ms_p99`` (per-frame update), ``ratio_to_baseline``
-    (translation RMSE ÷ the baseline's), and ``crlb`` (per-frame Cramér–Rao bound RMS) when the
-    take has truth and plane sigmas.
+    (translation RMSE ÷ the baseline's), the per-frame efficiency ``crlb_ratio_*``, ``frames_over_5x``,
+    ``frames_over_20x`` (:func:`graphmocap.core.metrics.crlb_ratio_stats`), and ``crlb`` (per-frame
+    Cramér–Rao bound RMS) when the take has truth and plane sigmas (or a rig).
     """
     _warm_up()
     results: dict[str, TrackResult] = {}
@@ -110,6 +111,8 @@ def compare(
     for body in take.bodies:
         entry: dict = {}
         truth = take.truth.get(body.name)
+        fc = frame_bounds(take, body.name)  # per-frame CRLB at the true poses, NaN where not bounded
+        bound = None if fc is None else fc["translation_m"]
         for m, res in results.items():
             track = res.tracks[body.name]
             row: dict = {}
@@ -117,9 +120,14 @@ def compare(
                 s = summarize(track, truth)
                 row.update({k: s[k] for k in _KEYS})
                 row["frames_evaluated"] = s["frames"]
+                if bound is not None:
+                    row.update(crlb_ratio_stats(track, truth, bound))
             else:
                 row["failed_frames"] = int(np.sum(track.status == "failed"))
             row["frames_per_second"] = take.n_frames / res.seconds if res.seconds > 0 else float("nan")
+            for key in ("iterations", "converged"):  # batch: Gauss–Newton iterations and the stopping rule
+                if body.name in (res.info.get(key) or {}):
+                    row[key] = res.info[key][body.name]
             if m.startswith("fixed-lag"):
                 # both outputs come from the same run, so they share its per-frame update times
                 lat = results["fixed-lag"].tracks[body.name].extra["latency_s"]
@@ -131,9 +139,13 @@ def compare(
             for row in entry.values():
                 r = row.get("rmse_translation_mm")
                 row["ratio_to_baseline"] = float(r / base) if base and np.isfinite(base) and r is not None else None
-        if truth is not None and np.isfinite(take.observations.sigma).any():
-            c = crlb_rms(take, body)
-            entry["crlb"] = {"rmse_translation_mm": c["translation_mm"], "rmse_rotation_deg": c["rotation_deg"]}
+        if bound is not None and np.isfinite(bound).any():
+            c = crlb_summary(fc)
+            entry["crlb"] = {
+                "rmse_translation_mm": c["translation_mm"],
+                "rmse_rotation_deg": c["rotation_deg"],
+                "frames": c["frames"],
+            }
         bodies[body.name] = entry
     report = {
         "take": name or take.meta.get("path") or take.meta.get("scenario"),

@@ -4,19 +4,28 @@ from __future__ import annotations
 
 import numpy as np
 
-from graphmocap.core.metrics import summarize
+from graphmocap.core.crlb import frame_bounds
+from graphmocap.core.metrics import crlb_ratio_stats, summarize
+from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
 
 __all__ = ["evaluate_result", "evaluate_track"]
 
 
-def evaluate_track(track: BodyTrack, truth: np.ndarray) -> dict:
-    """Error statistics of one body's track (see :func:`graphmocap.core.metrics.summarize`)."""
-    return summarize(track, truth)
+def evaluate_track(track: BodyTrack, truth: np.ndarray, bound_m: np.ndarray | None = None) -> dict:
+    """Error statistics of one body's track (see :func:`graphmocap.core.metrics.summarize`), plus the
+    per-frame efficiency against the CRLB (:func:`graphmocap.core.metrics.crlb_ratio_stats`) when ``bound_m``
+    (the (F,) per-frame translation bound, m) is given."""
+    out = summarize(track, truth)
+    if bound_m is not None:
+        out.update(crlb_ratio_stats(track, truth, bound_m))
+    return out
 
 
-def evaluate_result(result: TrackResult, truth: dict[str, np.ndarray]) -> dict:
+def evaluate_result(result: TrackResult, truth: dict[str, np.ndarray], take: Take | None = None) -> dict:
     """Per-body error statistics of ``result`` against ``truth`` (body name → (F, 7)).
+
+    With ``take`` (the take the result was tracked on) each body also gets the CRLB-ratio statistics.
 
     Returns
     -------
@@ -25,5 +34,6 @@ def evaluate_result(result: TrackResult, truth: dict[str, np.ndarray]) -> dict:
     bodies = {}
     for name, track in result.tracks.items():
         if name in truth:
-            bodies[name] = evaluate_track(track, truth[name])
+            fc = frame_bounds(take, name) if take is not None else None
+            bodies[name] = evaluate_track(track, truth[name], None if fc is None else fc["translation_m"])
     return {"method": result.method, "bodies": bodies}

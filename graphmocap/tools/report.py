@@ -38,7 +38,27 @@ def comparison_table(report: dict) -> str:
                 f"{'CRLB (per frame)':<20}{_f(c.get('rmse_translation_mm'), '.4f', 10)}{'':>20}"
                 f"{_f(c.get('rmse_rotation_deg'), '.5f', 10)}"
             )
+            lines += _efficiency_lines(entry)
     return "\n".join(lines)
+
+
+def _efficiency_lines(entry: dict) -> list[str]:
+    """Per-frame efficiency table: |translation error| / per-frame CRLB over the frames it bounds."""
+    head = (
+        f"{'efficiency':<20}{'median x':>10}{'p99 x':>10}{'max x':>10}{'> 5x':>8}{'> 20x':>8}{'frames':>8}"
+        f"{'solved>20x':>11}"
+    )
+    out = ["", f"{'':<20}|translation error| / per-frame CRLB (frames whose own planes bound the pose)", head]
+    for method, r in entry.items():
+        if method == "crlb" or "crlb_ratio_median" not in r:
+            continue
+        out.append(
+            f"{method:<20}{_f(r.get('crlb_ratio_median'), '.2f', 10)}{_f(r.get('crlb_ratio_p99'), '.2f', 10)}"
+            f"{_f(r.get('crlb_ratio_max'), '.1f', 10)}{_f(r.get('frames_over_5x'), 'd', 8)}"
+            f"{_f(r.get('frames_over_20x'), 'd', 8)}{_f(r.get('crlb_frames'), 'd', 8)}"
+            f"{_f(r.get('solved_frames_over_20x'), 'd', 11)}"
+        )
+    return out
 
 
 def sweep_table(res: dict) -> str:
