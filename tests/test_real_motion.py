@@ -157,6 +157,20 @@ def test_wheel_turns_full_turns() -> None:
     assert np.all(span < 1.0)  # the chair's travel is removed: the wheel stays in the volume
 
 
+@needs_data
+def test_wheel_full_recording_reacquires_with_three_markers() -> None:
+    take = simulate_scenario_file("scenarios/real_wheel_full.yaml")
+    assert take.n_frames == 3678 and len(take.rig.cameras) == 24  # the whole recording
+    R = quat_to_rotmat(take.truth["wheel"][:, 3:])
+    rate_deg = np.degrees(np.linalg.norm(so3_log(np.einsum("fba,fbc->fac", R[:-1], R[1:])), axis=1)) * take.rate_hz
+    assert rate_deg.max() > 1000
+    planes = np.array(take.meta["planes_per_frame"]["wheel"])
+    markers = np.array(take.meta["markers_per_frame"]["wheel"])
+    under = (planes < 6) | (markers < 3)
+    after_gap = np.flatnonzero(under[:-1] & ~under[1:]) + 1
+    assert len(after_gap) >= 20 and np.sum(markers[after_gap] == 3) >= 20  # the recording's real gaps
+
+
 def test_placement_transform_up_axis() -> None:
     t = [np.array([[0.0, 1.0, 0.0], [0.0, 3.0, 0.0]])]
     A, s = placement_transform(t, [1.0, 2.0, 3.0], up_axis="y")

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from graphmocap.core.geometry import quat_to_rotmat
+from graphmocap.core.geometry import quat_to_rotmat, so3_log
 from graphmocap.core.model import RigidBody, Take
 from graphmocap.io.configs import configs_root
 from graphmocap.io.scenario import ScenarioError, load_rig, load_scenario, simulate_scenario, simulate_scenario_file
@@ -240,9 +240,14 @@ def test_optotrak_bar_measuring_directions() -> None:
     np.testing.assert_allclose(rig_volume_center(bar), [0.0, 2.5, 1.0], atol=1e-9)
 
 
-@pytest.mark.parametrize("name", ["document_40", "ring_12", "optotrak_bar"])
+@pytest.mark.parametrize("name", ["document_40", "ring_12", "ring_24", "optotrak_bar"])
 def test_shipped_rig_files_match_builders(name: str) -> None:
-    built = {"document_40": document_rig(), "ring_12": ring_rig(), "optotrak_bar": optotrak_bar()}[name]
+    built = {
+        "document_40": document_rig(),
+        "ring_12": ring_rig(),
+        "ring_24": document_rig(6),
+        "optotrak_bar": optotrak_bar(),
+    }[name]
     rig = load_rig(f"rigs/{name}.yaml")
     assert rig.ids.tolist() == built.ids.tolist()
     for a, b in zip(rig.cameras, built.cameras, strict=True):
@@ -281,6 +286,30 @@ def test_default_scenario_has_short_under_determined_bursts() -> None:
     assert take.n_frames == 3000 and take.meta["wrong_id_rows"] == []
     assert 0 < len(drop) < 0.1 * take.n_frames
     assert np.all(counts[drop] < 6) and np.any(counts[drop] == 0)
+
+
+def _gaps_and_reacquisition(take, body: str) -> tuple[np.ndarray, np.ndarray]:
+    """Lengths of the runs of frames its own planes cannot fix, and the markers seen on the frame after each."""
+    planes = np.array(take.meta["planes_per_frame"][body])
+    markers = np.array(take.meta["markers_per_frame"][body])
+    under = np.concatenate([[False], (planes < 6) | (markers < 3), [False]])
+    edges = np.flatnonzero(np.diff(under.astype(np.int8)))
+    starts, stops = edges[::2], edges[1::2]
+    inside = stops < take.n_frames
+    return stops - starts, markers[stops[inside]]
+
+
+def test_spin_fast_scenario_is_the_hard_case() -> None:
+    take = simulate_scenario_file("scenarios/spin_fast.yaml")
+    R = quat_to_rotmat(take.truth["tool"][:, 3:])
+    rate_deg = np.degrees(np.linalg.norm(so3_log(np.einsum("fba,fbc->fac", R[:-1], R[1:])), axis=1)) * take.rate_hz
+    assert np.median(rate_deg) >= 1000  # full turns at >= 1000 deg/s
+    lengths, markers_after = _gaps_and_reacquisition(take, "tool")
+    assert len(lengths) >= 10 and np.sum((lengths >= 5) & (lengths <= 40)) >= 10  # gaps of 5-40 frames
+    assert np.sum(markers_after == 3) >= 5  # re-acquired with three markers
+    # the LED cones: a marker is seen by part of the rig only
+    per_marker_cams = np.bincount(take.observations.frame * 10 + take.observations.marker % 10)
+    assert np.median(per_marker_cams[per_marker_cams > 0]) < len(take.rig.cameras)
 
 
 def test_seed_override() -> None:

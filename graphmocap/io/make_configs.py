@@ -1,6 +1,6 @@
 """Regenerate the shipped rig and body files: ``python -m graphmocap.io.make_configs [CONFIGS_DIR]``.
 
-Writes ``rigs/document_40.yaml``, ``rigs/ring_12.yaml``, ``rigs/optotrak_bar.yaml``,
+Writes ``rigs/document_40.yaml``, ``rigs/ring_12.yaml``, ``rigs/ring_24.yaml``, ``rigs/optotrak_bar.yaml``,
 ``bodies/tool_4.yaml`` and ``bodies/plate_6.yaml`` from the builders in :mod:`graphmocap.sim.rigs`
 and :mod:`graphmocap.sim.bodies`. The YAML text is formatted here by hand so the simulator keeps
 no YAML dependency.
@@ -72,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
         "rigs/ring_12.yaml": rig_yaml(
             ring_rig(),
             f"{_GEN}\n3 blocks of 4 linear cameras, 120 deg apart, radius 2.5 m around (0, 0, 1) m.",
+        ),
+        "rigs/ring_24.yaml": rig_yaml(
+            document_rig(6),
+            f"{_GEN}\n6 blocks of 4 linear cameras, 60 deg apart, radius 2.5 m around (0, 0, 1) m (a 24-camera lab).",
         ),
         "rigs/optotrak_bar.yaml": rig_yaml(
             optotrak_bar(),
