@@ -28,6 +28,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--timeout", type=float, default=10.0, help="wait this long for the source (default 10 s)")
     p.add_argument("--end-after", type=float, default=10.0, help="finish when the source is gone this long (s)")
     p.add_argument("--max-gap", type=float, default=10.0, help="fill frame-counter gaps up to S seconds with rows")
+    p.add_argument(
+        "--wait-subscribers",
+        type=float,
+        default=0.0,
+        help="before tracking, wait up to S s until both pose streams have a consumer (none missed)",
+    )
     p.add_argument("--final-updates", type=int, default=0, help="extra iSAM2 iterations when the window is flushed")
     p.set_defaults(func=_cmd_live)
 
@@ -109,6 +115,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
         end_after_s=args.end_after,
         max_gap_s=args.max_gap,
         final_updates=args.final_updates,
+        wait_subscribers_s=args.wait_subscribers,
         status_line=sys.stdout.isatty(),
     )
     try:

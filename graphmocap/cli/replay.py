@@ -22,6 +22,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0, help="playback speed factor (default 1: real time)")
     p.add_argument("--loop", action="store_true", help="start over after the last frame (frame counter continues)")
     p.add_argument("--start-frame", type=int, default=0, help="first frame to send (default 0)")
+    p.add_argument("--stop-frame", type=int, default=None, help="send the frames before this one only")
+    p.add_argument(
+        "--hold", action="store_true", help="after the last frame keep the stream open, silent, until stopped"
+    )
     p.add_argument("--wait", type=float, default=0.0, help="wait up to S seconds for a consumer before starting")
     p.set_defaults(func=_cmd_replay)
 
@@ -47,6 +51,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             speed=args.speed,
             loop=args.loop,
             start_frame=args.start_frame,
+            stop_frame=args.stop_frame,
+            hold=args.hold,
             wait_s=args.wait,
             nominal_range_m=nominal,
             stop=stop,

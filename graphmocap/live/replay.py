@@ -24,6 +24,8 @@ def replay(
     speed: float = 1.0,
     loop: bool = False,
     start_frame: int = 0,
+    stop_frame: int | None = None,
+    hold: bool = False,
     wait_s: float = 0.0,
     nominal_range_m: dict[int, float] | None = None,
     buffer_s: float = 30.0,
@@ -39,6 +41,9 @@ def replay(
     speed : playback speed factor (2 = twice as fast; the frame counter and tracker times are unchanged)
     loop : start over after the last frame, the frame counter continuing (``k + n·n_frames``)
     start_frame : first frame to send (a source that comes back mid-take)
+    stop_frame : send frames before this one only (default: the whole take)
+    hold : after the last frame keep the stream open, sending nothing, until ``stop`` (a source that goes
+        quiet); no end-of-take sample
     wait_s : wait up to this long for a consumer before the first frame
     nominal_range_m : per-camera range behind raw-reading sigmas (from ``rig.yaml``), for the description
     buffer_s : the outlet keeps at most this many seconds for a slow consumer
@@ -57,9 +62,9 @@ def replay(
     pylsl = import_pylsl()
     if not (np.isfinite(speed) and speed > 0):
         raise ValueError(f"--speed must be positive, got {speed}")
-    n = take.n_frames
+    n = take.n_frames if stop_frame is None else min(int(stop_frame), take.n_frames)
     if not 0 <= start_frame < max(n, 1):
-        raise ValueError(f"--start-frame {start_frame} is outside the take (0 .. {n - 1})")
+        raise ValueError(f"--start-frame {start_frame} is outside the frames to send (0 .. {n - 1})")
     layout = layout_for_take(take, readings)
     rig_yaml = rig_text(take.rig, nominal_range_m) if take.rig is not None else None
     info = source_info(layout, name, source_id or name, rig_yaml)
@@ -67,7 +72,7 @@ def replay(
     if on_ready is not None:
         on_ready(
             f"replay: {name!r} ({layout.form}, {layout.n_channels} channels, {take.rate_hz:g} Hz x {speed:g}, "
-            f"{n - start_frame} frames{', looping' if loop else ''})"
+            f"frames {start_frame}..{n - 1}{', looping' if loop else ''})"
         )
     stop = stop or threading.Event()
     if wait_s > 0:
@@ -99,6 +104,9 @@ def replay(
             outlet.push_chunk(cache[1][k - a : stop_at - a], stamps)
             sent += stop_at - k
             k = stop_at
+        if hold:
+            stop.wait()
+            return {"frames_sent": sent, "seconds": time.monotonic() - wall0}
         end = np.full(layout.n_channels, np.nan)
         end[0] = END_OF_TAKE
         outlet.push_sample(end, t0 + sent * period)

@@ -79,6 +79,7 @@ class LiveOptions:
     outlet_buffer_s: float = 10.0
     flush_s: float = 0.5
     final_updates: int = 0
+    wait_subscribers_s: float = 0.0
     status_line: bool = False
 
 
@@ -150,7 +151,7 @@ class LiveSession:
         self.update_s: list[np.ndarray] = []
 
     # ------------------------------------------------------------------ setup
-    def _connect(self, timeout: float):
+    def _connect(self, timeout: float, open_stream: bool = True):
         info = resolve(self.o.source, timeout, stream_type=SOURCE_TYPE)
         if info is None:
             return None, None
@@ -164,12 +165,13 @@ class LiveSession:
         full = inlet.info(max(timeout, 2.0))
         # the first clock-offset estimate takes ~0.6 s: get it before the data flows, not on the first sample
         inlet.time_correction(max(timeout, 2.0))
-        inlet.open_stream(max(timeout, 2.0))
+        if open_stream:
+            inlet.open_stream(max(timeout, 2.0))
         return inlet, full
 
     def _setup(self) -> None:
         o = self.o
-        inlet, full = self._connect(o.timeout_s)
+        inlet, full = self._connect(o.timeout_s, open_stream=False)
         if inlet is None:
             raise LiveError(f"no LSL stream named (or with source_id) {o.source!r} appeared within {o.timeout_s:g} s")
         self.inlet = inlet
@@ -202,6 +204,12 @@ class LiveSession:
         self.recorders = {b.name: FixedLagRecorder(b.name, o.configs[b.name], self.layout.rate_hz) for b in o.bodies}
         self.lag_frames = next(iter(self.recorders.values())).tracker.lag_frames if o.bodies else 0
         self._make_outlets()
+        if o.wait_subscribers_s > 0:
+            # a consumer that must not miss the first poses subscribes before the source's data flows
+            t_end = time.monotonic() + o.wait_subscribers_s
+            for outlet in self.outlets:
+                outlet.wait_for_consumers(max(0.0, t_end - time.monotonic()))
+        self.inlet.open_stream(max(o.timeout_s, 2.0))
 
     def _make_outlets(self) -> None:
         o, pylsl = self.o, self.pylsl
@@ -356,15 +364,12 @@ class LiveSession:
         return "skip", equiv
 
     def _on_sample(self, x: np.ndarray, ts: float, taken: float) -> None:
-        self.frames_received += 1
-        if x.shape[0] != self.layout.n_channels:
-            self._malformed("wrong channel count", "?")
-            return
         d = self.layout.decode(x, self.known_cameras)
         if d.frame == END_OF_TAKE:
             self.stop_reason = "end of take"
             self.stop.set()
             return
+        self.frames_received += 1
         if d.frame < 0:
             self._malformed("bad frame number", "?")
             return
