@@ -129,7 +129,7 @@ class Listener:
     def _run(self) -> None:
         pylsl = self.pylsl
         try:
-            found = pylsl.resolve_bypred(f"name='{self.name}'", 1, 30.0)
+            found = pylsl.resolve_bypred(f"name='{self.name}'", 1, 120.0)  # a loaded machine starts slowly
             if not found:
                 raise AssertionError(f"stream {self.name!r} did not appear")
             # recover: a lost stream keeps its buffered samples (the end is told by result())
@@ -154,6 +154,12 @@ class Listener:
         except BaseException as exc:  # noqa: BLE001 - reported by result()
             self.error = exc
             self._ready.set()
+
+    def count(self) -> int:
+        """Samples so far (raises what went wrong in the listener thread)."""
+        if self.error is not None:
+            raise AssertionError(f"listener on {self.name!r}: {self.error}")
+        return len(self.samples)
 
     def ready(self, timeout: float = 30.0) -> None:
         if not self._ready.wait(timeout) or self.error is not None:

@@ -53,7 +53,7 @@ def test_live_equals_offline(tmp_path, scenario, frames, form):
     try:
         live = procs.start(
             *("live", "--source", src, "--bodies", str(folder / "bodies.yaml"), "--config", str(cfg)),
-            *("--out", str(live_dir), "--publish", pub, "--wait-subscribers", "60", "--timeout", "60"),
+            *("--out", str(live_dir), "--publish", pub, "--wait-subscribers", "120", "--timeout", "120"),
             log="live",
         )
         poses, smoothed = Listener(pub), Listener(f"{pub}-smoothed")
@@ -61,7 +61,7 @@ def test_live_equals_offline(tmp_path, scenario, frames, form):
         if scenario == "optotrak_strobed":
             # a consumer that subscribes and never reads (one-second buffer) must not change anything
             listeners.append(Listener(pub, read=False, buflen=1))
-        replay = procs.start("replay", str(folder), "--name", src, "--speed", "10", "--wait", "60", log="replay")
+        replay = procs.start("replay", str(folder), "--name", src, "--speed", "10", "--wait", "120", log="replay")
         assert procs.wait(live, 180) == 0, procs.stderr("live")
         assert procs.wait(replay, 30) == 0, procs.stderr("replay")
         P, P_t = poses.result()

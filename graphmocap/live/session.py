@@ -470,7 +470,11 @@ class LiveSession:
 
         Returns ``result.json``'s info. Raises :class:`LiveError` before tracking starts.
         """
-        self._setup()
+        try:
+            self._setup()
+        except BaseException:
+            self._close_inlet()  # inlets go before the outlets they read
+            raise
         o = self.o
         self.max_gap = max(1, int(round(o.max_gap_s * self.layout.rate_hz)))
         self.last_equiv = self.first_equiv = self.last_ts = None
@@ -542,7 +546,7 @@ class LiveSession:
     def _probe(self) -> None:
         """No samples for a while: is the source still there (quiet), gone, or restarted under its name?"""
         self._last_probe = time.monotonic()
-        info = resolve(self.o.source, 0.3, stream_type=SOURCE_TYPE)
+        info = resolve(self.o.source, 1.0, stream_type=SOURCE_TYPE)  # resolving can take ~1 s
         if info is None:
             self._gone("source gone")
         elif info.uid() != self.source_meta["uid"]:
@@ -563,7 +567,7 @@ class LiveSession:
         if layout is None or (layout.to_dict(), layout.channels()) != (self.layout.to_dict(), self.layout.channels()):
             if full.uid() not in self._refused:
                 self._refused.add(full.uid())
-                self._malformed("wrong channel count", self.next_row, count_sample=False)
+                self.malformed["wrong channel count"] = self.malformed.get("wrong channel count", 0) + 1
                 self.log(
                     f"graphmocap live: warning: {self.o.source!r} came back with {full.channel_count()} channels "
                     f"(expected {self.layout.n_channels} in this layout): not tracked, waiting for the source"
