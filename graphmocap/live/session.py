@@ -103,6 +103,14 @@ def pose_channels(bodies: tuple[RigidBody, ...]) -> list[dict[str, str]]:
     return out
 
 
+def _warm_up(cfg: SmootherConfig) -> None:
+    """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
+    from graphmocap.baseline.bench import ring_take
+    from graphmocap.engine.fixed_lag import track_fixed_lag
+
+    track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), dataclasses.replace(cfg, covariance=False))
+
+
 class _Series:
     """A growing float array (latencies)."""
 
@@ -149,6 +157,7 @@ class LiveSession:
         self.latency = _Series()  # sample taken from the inlet → its pose pushed (s)
         self.age = _Series()  # sample's timestamp → its pose pushed (s)
         self.update_s: list[np.ndarray] = []
+        self._cpu0 = time.process_time()
 
     # ------------------------------------------------------------------ setup
     def _connect(self, timeout: float, open_stream: bool = True):
@@ -204,6 +213,7 @@ class LiveSession:
         self.recorders = {b.name: FixedLagRecorder(b.name, o.configs[b.name], self.layout.rate_hz) for b in o.bodies}
         self.lag_frames = next(iter(self.recorders.values())).tracker.lag_frames if o.bodies else 0
         self._make_outlets()
+        _warm_up(next(iter(o.configs.values())) if o.configs else SmootherConfig(q_rotation=0.5, q_translation=0.05))
         if o.wait_subscribers_s > 0:
             # a consumer that must not miss the first poses subscribes before the source's data flows
             t_end = time.monotonic() + o.wait_subscribers_s
@@ -299,7 +309,11 @@ class LiveSession:
         self.pose_outlet.push_sample(sample, stamp)
         self.stamps.append((row, stamp))
         self.next_row = row + 1
-        self._emit_final()
+        # rows leave the window every frame; they are written and published in chunks of ~30 ms
+        # (one call per chunk costs what one per row would: the smoothed stream is late by the lag anyway)
+        if row + 1 - self._emitted_upto >= self._emit_every:
+            self._emit_final()
+            self._emitted_upto = row + 1
 
     def _emit_final(self, final: bool = False) -> None:
         """Rows that left the window (``final``: all rows, the window flushed): to the folder and the smoothed stream."""
@@ -443,6 +457,7 @@ class LiveSession:
                 "counter_restarts": self.counter_restarts,
                 "stopped_by": self.stop_reason or "running",
                 "final_updates": self.o.final_updates,
+                "cpu_s": time.process_time() - self._cpu0,  # this process, all threads (liblsl's included)
             }
         )
         return info
@@ -477,6 +492,8 @@ class LiveSession:
             raise
         o = self.o
         self.max_gap = max(1, int(round(o.max_gap_s * self.layout.rate_hz)))
+        self._emit_every = max(1, int(round(0.03 * self.layout.rate_hz)))
+        self._emitted_upto = 0
         self.last_equiv = self.first_equiv = self.last_ts = None
         self.shift, self._run, self.next_row, self.frames_out = 0, None, 0, 0
         self.stamps: deque[tuple[int, float]] = deque()

@@ -1,0 +1,182 @@
+"""End-to-end latency of ``graphmocap replay`` → ``graphmocap live`` → an LSL inlet (a benchmark, not a test).
+
+A simulated take (12-camera ring, N six-marker plates, 300 Hz, raw readings) is replayed in real time
+by ``graphmocap replay`` (one process) into ``graphmocap live`` (another); this script subscribes to the
+pose stream and stamps every sample's arrival with ``pylsl.local_clock``. The latency of a frame is
+arrival − the sample's timestamp (the frame's measurement time, i.e. when replay sent it).
+
+Reported per body count: frames sent, pose samples received, frames lost (sent − received; 0 without
+faults; frames still queued when live stops ``--grace`` s after the take's end count as lost), latency
+p50/p99/max, live's own figures (sample taken → pose pushed, tracker update time),
+live's CPU use (process time / wall time of the session; 100 % = one core) and, when live does not keep
+up, how long after the last frame it finished (the backlog).
+
+    python benchmarks/bench_live.py                    # 60 s each, 10 bodies and 1 body
+    python benchmarks/bench_live.py --seconds 10 --bodies 1 --json live.json
+
+Every process uses the repository's machine-scope LSL configuration (loopback only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+os.environ["LSLAPICFG"] = str(ROOT / "configs" / "lsl" / "lsl_api.cfg")  # before pylsl is imported
+
+from graphmocap.io.take_io import write_take  # noqa: E402
+from graphmocap.sim import offset_marker_ids, plate_6, ring_rig, simulate  # noqa: E402
+
+_ENTRY = "from graphmocap.cli.main import entry; entry()"
+
+
+def make_take(n_bodies: int, seconds: float, rate_hz: float, seed: int):
+    rig = ring_rig(3)  # 12 cameras
+    bodies = offset_marker_ids([plate_6() for _ in range(n_bodies)])
+    bodies = tuple(type(b)(f"plate{k}", b.marker_ids, b.points) for k, b in enumerate(bodies))
+    spec = {"rate_hz": rate_hz, "frames": int(round(seconds * rate_hz)), "noise_px": 0.1, "seed": seed}
+    return simulate(spec, np.random.default_rng(seed), rig=rig, bodies=bodies)
+
+
+def readings_of(take) -> np.ndarray:
+    obs = take.observations
+    u = np.empty(len(obs))
+    for cam in take.rig.cameras:
+        rows = obs.camera == cam.id
+        nc = obs.normal[rows] @ cam.rotation  # n_c = Rᵀ n ∝ (1, 0, −(u − u0)/f)
+        u[rows] = cam.principal_point_px - cam.focal_length_px * nc[:, 2] / nc[:, 0]
+    return u
+
+
+def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) -> None:
+    import pylsl
+
+    found = pylsl.resolve_bypred(f"name='{name}'", 1, 120.0)
+    inlet = pylsl.StreamInlet(found[0], max_buflen=120, recover=True)
+    inlet.time_correction(10.0)
+    inlet.open_stream(10.0)
+    ready.set()
+    while not stop.is_set():
+        chunk, stamps = inlet.pull_chunk(timeout=0.05, max_samples=4096)
+        now = pylsl.local_clock()
+        for x, ts in zip(chunk, stamps, strict=True):
+            got.append((x[0], ts, now))
+    inlet.close_stream()
+    del inlet
+
+
+def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float) -> dict:
+    take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies)
+    folder = work / f"take{n_bodies}"
+    write_take(take, folder, readings=readings_of(take))
+    cfg = work / "solver.yaml"
+    cfg.write_text("smoother:\n  q_rotation: 0.5\n  q_translation: 0.05\n")
+    src, pub = f"bench-src-{uuid.uuid4().hex[:6]}", f"bench-poses-{uuid.uuid4().hex[:6]}"
+    env = dict(os.environ)
+    live = subprocess.Popen(
+        [sys.executable, "-c", _ENTRY, "live", "--source", src, "--bodies", str(folder / "bodies.yaml")]
+        + ["--config", str(cfg), "--out", str(work / f"live{n_bodies}"), "--publish", pub]
+        + ["--wait-subscribers", "120", "--timeout", "120", "--end-after", "10", "--duration", str(seconds + grace)],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    got: list = []
+    stop, ready, ready2 = threading.Event(), threading.Event(), threading.Event()
+    threads = [
+        threading.Thread(target=listen, args=(pub, got, ready, stop), daemon=True),
+        threading.Thread(target=listen, args=(f"{pub}-smoothed", [], ready2, stop), daemon=True),
+    ]
+    for t in threads:
+        t.start()
+    replay = subprocess.Popen(
+        [sys.executable, "-c", _ENTRY, "replay", str(folder), "--name", src, "--wait", "120"],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    replay_out, _ = replay.communicate(timeout=seconds * 3 + 120)
+    import pylsl
+
+    t_sent = pylsl.local_clock()
+    live_out, live_err = live.communicate(timeout=seconds * 20 + 120)
+    t_done = pylsl.local_clock()
+    time.sleep(0.5)
+    stop.set()
+    for t in threads:
+        t.join(10)
+    if live.returncode != 0:
+        raise SystemExit(f"live failed ({live.returncode}): {live_err.strip()[-500:]}")
+    doc = json.loads((work / f"live{n_bodies}" / "result.json").read_text())
+    info = doc["info"]
+    arr = np.array(got) if got else np.zeros((0, 3))
+    lat_ms = (arr[:, 2] - arr[:, 1]) * 1e3
+    n = take.n_frames
+    return {
+        "bodies": n_bodies,
+        "cameras": len(take.rig),
+        "rate_hz": rate_hz,
+        "seconds": seconds,
+        "frames_sent": n,
+        "poses_received": int(arr.shape[0]),
+        "frames_lost": int(n - arr.shape[0]),
+        "frames_missing_in_live": info["frames_missing"],
+        "e2e_ms_p50": float(np.percentile(lat_ms, 50)) if lat_ms.size else float("nan"),
+        "e2e_ms_p99": float(np.percentile(lat_ms, 99)) if lat_ms.size else float("nan"),
+        "e2e_ms_max": float(lat_ms.max()) if lat_ms.size else float("nan"),
+        "live_latency_ms_p50": info["latency_ms_p50"],
+        "live_latency_ms_p99": info["latency_ms_p99"],
+        "live_update_ms_p50_per_body": info["update_ms_p50"],
+        "live_update_ms_p99_per_body": info["update_ms_p99"],
+        "live_cpu_percent": 100.0 * info["cpu_s"] / max(doc["seconds"], 1e-9),
+        "finished_after_last_frame_s": float(t_done - t_sent),
+        "stopped_by": info["stopped_by"],
+        "live_frames_per_s": info["frames_out"] / max(doc["seconds"], 1e-9),
+        "replay": replay_out.strip().splitlines()[-1] if replay_out.strip() else "",
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=60.0, help="take length (s), replayed in real time")
+    ap.add_argument("--bodies", type=int, nargs="+", default=[10, 1])
+    ap.add_argument("--rate", type=float, default=300.0)
+    ap.add_argument(
+        "--grace", type=float, default=10.0, help="live stops this long after the take's length (a backlog is lost)"
+    )
+    ap.add_argument("--json", default=None, help="write the figures to this file")
+    args = ap.parse_args()
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
+        for nb in args.bodies:
+            r = run_one(nb, args.seconds, args.rate, Path(tmp), args.grace)
+            rows.append(r)
+            print(
+                f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz, {r['seconds']:g} s: "
+                f"sent {r['frames_sent']}, received {r['poses_received']}, lost {r['frames_lost']}; "
+                f"end-to-end p50 {r['e2e_ms_p50']:.2f} ms, p99 {r['e2e_ms_p99']:.2f} ms, max {r['e2e_ms_max']:.1f} ms; "
+                f"live: sample->pose p50 {r['live_latency_ms_p50']:.2f} ms, update p50 {r['live_update_ms_p50_per_body']:.2f} "
+                f"ms/body, CPU {r['live_cpu_percent']:.0f} %, {r['live_frames_per_s']:.0f} frames/s; "
+                f"stopped by {r['stopped_by']} {r['finished_after_last_frame_s']:.1f} s after the last frame",
+                flush=True,
+            )
+    if args.json:
+        Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
