@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from graphmocap.core.model import LinearCamera, Observations, Rig, RigidBody, Take
-from graphmocap.io.take_io import planes_from_readings, read_take_with_readings, write_take
+from graphmocap.core.readings import planes_from_readings
+from graphmocap.io.take_io import read_take_with_readings, write_take
 
 
 def make_take(rows: int, rng: np.random.Generator) -> tuple[Take, np.ndarray]:

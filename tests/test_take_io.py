@@ -10,15 +10,10 @@ import numpy as np
 import pytest
 
 from graphmocap.core.model import LinearCamera, Observations, Rig, RigidBody, Take
+from graphmocap.core.readings import planes_from_readings
 from graphmocap.io.errors import TakeFormatError
-from graphmocap.io.take_io import (
-    PLANE_SIGMA_COLUMNS,
-    _Csv,
-    planes_from_readings,
-    read_take,
-    read_take_with_readings,
-    write_take,
-)
+from graphmocap.io.fast_csv import CsvParser
+from graphmocap.io.take_io import PLANE_SIGMA_COLUMNS, read_take, read_take_with_readings, write_take
 
 RATE = 200.0
 N_FRAMES = 40
@@ -240,7 +235,7 @@ def test_numba_float_conversion_is_exact() -> None:
         mid = (decimal.Decimal(v) + decimal.Decimal(w)) / 2
         tokens += [format(mid, ".16e"), format(mid, ".17e"), format(mid.next_plus(), ".17e")]
     data = ("\n".join(tokens)).encode()
-    csv = _Csv(Path("x.csv"), "x.csv", ("value",))
+    csv = CsvParser(Path("x.csv"), "x.csv", ("value",))
     table = csv.parse(data, 0, len(data), "numba")
     assert table.error is None
     ref = np.array([float(t) for t in tokens])

@@ -37,18 +37,10 @@ import numpy as np
 from graphmocap.core.model import RigidBody, Take
 from graphmocap.core.result import STATUSES, BodyTrack, TrackResult
 from graphmocap.io.errors import TakeFormatError
-from graphmocap.io.take_io import (
-    BODIES_FILE,
-    RIG_FILE,
-    TAKE_FILE,
-    _read_take_yaml,
-    read_bodies,
-    to_plain,
-    write_bodies,
-    write_rig,
-    write_take_yaml,
-)
+from graphmocap.io.schema import BODIES_FILE, RIG_FILE, read_bodies, write_bodies, write_rig
+from graphmocap.io.take_io import TAKE_FILE, read_take_yaml, write_take_yaml
 from graphmocap.io.tum import read_tum_rows, write_tum
+from graphmocap.io.yaml_doc import to_plain
 
 __all__ = ["write_result", "read_result", "RESULT_COLUMNS", "STD_COLUMNS", "RESULT_JSON"]
 
@@ -142,7 +134,7 @@ def read_result(out_dir: str | Path) -> tuple[TrackResult, tuple[RigidBody, ...]
     """
     out = Path(out_dir)
     doc = _read_json(out / RESULT_JSON)
-    head = _read_take_yaml(out / TAKE_FILE)
+    head = read_take_yaml(out / TAKE_FILE)
     bodies = read_bodies(out / BODIES_FILE)
     tracks: dict[str, BodyTrack] = {}
     for name in doc["bodies"]:

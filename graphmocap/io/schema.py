@@ -1,0 +1,234 @@
+"""The rig and bodies schema: one reader and one writer each, for take folders and shipped configs alike.
+
+``bodies.yaml``
+    ``bodies: [{name: str, markers: {ID: [x, y, z]}}]``, marker positions in the body frame (metres).
+    Marker IDs are unique across all bodies; a body needs at least 3 markers (fewer cannot fix a
+    6-DoF pose). Body names must be usable as file names (``truth/<name>.tum``).
+``rig.yaml``
+    ``cameras: [{id, position: [x, y, z], rotation: [qx, qy, qz, qw], focal_length_px,
+    principal_point_px, pixels, noise_px, nominal_range_m, max_range_m}]`` and an optional top-level
+    ``max_range_m`` (default for every camera; infinite when absent). ``noise_px`` defaults to 0,
+    ``nominal_range_m`` to 3.0 m (the range behind the sigma of raw readings, see
+    :mod:`graphmocap.core.readings`). ``rotation`` is camera → world; as an extension it may also be a
+    row-major 3×3 matrix ``[[..], [..], [..]]`` — :func:`write_rig` uses that form only when the
+    quaternion would not reproduce the camera's matrix bit-exactly.
+
+Every reader raises :class:`~graphmocap.io.errors.TakeFormatError` naming the file and the 1-based
+line; unknown keys are errors.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from graphmocap.core.geometry import quat_to_rotmat, rotmat_to_quat
+from graphmocap.core.model import LinearCamera, Rig, RigidBody
+from graphmocap.core.readings import DEFAULT_NOMINAL_RANGE_M, nominal_range_for
+from graphmocap.io.tum import QUAT_NORM_TOL
+from graphmocap.io.yaml_doc import YamlDoc, YMap, YSeq, dump_yaml, kind_of
+
+__all__ = ["BODIES_FILE", "RIG_FILE", "read_bodies", "write_bodies", "read_rig", "write_rig"]
+
+#: File names of the two schemas inside a take folder (and how their errors name them by default).
+BODIES_FILE = "bodies.yaml"
+RIG_FILE = "rig.yaml"
+
+_ROT_ORTHO_TOL = 1e-9  # a 3×3 rotation in rig.yaml must be orthonormal to this
+_BAD_NAME = re.compile(r"[/\\\x00-\x1f]")
+
+
+def read_bodies(path: str | Path, *, display: str | None = None) -> tuple[RigidBody, ...]:
+    """Read ``bodies.yaml``.
+
+    Returns
+    -------
+    tuple of RigidBody, in file order, markers in file order (body frame, metres).
+
+    Raises
+    ------
+    TakeFormatError
+        Bad YAML, missing/unknown keys, wrong types, non-finite coordinates, duplicate body names,
+        duplicate marker IDs (also across bodies), a body with fewer than 3 markers.
+    """
+    path = Path(path)
+    doc = YamlDoc(path, BODIES_FILE if display is None else display)
+    m = doc.load()
+    doc.keys(m, "", ("bodies",))
+    seq = doc.sequence(m, "bodies")
+    if not seq:
+        doc.fail(m.lines["bodies"], "no bodies")
+    bodies: list[RigidBody] = []
+    names: dict[str, int] = {}
+    owner: dict[int, tuple[str, int]] = {}  # marker ID → (body, line)
+    for i, entry in enumerate(seq):
+        line = seq.lines[i]
+        if not isinstance(entry, YMap):
+            doc.fail(line, f"bodies[{i}] must be a mapping with name and markers, got {kind_of(entry)}")
+        doc.keys(entry, f"bodies[{i}]: ", ("name", "markers"))
+        name = entry["name"]
+        nline = entry.lines["name"]
+        if not isinstance(name, str) or not name.strip():
+            doc.fail(nline, f"bodies[{i}]: name must be a non-empty text, got {kind_of(name)}")
+        if name != name.strip() or name.startswith(".") or _BAD_NAME.search(name):
+            doc.fail(nline, f"body name {name!r} cannot be used as a file name (no slashes, leading dot or blanks)")
+        if name in names:
+            doc.fail(nline, f"duplicate body name {name!r} (first on line {names[name]})")
+        names[name] = nline
+        where = f"body {name!r}: "
+        markers = doc.mapping(entry, "markers", where)
+        ids: list[int] = []
+        pts: list[np.ndarray] = []
+        for mid, xyz in markers.items():
+            mline = markers.lines[mid]
+            mid_i = doc.as_integer(mid, mline, f"{where}marker ID")
+            if mid_i in owner:
+                other, oline = owner[mid_i]
+                doc.fail(mline, f"{where}marker ID {mid_i} already used by body {other!r} (line {oline})")
+            owner[mid_i] = (name, mline)
+            if not isinstance(xyz, YSeq) or len(xyz) != 3:
+                doc.fail(mline, f"{where}marker {mid_i} must be [x, y, z], got {kind_of(xyz)}")
+            pts.append(
+                np.array([doc.as_number(x, xyz.lines[k], f"{where}marker {mid_i}[{k}]") for k, x in enumerate(xyz)])
+            )
+            ids.append(mid_i)
+        if len(ids) < 3:
+            doc.fail(entry.line, f"{where}has {len(ids)} marker(s); a body needs at least 3 to fix a 6-DoF pose")
+        bodies.append(RigidBody(name, np.array(ids, dtype=np.int64), np.array(pts, dtype=float)))
+    return tuple(bodies)
+
+
+def write_bodies(bodies: tuple[RigidBody, ...] | list[RigidBody], path: str | Path) -> None:
+    """Write ``bodies.yaml`` (marker order kept, coordinates repr-exact)."""
+    doc = {
+        "bodies": [
+            {
+                "name": b.name,
+                "markers": {
+                    int(i): [float(v) for v in p] for i, p in zip(b.marker_ids.tolist(), b.points, strict=True)
+                },
+            }
+            for b in bodies
+        ]
+    }
+    dump_yaml(doc, Path(path))
+
+
+def read_rig(path: str | Path, *, display: str | None = None) -> tuple[Rig, dict[int, float]]:
+    """Read ``rig.yaml``.
+
+    Returns
+    -------
+    rig : Rig, cameras in file order
+    nominal_range_m : dict camera ID → range (m) used for the sigma of raw readings
+
+    Raises
+    ------
+    TakeFormatError
+        Bad YAML, missing/unknown keys, wrong types, duplicate camera IDs, a zero quaternion or a
+        quaternion whose norm is not 1 within 1e-3, a 3×3 rotation that is not a rotation, non-positive
+        focal length / pixel count / ranges, negative noise.
+    """
+    path = Path(path)
+    doc = YamlDoc(path, RIG_FILE if display is None else display)
+    m = doc.load()
+    doc.keys(m, "", ("cameras",), ("max_range_m",))
+    max_range = doc.number(m, "max_range_m", default=math.inf, positive=True, allow_inf=True)
+    seq = doc.sequence(m, "cameras")
+    if not seq:
+        doc.fail(m.lines["cameras"], "no cameras")
+    cams: list[LinearCamera] = []
+    nominal: dict[int, float] = {}
+    seen: dict[int, int] = {}
+    required = ("id", "position", "rotation", "focal_length_px", "principal_point_px", "pixels")
+    optional = ("noise_px", "nominal_range_m", "max_range_m")
+    for i, c in enumerate(seq):
+        line = seq.lines[i]
+        if not isinstance(c, YMap):
+            doc.fail(line, f"cameras[{i}] must be a mapping, got {kind_of(c)}")
+        doc.keys(c, f"cameras[{i}]: ", required, optional)
+        cid = doc.integer(c, "id", f"cameras[{i}]: ")
+        if cid in seen:
+            doc.fail(c.lines["id"], f"duplicate camera id {cid} (first on line {seen[cid]})")
+        seen[cid] = c.lines["id"]
+        where = f"camera {cid}: "
+        position = doc.vector(c, "position", 3, where)
+        rotation = _read_rotation(doc, c, where)
+        focal = doc.number(c, "focal_length_px", where, positive=True)
+        u0 = doc.number(c, "principal_point_px", where)
+        pixels = doc.integer(c, "pixels", where, min_value=1)
+        noise = doc.number(c, "noise_px", where, default=0.0, nonneg=True)
+        nominal[cid] = doc.number(c, "nominal_range_m", where, default=DEFAULT_NOMINAL_RANGE_M, positive=True)
+        cam_range = doc.number(c, "max_range_m", where, default=max_range, positive=True, allow_inf=True)
+        cams.append(LinearCamera(cid, position, rotation, focal, u0, pixels, noise, cam_range))
+    return Rig(tuple(cams)), nominal
+
+
+def _read_rotation(doc: YamlDoc, c: YMap, where: str) -> np.ndarray:
+    v = c["rotation"]
+    line = c.lines["rotation"]
+    if isinstance(v, YSeq) and len(v) == 4 and not any(isinstance(x, YSeq) for x in v):
+        q = np.array([doc.as_number(x, v.lines[k], f"{where}rotation[{k}]") for k, x in enumerate(v)])
+        qn = float(np.linalg.norm(q))
+        if abs(qn - 1.0) > QUAT_NORM_TOL:
+            doc.fail(line, f"{where}rotation quaternion [qx, qy, qz, qw] has norm {qn:.6g}, expected 1")
+        return q  # LinearCamera turns it into R with quat_to_rotmat
+    if isinstance(v, YSeq) and len(v) == 3 and all(isinstance(r, YSeq) and len(r) == 3 for r in v):
+        R = np.array(
+            [
+                [doc.as_number(x, r.lines[k], f"{where}rotation[{j}][{k}]") for k, x in enumerate(r)]
+                for j, r in enumerate(v)
+            ]
+        )
+        ortho = float(np.max(np.abs(R.T @ R - np.eye(3))))  # RᵀR = I
+        if ortho > _ROT_ORTHO_TOL or np.linalg.det(R) <= 0:
+            doc.fail(
+                line,
+                f"{where}rotation matrix is not a rotation (|RᵀR − I| = {ortho:.3g}, det = {np.linalg.det(R):.6g})",
+            )
+        return R
+    doc.fail(line, f"{where}rotation must be [qx, qy, qz, qw] (or a 3×3 matrix), got {kind_of(v)}")
+
+
+def write_rig(rig: Rig, path: str | Path, nominal_range_m: float | Mapping[int, float] | None = None) -> None:
+    """Write ``rig.yaml``.
+
+    Parameters
+    ----------
+    rig : the cameras.
+    path : file to write.
+    nominal_range_m : range (m) behind the sigma of raw readings: one value for all cameras or a
+        mapping camera ID → value; cameras not given get :data:`DEFAULT_NOMINAL_RANGE_M`.
+    """
+    ranges = {c.max_range_m for c in rig.cameras}
+    common = ranges.pop() if len(ranges) == 1 else None
+    cams = []
+    for c in rig.cameras:
+        q = rotmat_to_quat(c.rotation)
+        q_list = [float(v) for v in q]
+        if np.array_equal(quat_to_rotmat(np.array(q_list)), c.rotation):
+            rot: list = q_list
+        else:  # the quaternion would not give the same matrix back bit-exactly: store the matrix
+            rot = [[float(v) for v in row] for row in c.rotation]
+        entry: dict = {
+            "id": int(c.id),
+            "position": [float(v) for v in c.position],
+            "rotation": rot,
+            "focal_length_px": float(c.focal_length_px),
+            "principal_point_px": float(c.principal_point_px),
+            "pixels": int(c.pixels),
+            "noise_px": float(c.noise_px),
+            "nominal_range_m": nominal_range_for(nominal_range_m, int(c.id)),
+        }
+        if common is None:
+            entry["max_range_m"] = float(c.max_range_m)
+        cams.append(entry)
+    doc: dict = {}
+    if common is not None and math.isfinite(common):
+        doc["max_range_m"] = float(common)
+    doc["cameras"] = cams
+    dump_yaml(doc, Path(path))
