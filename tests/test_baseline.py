@@ -2,42 +2,36 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 from filterpy.kalman import KalmanFilter
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _synth import make_body, motion, ring_rig, simple_take, simulate  # noqa: E402
-
-from graphmocap.baseline import (  # noqa: E402
+from graphmocap.baseline import (
     BaselineConfig,
     MarkerKalmanBank,
     make_filterpy_filter,
     numba_available,
     track_baseline,
 )
-from graphmocap.core.crlb import crlb_rms  # noqa: E402
-from graphmocap.core.geometry import quat_to_rotmat, rotation_angle, so3_exp, so3_log  # noqa: E402
-from graphmocap.core.metrics import pose_errors, summarize  # noqa: E402
-from graphmocap.core.model import Observations, RigidBody, Take  # noqa: E402
-from graphmocap.perframe import (  # noqa: E402
+from graphmocap.core.crlb import crlb_rms
+from graphmocap.core.geometry import quat_to_rotmat, rotation_angle, so3_exp, so3_log
+from graphmocap.core.metrics import pose_errors, summarize
+from graphmocap.core.model import Observations, RigidBody, Take
+from graphmocap.perframe import (
     p_from_rotation,
     rotation_from_p,
     rotation_from_p_derivatives,
     solve_frame,
     solve_frames,
 )
-from graphmocap.perframe.solver import (  # noqa: E402
+from graphmocap.perframe.solver import (
     newton_reduced,
     reduced_cost,
     reduced_gradient,
     reduced_jacobian,
     reduced_problem,
 )
+from graphmocap.sim.ring import observe_bodies, random_body, ring_cameras, ring_motion, simple_ring_take
 
 needs_numba = pytest.mark.skipif(not numba_available(), reason="numba not installed")
 
@@ -86,7 +80,7 @@ def test_rotation_derivatives_match_central_differences():
 
 def test_F_is_the_gradient_and_its_analytic_jacobian_matches_differences():
     rng = np.random.default_rng(2)
-    take = simple_take(rng, n_frames=3, noise_px=0.0, wrong_id_fraction=0.1)  # wrong IDs: a large residual
+    take = simple_ring_take(rng, n_frames=3, noise_px=0.0, wrong_id_fraction=0.1)  # wrong IDs: a large residual
     n, d, X, R, t = _frame(take, 1)
     Xc = X.mean(0)
     Y = (X - Xc) @ R.T
@@ -133,7 +127,7 @@ def test_numba_newton_and_exact_jacobian_match_numpy():
         np.testing.assert_allclose(W[5], H[0], rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(W[6], Hgn[0], rtol=1e-12, atol=1e-12)
     # a full solve: same minimiser
-    take = simple_take(rng, n_frames=2, noise_px=0.2)
+    take = simple_ring_take(rng, n_frames=2, noise_px=0.2)
     n, d, X, R, t = _frame(take, 0)
     rp = reduced_problem(n[None], (d - n @ t)[None], (X @ R.T)[None], np.ones((1, len(d))))
     rp.K[0] = np.ascontiguousarray(rp.K[0])
@@ -149,7 +143,7 @@ def test_numba_newton_and_exact_jacobian_match_numpy():
 # ------------------------------------------------------------------------------------------ single frame
 def test_solve_frame_noise_free_exact_from_a_poor_guess():
     rng = np.random.default_rng(4)
-    take = simple_take(rng, n_frames=40, noise_px=0.0)
+    take = simple_ring_take(rng, n_frames=40, noise_px=0.0)
     for f in (0, 13, 39):
         n, d, X, R, t = _frame(take, f)
         Rp = so3_exp(rng.normal(size=3) * 0.35) @ R  # ~35° off
@@ -163,7 +157,7 @@ def test_solve_frame_noise_free_exact_from_a_poor_guess():
 
 def test_solve_frame_flags_under_determined_frames():
     rng = np.random.default_rng(5)
-    take = simple_take(rng, n_frames=2, noise_px=0.0)
+    take = simple_ring_take(rng, n_frames=2, noise_px=0.0)
     n, d, X, R, t = _frame(take, 0)
     body = take.bodies[0]
     sol = solve_frame(n[:5], d[:5], X[:5], R, t)
@@ -176,7 +170,7 @@ def test_solve_frame_flags_under_determined_frames():
 
 def test_solve_frames_batch_matches_single_and_padding():
     rng = np.random.default_rng(6)
-    take = simple_take(rng, n_frames=6, noise_px=0.2)
+    take = simple_ring_take(rng, n_frames=6, noise_px=0.2)
     frames = [_frame(take, f) for f in range(6)]
     N = max(len(fr[1]) for fr in frames) + 3
     nn = np.zeros((6, N, 3))
@@ -198,7 +192,7 @@ def test_solve_frames_batch_matches_single_and_padding():
 @needs_numba
 def test_solve_frames_numba_and_numpy_agree():
     rng = np.random.default_rng(18)
-    take = simple_take(rng, n_frames=8, noise_px=0.3, wrong_id_fraction=0.05)
+    take = simple_ring_take(rng, n_frames=8, noise_px=0.3, wrong_id_fraction=0.05)
     frames = [_frame(take, f) for f in range(8)]
     N = max(len(fr[1]) for fr in frames)
     nn, dd, XX, ww = np.zeros((8, N, 3)), np.zeros((8, N)), np.zeros((8, N, 3)), np.zeros((8, N))
@@ -267,7 +261,7 @@ def test_kalman_bank_is_numerically_filterpy():
 # ------------------------------------------------------------------------------------------ whole takes
 def test_noise_free_take_exact_and_full_turns():
     rng = np.random.default_rng(8)
-    take = simple_take(rng, n_frames=400, noise_px=0.0, turns=1.6)
+    take = simple_ring_take(rng, n_frames=400, noise_px=0.0, turns=1.6)
     truth = take.truth["body"]
     R = quat_to_rotmat(truth[:, 3:])
     turned = np.sum(np.linalg.norm(so3_log(np.swapaxes(R[:-1], 1, 2) @ R[1:]), axis=1))
@@ -288,7 +282,7 @@ def test_noise_free_take_exact_and_full_turns():
 def test_noisy_translation_rmse_within_10_percent_of_crlb():
     # 2000 frames x 72 equal-noise planes (offset noise 0.1 mm): the estimator should be efficient
     rng = np.random.default_rng(9)
-    take = simple_take(rng, n_frames=2000, offset_noise_m=1e-4, turns=3.0)
+    take = simple_ring_take(rng, n_frames=2000, offset_noise_m=1e-4, turns=3.0)
     bound = crlb_rms(take, "body")
     assert bound["frames"] == 2000
     for cfg in ({"filter_passes": 0}, {}):  # the plain least squares, and with the document's noise filter
@@ -300,7 +294,7 @@ def test_noisy_translation_rmse_within_10_percent_of_crlb():
 
 def test_weighted_mode_with_reading_noise_reaches_the_crlb():
     rng = np.random.default_rng(10)
-    take = simple_take(rng, n_frames=1000, noise_px=0.1, turns=2.0)  # sigma grows with depth
+    take = simple_ring_take(rng, n_frames=1000, noise_px=0.1, turns=2.0)  # sigma grows with depth
     bound = crlb_rms(take, "body")
     s = summarize(track_baseline(take, {"weighted": True, "filter_passes": 0}).tracks["body"], take.truth["body"])
     assert abs(s["rmse_translation_mm"] / bound["translation_mm"] - 1.0) < 0.10
@@ -330,11 +324,11 @@ def _kabsch_track(take: Take) -> np.ndarray:
 
 def test_cross_check_against_triangulation_and_kabsch():
     rng = np.random.default_rng(11)
-    clean = simple_take(rng, n_frames=60, noise_px=0.0)
+    clean = simple_ring_take(rng, n_frames=60, noise_px=0.0)
     est = track_baseline(clean).tracks["body"]
     te, re = pose_errors(np.c_[est.position, est.quat], _kabsch_track(clean))
     assert np.max(te) < 1e-9 and np.max(re) < 1e-9
-    noisy = simple_take(rng, n_frames=300, offset_noise_m=1e-4)
+    noisy = simple_ring_take(rng, n_frames=300, offset_noise_m=1e-4)
     bound = crlb_rms(noisy, "body")
     est = track_baseline(noisy, {"filter_passes": 0}).tracks["body"]
     te, re = pose_errors(np.c_[est.position, est.quat], _kabsch_track(noisy))
@@ -345,9 +339,11 @@ def test_cross_check_against_triangulation_and_kabsch():
 
 def test_wrong_ids_noise_filter():
     rng = np.random.default_rng(12)
-    rig, body, truth = ring_rig(12), make_body(rng), motion(600, 250.0, 2.0)
-    clean = simulate(rig, [body], [truth], 250.0, np.random.default_rng(1), offset_noise_m=1e-4)
-    bad = simulate(rig, [body], [truth], 250.0, np.random.default_rng(1), offset_noise_m=1e-4, wrong_id_fraction=0.10)
+    rig, body, truth = ring_cameras(12), random_body(rng), ring_motion(600, 250.0, 2.0)
+    clean = observe_bodies(rig, [body], [truth], 250.0, np.random.default_rng(1), offset_noise_m=1e-4)
+    bad = observe_bodies(
+        rig, [body], [truth], 250.0, np.random.default_rng(1), offset_noise_m=1e-4, wrong_id_fraction=0.10
+    )
     rmse = {}
     rmse["clean"] = summarize(track_baseline(clean).tracks["body"], truth)["rmse_translation_mm"]
     for name, passes in (("none", 0), ("document", 1), ("three", 3)):
@@ -370,11 +366,11 @@ def test_wrong_ids_noise_filter():
 
 def test_under_determined_frames_extrapolated_with_kalman_planes():
     rng = np.random.default_rng(13)
-    rig, body, truth = ring_rig(12), make_body(rng), motion(300, 250.0, 1.0)
-    take = simulate(rig, [body], [truth], 250.0, rng, offset_noise_m=5e-5, blackout=[(0, 0, 5), (0, 150, 165)])
+    rig, body, truth = ring_cameras(12), random_body(rng), ring_motion(300, 250.0, 1.0)
+    take = observe_bodies(rig, [body], [truth], 250.0, rng, offset_noise_m=5e-5, blackout=[(0, 0, 5), (0, 150, 165)])
     # keep a few planes of one marker in the mid gap: fewer than six
     obs = take.observations
-    extra = simulate(rig, [body], [truth], 250.0, rng, offset_noise_m=5e-5).observations
+    extra = observe_bodies(rig, [body], [truth], 250.0, rng, offset_noise_m=5e-5).observations
     pick = (extra.frame >= 150) & (extra.frame < 165) & (extra.marker == body.marker_ids[0]) & (extra.camera < 4)
     sel = extra.select(pick)
     cat = [np.concatenate([getattr(obs, k), getattr(sel, k)]) for k in ("frame", "time", "camera", "marker")]
@@ -410,8 +406,8 @@ def test_under_determined_frames_extrapolated_with_kalman_planes():
 
 def test_backward_and_both_fill_the_start_and_blend_gaps():
     rng = np.random.default_rng(14)
-    rig, body, truth = ring_rig(12), make_body(rng), motion(300, 250.0, 1.0)
-    take = simulate(rig, [body], [truth], 250.0, rng, offset_noise_m=5e-5, blackout=[(0, 0, 8), (0, 140, 170)])
+    rig, body, truth = ring_cameras(12), random_body(rng), ring_motion(300, 250.0, 1.0)
+    take = observe_bodies(rig, [body], [truth], 250.0, rng, offset_noise_m=5e-5, blackout=[(0, 0, 8), (0, 140, 170)])
     fw = track_baseline(take, direction="forward").tracks["body"]
     bw = track_baseline(take, direction="backward").tracks["body"]
     both = track_baseline(take, direction="both").tracks["body"]
@@ -436,11 +432,11 @@ def test_backward_and_both_fill_the_start_and_blend_gaps():
 
 def test_multiple_bodies_independent_and_unknown_ids_ignored():
     rng = np.random.default_rng(15)
-    rig = ring_rig(12)
-    b1 = make_body(rng, 5, name="a", first_id=0)
-    b2 = make_body(rng, 6, name="b", first_id=100)
-    t1, t2 = motion(80, 250.0, 1.0), motion(80, 250.0, -0.7, center=(0.3, -0.2, 1.0), phase=1.0)
-    take = simulate(rig, [b1, b2], [t1, t2], 250.0, rng, noise_px=0.0)
+    rig = ring_cameras(12)
+    b1 = random_body(rng, 5, name="a", first_id=0)
+    b2 = random_body(rng, 6, name="b", first_id=100)
+    t1, t2 = ring_motion(80, 250.0, 1.0), ring_motion(80, 250.0, -0.7, center=(0.3, -0.2, 1.0), phase=1.0)
+    take = observe_bodies(rig, [b1, b2], [t1, t2], 250.0, rng, noise_px=0.0)
     obs = take.observations
     junk = obs.select(np.arange(len(obs)) % 5 == 0)
     junk_obs = Observations(junk.frame, junk.time, junk.camera, junk.marker + 5000, junk.normal,
@@ -460,8 +456,8 @@ def test_multiple_bodies_independent_and_unknown_ids_ignored():
 @needs_numba
 def test_numba_and_numpy_backends_agree():
     rng = np.random.default_rng(16)
-    rig, body, truth = ring_rig(12), make_body(rng), motion(160, 250.0, 1.0)
-    take = simulate(rig, [body], [truth], 250.0, rng, offset_noise_m=1e-4, wrong_id_fraction=0.05,
+    rig, body, truth = ring_cameras(12), random_body(rng), ring_motion(160, 250.0, 1.0)
+    take = observe_bodies(rig, [body], [truth], 250.0, rng, offset_noise_m=1e-4, wrong_id_fraction=0.05,
                     blackout=[(0, 0, 3), (0, 60, 70)], dropout=0.3)  # fmt: skip
     for direction in ("forward", "both"):
         a = track_baseline(take, {"backend": "numba", "filter_passes": 2}, direction).tracks["body"]
@@ -486,12 +482,12 @@ def test_config_from_dict_and_validation():
     with pytest.raises(ValueError):
         BaselineConfig(min_planes=5)
     with pytest.raises(ValueError):
-        track_baseline(simple_take(np.random.default_rng(0), n_frames=3), direction="sideways")
+        track_baseline(simple_ring_take(np.random.default_rng(0), n_frames=3), direction="sideways")
 
 
 def test_body_without_observations_fails_cleanly():
     rng = np.random.default_rng(17)
-    take = simple_take(rng, n_frames=5)
+    take = simple_ring_take(rng, n_frames=5)
     lonely = RigidBody("lonely", np.array([900, 901, 902]), rng.normal(size=(3, 3)) * 0.1)
     take = Take(take.rate_hz, take.n_frames, 0.0, take.bodies + (lonely,), take.observations, take.rig, take.truth)
     tr = track_baseline(take).tracks["lonely"]

@@ -2,20 +2,14 @@
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _synth import simple_take  # noqa: E402
-
-from graphmocap.core.crlb import crlb_rms, pose_bounds, pose_crlb  # noqa: E402
-from graphmocap.core.geometry import quat_to_rotmat, rotmat_to_quat, so3_exp  # noqa: E402
-from graphmocap.core.metrics import pose_errors, summarize  # noqa: E402
-from graphmocap.core.result import BodyTrack  # noqa: E402
+from graphmocap.core.crlb import crlb_rms, pose_bounds, pose_crlb
+from graphmocap.core.geometry import quat_to_rotmat, rotmat_to_quat, so3_exp
+from graphmocap.core.metrics import pose_errors, summarize
+from graphmocap.core.result import BodyTrack
+from graphmocap.sim.ring import simple_ring_take
 
 
 def _planes(rng, n=30):
@@ -56,7 +50,7 @@ def test_pose_crlb_singular_configuration_is_infinite():
 
 def test_crlb_rms_excludes_wrong_ids_and_matches_a_direct_computation():
     rng = np.random.default_rng(2)
-    take = simple_take(rng, n_frames=20, noise_px=0.1, wrong_id_fraction=0.1)
+    take = simple_ring_take(rng, n_frames=20, noise_px=0.1, wrong_id_fraction=0.1)
     body = take.bodies[0]
     out = crlb_rms(take, "body")
     assert out["frames"] == 20

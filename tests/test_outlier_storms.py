@@ -8,15 +8,12 @@ Takes: 300 Hz, 12 linear cameras, the six-marker plate; the storm covers frames 
 from __future__ import annotations
 
 import functools
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 import pytest
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from test_reliability_geometry import (  # noqa: E402
+from test_reliability_geometry import (
     METHODS,
     RECOVERY_FRAMES,
     SETTINGS,
@@ -27,11 +24,11 @@ from test_reliability_geometry import (  # noqa: E402
     with_rows,
 )
 
-from graphmocap.core.model import Observations, Take  # noqa: E402
-from graphmocap.core.result import STATUSES, TrackResult  # noqa: E402
-from graphmocap.io.results import write_result  # noqa: E402
-from graphmocap.sim import document_rig, plate_6, simulate, tool_4  # noqa: E402
-from graphmocap.tools.track import run_method  # noqa: E402
+from graphmocap.core.model import Observations, Take
+from graphmocap.core.result import STATUSES, TrackResult
+from graphmocap.io.results import write_result
+from graphmocap.sim import document_rig, plate_6, simulate, tool_4
+from graphmocap.tools.track import run_method
 
 A, B, N_FRAMES = 90, 240, 330
 STORMS = ("wrong_ids_50", "garbage_camera", "garbage_camera_always")

@@ -9,16 +9,9 @@ import numpy as np
 import pytest
 
 from graphmocap.core.geometry import quat_to_rotmat, so3_exp, so3_log
-from graphmocap.io.c3d_motion import (
-    REAL_MOTION_ENV,
-    fit_cluster,
-    load_cluster,
-    placement_transform,
-    read_c3d_points,
-    resolve_real_motion_file,
-    select_labels,
-)
+from graphmocap.io.c3d_motion import REAL_MOTION_ENV, load_cluster, read_c3d_points, resolve_real_motion_file
 from graphmocap.io.scenario import simulate_scenario_file
+from graphmocap.sim.recorded import fit_cluster, placement_transform, select_labels
 
 REAL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-motion"
 needs_data = pytest.mark.skipif(not REAL_DIR.exists(), reason=f"real-motion data absent ({REAL_DIR})")

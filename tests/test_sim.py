@@ -10,8 +10,9 @@ import pytest
 
 from graphmocap.core.geometry import quat_to_rotmat
 from graphmocap.core.model import RigidBody, Take
-from graphmocap.io.configs import configs_root
-from graphmocap.io.scenario import ScenarioError, load_rig, load_scenario, simulate_scenario, simulate_scenario_file
+from graphmocap.io.configs import config_path, configs_root
+from graphmocap.io.scenario import ScenarioError, load_scenario, simulate_scenario, simulate_scenario_file
+from graphmocap.io.schema import read_rig
 from graphmocap.sim import (
     SyntheticMotion,
     camera_blocks,
@@ -243,12 +244,28 @@ def test_optotrak_bar_measuring_directions() -> None:
 @pytest.mark.parametrize("name", ["document_40", "ring_12", "optotrak_bar"])
 def test_shipped_rig_files_match_builders(name: str) -> None:
     built = {"document_40": document_rig(), "ring_12": ring_rig(), "optotrak_bar": optotrak_bar()}[name]
-    rig = load_rig(f"rigs/{name}.yaml")
+    rig = read_rig(config_path(f"rigs/{name}.yaml"))[0]
     assert rig.ids.tolist() == built.ids.tolist()
     for a, b in zip(rig.cameras, built.cameras, strict=True):
         np.testing.assert_allclose(a.position, b.position, atol=1e-9)
         np.testing.assert_allclose(a.rotation, b.rotation, atol=1e-10)
         assert (a.focal_length_px, a.pixels, a.noise_px) == pytest.approx((b.focal_length_px, b.pixels, b.noise_px))
+
+
+def test_config_generator_reproduces_the_shipped_files(tmp_path: Path) -> None:
+    from graphmocap.tools.make_configs import main
+
+    assert main([str(tmp_path)]) == 0
+    written = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*.yaml"))
+    assert written == [
+        "bodies/plate_6.yaml",
+        "bodies/tool_4.yaml",
+        "rigs/document_40.yaml",
+        "rigs/optotrak_bar.yaml",
+        "rigs/ring_12.yaml",
+    ]
+    for rel in written:
+        assert (tmp_path / rel).read_text() == (configs_root() / rel).read_text(), rel
 
 
 @pytest.mark.parametrize("path", SCENARIOS, ids=[p.stem for p in SCENARIOS])

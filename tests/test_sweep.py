@@ -102,9 +102,9 @@ def test_two_bodies_reported_per_body():
 
 
 def test_bad_inputs():
-    with pytest.raises(TypeError, match="load_rig"):
+    with pytest.raises(TypeError, match="scenario_rig"):
         sweep_cameras(_scenario(rig="rigs/document_40.yaml"), [4], ("baseline",), frames=10)
-    with pytest.raises(TypeError, match="load_bodies"):
+    with pytest.raises(TypeError, match="scenario_bodies"):
         sweep_cameras(_scenario(bodies="bodies/plate_6.yaml"), [4], ("baseline",), frames=10)
     with pytest.raises(ValueError, match="outside"):
         sweep_cameras(_scenario(), [4, 41], ("baseline",), frames=10)

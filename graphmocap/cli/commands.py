@@ -27,7 +27,7 @@ def _add_track(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_track(args: argparse.Namespace) -> int:
-    from graphmocap.io.progress import progress_bar
+    from graphmocap.cli.progress import progress_bar
     from graphmocap.io.results import write_result
     from graphmocap.io.take_io import read_take
     from graphmocap.tools.track import run_method
@@ -144,7 +144,7 @@ def _methods(text: str) -> list[str]:
 
 
 def _run_compare(take, methods, settings, lag, name, quiet):
-    from graphmocap.io.progress import progress_bar
+    from graphmocap.cli.progress import progress_bar
     from graphmocap.tools.compare import compare
 
     total = take.n_frames * max(1, len(take.bodies)) * len(methods)
@@ -219,7 +219,7 @@ def _add_sweep(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from graphmocap.io.scenario import load_bodies, load_rig, load_scenario
+    from graphmocap.io.scenario import load_scenario, scenario_bodies, scenario_rig
     from graphmocap.tools.report import sweep_table
     from graphmocap.tools.sweep import sweep_cameras
 
@@ -229,7 +229,6 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     if sc["motion"]["type"] != "synthetic":
         raise ValueError(f"{args.scenario}: the camera sweep needs a synthetic-motion scenario")
-    files = [sc["bodies"]] if isinstance(sc["bodies"], str) else list(sc["bodies"])
     res = sweep_cameras(
         sc,
         counts,
@@ -237,8 +236,8 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         _load_settings(None),
         seed=args.seed,
         frames=args.frames,
-        rig=load_rig(sc["rig"]),
-        bodies=[b for f in files for b in load_bodies(f)],
+        rig=scenario_rig(sc),
+        bodies=scenario_bodies(sc),
     )
     if args.plot:
         from graphmocap.plots import plot_sweep

@@ -1,4 +1,6 @@
-"""Scenario files: load, validate and simulate (rig + bodies + motion + faults → :class:`Take`).
+"""Scenario files: load and validate a scenario YAML, read the files it names, simulate it.
+
+The take itself is built by :mod:`graphmocap.sim.scenario` (pure); this module only reads files.
 
 A scenario YAML (paths relative to the configs root, see :func:`graphmocap.io.configs.config_path`)::
 
@@ -34,32 +36,26 @@ Real recorded motion (``type: c3d``) takes the rate and frame count from the fil
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from pathlib import Path
 
-import numpy as np
 import yaml
 
-from graphmocap.core.model import LinearCamera, ModelError, Rig, RigidBody, Take
-from graphmocap.io.c3d_motion import load_cluster, placement_transform, read_c3d_points, resolve_real_motion_file
+from graphmocap.core.model import Rig, RigidBody, Take
+from graphmocap.io.c3d_motion import load_cluster, read_c3d_points, resolve_real_motion_file
 from graphmocap.io.configs import config_path
-from graphmocap.sim.bodies import ID_STRIDE, offset_marker_ids
-from graphmocap.sim.motion import SampledMotion, lowpass_poses
-from graphmocap.sim.rigs import rig_volume_center
-from graphmocap.sim.simulate import simulate
+from graphmocap.io.schema import read_bodies, read_rig
+from graphmocap.sim.recorded import ClusterFit
+from graphmocap.sim.scenario import ScenarioError, recorded_take, synthetic_take
 
 __all__ = [
     "ScenarioError",
     "load_scenario",
-    "load_rig",
-    "load_bodies",
+    "scenario_rig",
+    "scenario_bodies",
+    "scenario_clusters",
     "simulate_scenario",
     "simulate_scenario_file",
 ]
-
-
-class ScenarioError(ValueError):
-    """An invalid scenario, rig or body file (the message names the file)."""
 
 
 _TOP_KEYS = {
@@ -85,16 +81,6 @@ _DROPOUT_KEYS = {"bursts", "length_s", "max_planes", "margin_s"}
 _OCCLUSION_KEYS = {"facing", "spans"}
 _C3D_KEYS = {"file", "clusters", "frames", "gaps", "label_swaps", "placement", "min_markers", "smooth_hz"}
 _PLACEMENT_KEYS = {"center", "up_axis", "yaw_deg", "detrend_s"}
-_CAMERA_KEYS = {
-    "id",
-    "position",
-    "rotation",
-    "focal_length_px",
-    "principal_point_px",
-    "pixels",
-    "noise_px",
-    "max_range_m",
-}
 
 
 def _read_yaml(path: Path) -> dict:
@@ -212,71 +198,27 @@ def load_scenario(path: str | Path) -> dict:
             if out[k] is not None:
                 raise ScenarioError(f"{w}: c3d motion takes {k} from the file (use params.frames for a window)")
         _check_keys(f"{w}: motion.params.placement", params.get("placement") or {}, _PLACEMENT_KEYS)
+        if params.get("smooth_hz"):
+            _num(f"{w}: motion.params.smooth_hz", params["smooth_hz"], lo=0.1)
     return out
 
 
-def load_rig(path: str | Path) -> Rig:
-    """Read a rig YAML ``cameras: [{id, position, rotation: [qx, qy, qz, qw], focal_length_px,
-    principal_point_px, pixels, noise_px, max_range_m?}]``."""
-    p = config_path(path)
-    data = _read_yaml(p)
-    cams = data.get("cameras")
-    if not isinstance(cams, list) or not cams:
-        raise ScenarioError(f"{p}: expected 'cameras: [...]'")
-    out = []
-    for i, c in enumerate(cams):
-        try:
-            _check_keys(f"{p}: camera {i}", c, _CAMERA_KEYS)
-            out.append(
-                LinearCamera(
-                    id=int(c["id"]),
-                    position=np.asarray(c["position"], float),
-                    rotation=np.asarray(c["rotation"], float),
-                    focal_length_px=float(c["focal_length_px"]),
-                    principal_point_px=float(c["principal_point_px"]),
-                    pixels=int(c["pixels"]),
-                    noise_px=float(c.get("noise_px", 0.0)),
-                    max_range_m=float(c.get("max_range_m", np.inf)),
-                )
-            )
-        except (KeyError, TypeError, ValueError) as e:
-            raise ScenarioError(f"{p}: camera {i}: {e!r}") from e
-    try:
-        return Rig(tuple(out))
-    except ModelError as e:
-        raise ScenarioError(f"{p}: {e}") from e
+def scenario_rig(sc: dict) -> Rig:
+    """The scenario's rig, read from the file it names (:func:`graphmocap.io.schema.read_rig`)."""
+    p = config_path(sc["rig"])
+    return read_rig(p, display=str(p))[0]
 
 
-def load_bodies(path: str | Path) -> tuple[RigidBody, ...]:
-    """Read a body YAML ``bodies: [{name, markers: {ID: [x, y, z]}}]`` (metres)."""
-    p = config_path(path)
-    data = _read_yaml(p)
-    items = data.get("bodies")
-    if not isinstance(items, list) or not items:
-        raise ScenarioError(f"{p}: expected 'bodies: [...]'")
-    out = []
-    for i, b in enumerate(items):
-        try:
-            out.append(
-                RigidBody.from_mapping(str(b["name"]), {int(k): np.asarray(v, float) for k, v in b["markers"].items()})
-            )
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
-            raise ScenarioError(f"{p}: body {i}: {e!r}") from e
-    return tuple(out)
+def scenario_bodies(sc: dict) -> list[RigidBody]:
+    """The bodies of a synthetic-motion scenario, read from its body file(s) in order
+    (:func:`graphmocap.io.schema.read_bodies`; the simulation makes their marker IDs unique)."""
+    files = [sc["bodies"]] if isinstance(sc["bodies"], str) else list(sc["bodies"])
+    paths = [config_path(f) for f in files]
+    return [b for p in paths for b in read_bodies(p, display=str(p))]
 
 
-def _moving_average(x: np.ndarray, window: int) -> np.ndarray:
-    """Centred moving average of (F, 3) samples over ``window`` frames, edges padded with the end values."""
-    if window <= 1:
-        return x.copy()
-    h = window // 2
-    xp = np.concatenate([np.repeat(x[:1], h, 0), x, np.repeat(x[-1:], window - 1 - h, 0)])
-    c = np.cumsum(np.concatenate([np.zeros((1, 3)), xp]), axis=0)
-    return (c[window:] - c[:-window]) / window  # mean over [k − h, k − h + window)
-
-
-def _real_motion(sc: dict, rig: Rig) -> tuple[dict, list[RigidBody], list[SampledMotion], list[np.ndarray], dict]:
-    """Fit the clusters of a c3d scenario; returns spec additions, bodies, motions, gaps and meta."""
+def scenario_clusters(sc: dict) -> tuple[list[ClusterFit], Path]:
+    """The fitted clusters of a recorded-motion scenario (``motion.type: c3d``) and the recording's path."""
     params = sc["motion"]["params"]
     path = resolve_real_motion_file(params["file"])
     data = read_c3d_points(path)
@@ -293,90 +235,19 @@ def _real_motion(sc: dict, rig: Rig) -> tuple[dict, list[RigidBody], list[Sample
                 data=data,
             )
         )
-    pl = params.get("placement") or {}
-    center = pl.get("center")
-    center = rig_volume_center(rig) if center is None else np.asarray(center, float)
-    A, shift = placement_transform(
-        [f.translations for f in fits],
-        center,
-        up_axis=pl.get("up_axis", "z"),
-        yaw_deg=float(pl.get("yaw_deg", 0.0)),
-        weights=[f.fitted for f in fits],
-    )
-    rate = fits[0].rate_hz
-    n_frames = fits[0].n_frames
-    trans = [f.translations @ A.T + shift for f in fits]  # t' = A t + s
-    detrend_s = pl.get("detrend_s")
-    if detrend_s:
-        # remove the common slow drift (e.g. a wheelchair's travel, as if on a roller), keep the rest
-        mean_t = np.mean(trans, axis=0)
-        drift = _moving_average(mean_t, int(round(float(detrend_s) * rate))) - center
-        trans = [t - drift for t in trans]
-    rots = [np.einsum("ab,fbc->fac", A, f.rotations) for f in fits]  # R' = A R
-    smooth_hz = params.get("smooth_hz")
-    if smooth_hz:
-        # the recording's own marker noise (0.3-2 mm cluster jitter) is not motion: low-pass the fitted
-        # trajectory, as a biomechanics lab filters its marker data, before using it as the truth
-        _num(f"{sc['path']}: motion.params.smooth_hz", smooth_hz, lo=0.1)
-        sm = [lowpass_poses(rate, t, Rr, float(smooth_hz)) for t, Rr in zip(trans, rots, strict=True)]
-        trans, rots = [s[0] for s in sm], [s[1] for s in sm]
-    times = np.arange(n_frames) / rate
-    bodies, motions, gaps = [], [], []
-    labels_of_id: dict[int, str] = {}
-    for k, (c, f, t) in enumerate(zip(params["clusters"], fits, trans, strict=True)):
-        ids = ID_STRIDE * k + np.arange(1, len(f.labels) + 1)
-        bodies.append(RigidBody(str(c["name"]), ids, f.body_points))
-        motions.append(SampledMotion(times, t, rots[k]))
-        gaps.append(f.visible if params.get("gaps", True) else np.ones_like(f.visible))
-        labels_of_id.update({int(i): lab for i, lab in zip(ids, f.labels, strict=True)})
-    id_of_label = {lab: i for i, lab in labels_of_id.items()}
-    start = int((params.get("frames") or [0])[0])
-    spec_swaps = []
-    for s in swaps:
-        if s["a"] not in id_of_label or s["b"] not in id_of_label:
-            raise ScenarioError(f"{sc['path']}: label swap {s} names a marker outside the clusters")
-        if 0 <= int(s["frame"]) - start < n_frames:
-            spec_swaps.append({"frame": int(s["frame"]) - start, "a": id_of_label[s["a"]], "b": id_of_label[s["b"]]})
-    meta = {
-        "file": path.name,
-        "frames": [start, start + n_frames],
-        "placement": {"rotation": A.tolist(), "shift_m": shift.tolist(), "detrend_s": detrend_s},
-        "smooth_hz": smooth_hz,
-        "marker_labels": {str(i): lab for i, lab in labels_of_id.items()},
-        "clusters": {
-            b.name: {
-                "labels": f.labels,
-                "rigidity_rms_m": f.rms_m,
-                "fitted_frames": int(f.fitted.sum()),
-                "truth_interpolated_frames": np.flatnonzero(~f.fitted).tolist(),
-                "gap_samples": int((~f.visible).sum()),
-            }
-            for b, f in zip(bodies, fits, strict=True)
-        },
-    }
-    return {"rate_hz": rate, "frames": n_frames, "label_swaps": spec_swaps}, bodies, motions, gaps, meta
+    return fits, path
 
 
 def simulate_scenario(sc: dict, seed: int | None = None) -> Take:
     """Simulate a scenario dict from :func:`load_scenario` (``seed`` overrides the scenario's seed)."""
-    seed = int(sc.get("seed") or 0) if seed is None else int(seed)
-    rng = np.random.default_rng(seed)
-    rig = load_rig(sc["rig"])
-    spec = {k: v for k, v in sc.items() if k not in ("rig", "bodies", "path", "description")}
-    spec["seed"] = seed
-    real_meta = None
+    rig = scenario_rig(sc)
     if sc["motion"]["type"] == "synthetic":
-        files = [sc["bodies"]] if isinstance(sc["bodies"], str) else list(sc["bodies"])
-        bodies: Sequence[RigidBody] = offset_marker_ids([b for f in files for b in load_bodies(f)])
-        take = simulate(spec, rng, rig=rig, bodies=bodies)
+        take = synthetic_take(sc, rig, scenario_bodies(sc), seed=seed)
     else:
-        extra, bodies, motions, gaps, real_meta = _real_motion(sc, rig)
-        spec.update(extra)
-        take = simulate(spec, rng, rig=rig, bodies=bodies, motion=motions, marker_visible=gaps)
+        fits, path = scenario_clusters(sc)
+        take = recorded_take(sc, rig, fits, file_name=path.name, seed=seed)
     take.meta["scenario_file"] = sc.get("path")
     take.meta["rig_file"] = sc["rig"]
-    if real_meta is not None:
-        take.meta["real_motion"] = real_meta
     return take
 
 

@@ -32,7 +32,18 @@ from graphmocap.core.readings import DEFAULT_NOMINAL_RANGE_M, nominal_range_for
 from graphmocap.io.tum import QUAT_NORM_TOL
 from graphmocap.io.yaml_doc import YamlDoc, YMap, YSeq, dump_yaml, kind_of
 
-__all__ = ["BODIES_FILE", "RIG_FILE", "read_bodies", "write_bodies", "read_rig", "write_rig"]
+__all__ = [
+    "BODIES_FILE",
+    "RIG_FILE",
+    "read_bodies",
+    "write_bodies",
+    "read_rig",
+    "write_rig",
+    "rig_config_yaml",
+    "bodies_config_yaml",
+    "write_rig_config",
+    "write_bodies_config",
+]
 
 #: File names of the two schemas inside a take folder (and how their errors name them by default).
 BODIES_FILE = "bodies.yaml"
@@ -232,3 +243,58 @@ def write_rig(rig: Rig, path: str | Path, nominal_range_m: float | Mapping[int, 
         doc["max_range_m"] = float(common)
     doc["cameras"] = cams
     dump_yaml(doc, Path(path))
+
+
+# ------------------------------------------------------------------------- shipped config files
+def _fmt(v: float, digits: int = 9) -> str:
+    r = round(float(v), digits)
+    return repr(0.0 if r == 0 else r)
+
+
+def _vec(v: np.ndarray, digits: int = 9) -> str:
+    return "[" + ", ".join(_fmt(x, digits) for x in v) + "]"
+
+
+def rig_config_yaml(rig: Rig, header: str) -> str:
+    """Rig YAML text as shipped in ``configs/rigs``: ``# header`` lines, then ``cameras: [{id, position,
+    rotation: [qx, qy, qz, qw], ...}]`` rounded (positions 9 digits, quaternions 12), readable by :func:`read_rig`."""
+    lines = [f"# {line}" for line in header.splitlines()] + ["cameras:"]
+    for c in rig.cameras:
+        lines += [
+            f"  - id: {c.id}",
+            f"    position: {_vec(c.position)}",
+            f"    rotation: {_vec(rotmat_to_quat(c.rotation), 12)}",
+            f"    focal_length_px: {_fmt(c.focal_length_px, 6)}",
+            f"    principal_point_px: {_fmt(c.principal_point_px, 6)}",
+            f"    pixels: {int(c.pixels)}",
+            f"    noise_px: {_fmt(c.noise_px, 6)}",
+        ]
+        if np.isfinite(c.max_range_m):
+            lines.append(f"    max_range_m: {_fmt(c.max_range_m, 6)}")
+    return "\n".join(lines) + "\n"
+
+
+def bodies_config_yaml(bodies: list[RigidBody], header: str) -> str:
+    """Body YAML text as shipped in ``configs/bodies``: ``# header`` lines, then ``bodies: [{name, markers:
+    {ID: [x, y, z]}}]`` rounded to µm, readable by :func:`read_bodies`."""
+    lines = [f"# {line}" for line in header.splitlines()] + ["bodies:"]
+    for b in bodies:
+        lines += [f"  - name: {b.name}", "    markers:"]
+        lines += [f"      {int(i)}: {_vec(p, 6)}" for i, p in zip(b.marker_ids, b.points, strict=True)]
+    return "\n".join(lines) + "\n"
+
+
+def write_rig_config(rig: Rig, path: str | Path, header: str) -> Path:
+    """Write :func:`rig_config_yaml` to ``path`` (parent folders created); returns the path."""
+    return _write_text(rig_config_yaml(rig, header), Path(path))
+
+
+def write_bodies_config(bodies: list[RigidBody], path: str | Path, header: str) -> Path:
+    """Write :func:`bodies_config_yaml` to ``path`` (parent folders created); returns the path."""
+    return _write_text(bodies_config_yaml(bodies, header), Path(path))
+
+
+def _write_text(text: str, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text, encoding="utf-8")
+    return path

@@ -1,6 +1,6 @@
 """Speed benchmarks on a simulated take held in memory (``graphmocap bench``).
 
-Every method runs on the same kind of take (:func:`graphmocap.baseline.bench.ring_take`: a ring of
+Every method runs on the same kind of take (:func:`graphmocap.sim.ring.ring_take`: a ring of
 ``cameras`` linear cameras, one body of ``markers`` markers, every camera sees every marker, so about
 ``cameras × markers`` planes per frame). The figures are wall-clock, one process, one thread.
 """
@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from graphmocap.baseline.bench import bench_baseline, ring_take
+from graphmocap.baseline.bench import bench_baseline
+from graphmocap.sim.ring import ring_take
 
 __all__ = ["run_bench", "DEFAULT_FRAMES"]
 

@@ -53,9 +53,9 @@ def _warm_up() -> None:
     global _WARM
     if _WARM:
         return
-    from graphmocap.baseline.bench import ring_take
     from graphmocap.engine.config import SmootherConfig
     from graphmocap.engine.fixed_lag import track_fixed_lag
+    from graphmocap.sim.ring import ring_take
 
     take = ring_take(6, 4, 30, np.random.default_rng(0))
     run_method(take, "baseline")

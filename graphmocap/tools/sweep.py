@@ -7,23 +7,22 @@ the per-method error statistics and the Cramér–Rao bound are collected per co
 
 Pure: the scenario dict comes in already loaded, and the rig and bodies come in as objects (a scenario
 dict from :func:`graphmocap.io.scenario.load_scenario` names them by path; load them with
-:func:`graphmocap.io.scenario.load_rig` / :func:`~graphmocap.io.scenario.load_bodies` and pass
-``rig=`` / ``bodies=``, or put the objects into the dict's ``rig`` / ``bodies`` keys).
+:func:`graphmocap.io.scenario.scenario_rig` / :func:`~graphmocap.io.scenario.scenario_bodies` and pass
+``rig=`` / ``bodies=``, or put the objects into the dict's ``rig`` / ``bodies`` keys). Each take is
+built by :func:`graphmocap.sim.scenario.synthetic_take`, as ``graphmocap simulate`` builds it.
 Only synthetic-motion scenarios can be swept here (``motion.type: c3d`` needs the recording, i.e. file I/O).
 """
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Callable, Sequence
 
 import numpy as np
 
 from graphmocap.core.model import Rig, RigidBody, Take
-from graphmocap.sim.bodies import offset_marker_ids
 from graphmocap.sim.rigs import rig_subset, rig_volume_center
-from graphmocap.sim.simulate import simulate
+from graphmocap.sim.scenario import scenario_seed, synthetic_take
 from graphmocap.tools.compare import DEFAULT_METHODS, compare
 
 __all__ = ["SWEEP_KEYS", "CRLB_KEYS", "resolve_rig", "resolve_bodies", "scenario_take", "sweep_cameras"]
@@ -32,9 +31,6 @@ __all__ = ["SWEEP_KEYS", "CRLB_KEYS", "resolve_rig", "resolve_bodies", "scenario
 SWEEP_KEYS = ("rmse_translation_mm", "rmse_rotation_deg", "p95_translation_mm", "failed_frames")
 #: CRLB statistics collected for every camera count.
 CRLB_KEYS = ("rmse_translation_mm", "rmse_rotation_deg")
-
-# scenario keys that are not simulator spec keys (the rest is passed to graphmocap.sim.simulate as is)
-_NOT_SPEC = ("rig", "bodies", "path", "description")
 
 
 def resolve_rig(scenario: dict, rig: Rig | None = None) -> Rig:
@@ -52,15 +48,15 @@ def resolve_rig(scenario: dict, rig: Rig | None = None) -> Rig:
         return r
     raise TypeError(
         f"sweep: the scenario's rig is {r!r}, not a Rig object; load it first "
-        "(graphmocap.io.scenario.load_rig(scenario['rig'])) and pass rig=..."
+        "(graphmocap.io.scenario.scenario_rig(scenario)) and pass rig=..."
     )
 
 
 def resolve_bodies(scenario: dict, bodies: Sequence[RigidBody] | RigidBody | None = None) -> tuple[RigidBody, ...]:
-    """The scenario's bodies as objects (``bodies`` if given, else ``scenario['bodies']``), IDs made unique.
+    """The scenario's bodies as objects (``bodies`` if given, else ``scenario['bodies']``).
 
-    Marker IDs are offset per body (:func:`graphmocap.sim.offset_marker_ids`) exactly as
-    :func:`graphmocap.io.scenario.simulate_scenario` does for body files.
+    Their marker IDs are made unique per body when the take is simulated
+    (:func:`graphmocap.sim.scenario.synthetic_take`).
 
     Raises
     ------
@@ -73,9 +69,9 @@ def resolve_bodies(scenario: dict, bodies: Sequence[RigidBody] | RigidBody | Non
     if isinstance(b, str) or not isinstance(b, Sequence) or not b or not all(isinstance(x, RigidBody) for x in b):
         raise TypeError(
             f"sweep: the scenario's bodies are {b!r}, not RigidBody objects; load them first "
-            "(graphmocap.io.scenario.load_bodies(file) for each file) and pass bodies=..."
+            "(graphmocap.io.scenario.scenario_bodies(scenario)) and pass bodies=..."
         )
-    return offset_marker_ids(list(b))
+    return tuple(b)
 
 
 def scenario_take(
@@ -89,44 +85,10 @@ def scenario_take(
 ) -> Take:
     """Simulate a synthetic-motion scenario dict with a given rig and bodies (pure).
 
-    Builds the simulator spec from the scenario the way :func:`graphmocap.io.scenario.simulate_scenario`
-    does (every key except ``rig``, ``bodies``, ``path``, ``description``), with a fresh
-    ``numpy.random.default_rng(seed)``.
-
-    Parameters
-    ----------
-    scenario : dict from :func:`graphmocap.io.scenario.load_scenario` (``motion.type`` must be ``synthetic``)
-    rig : the cameras to simulate
-    bodies : rigid bodies, marker IDs unique across bodies
-    seed : overrides the scenario's seed
-    frames : overrides the scenario's frame count / duration (shorter takes for sweeps)
-    motion_center : (3,) centre of the synthetic motion (m); used only when the scenario's motion params
-        give no ``center``. Pinning it keeps the true trajectory the same for every camera subset
-        (the simulator's default is the volume centre of the rig it is given, which moves with the subset).
-
-    Returns
-    -------
-    Take, with ``meta['rig_cameras']`` the number of cameras.
+    :func:`graphmocap.sim.scenario.synthetic_take` (the builder ``graphmocap simulate`` uses), with
+    ``meta['rig_cameras']`` the number of cameras.
     """
-    motion = scenario.get("motion") or {}
-    if motion.get("type", "synthetic") != "synthetic":
-        raise ValueError(
-            f"sweep: scenario {scenario.get('name')!r} has motion type {motion.get('type')!r}; "
-            "only synthetic motion can be re-simulated without file I/O"
-        )
-    seed = int(scenario.get("seed") or 0) if seed is None else int(seed)
-    spec = {k: copy.deepcopy(v) for k, v in scenario.items() if k not in _NOT_SPEC}
-    spec["seed"] = seed
-    if frames is not None:
-        if int(frames) < 1:
-            raise ValueError(f"sweep: frames must be >= 1, got {frames}")
-        spec["frames"] = int(frames)
-        spec["duration_s"] = None
-    params = dict((spec.get("motion") or {}).get("params") or {})
-    if motion_center is not None and params.get("center") is None:
-        params["center"] = np.asarray(motion_center, float).reshape(3).tolist()
-        spec["motion"] = {**(spec.get("motion") or {"type": "synthetic"}), "params": params}
-    take = simulate(spec, np.random.default_rng(seed), rig=rig, bodies=bodies)
+    take = synthetic_take(scenario, rig, bodies, seed=seed, frames=frames, motion_center=motion_center)
     take.meta["rig_cameras"] = len(rig)
     return take
 
@@ -197,7 +159,7 @@ def sweep_cameras(
     for n in counts:
         if not 1 <= n <= len(full_rig):
             raise ValueError(f"sweep: camera count {n} outside [1, {len(full_rig)}] (the rig has {len(full_rig)})")
-    seed = int(scenario.get("seed") or 0) if seed is None else int(seed)
+    seed = scenario_seed(scenario, seed)
     center = rig_volume_center(full_rig)
 
     per_body: dict[str, dict] = {}
