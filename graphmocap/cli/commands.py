@@ -280,3 +280,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     _add_demo(sub)
     _add_sweep(sub)
     _add_export(sub)
+    from graphmocap.cli import study
+
+    study.register(sub)

@@ -15,6 +15,7 @@ Linear camera convention
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -317,3 +318,35 @@ class Take:
     def observations_of(self, body: RigidBody) -> Observations:
         """Rows whose reported marker ID belongs to ``body``."""
         return self.observations.select(np.isin(self.observations.marker, body.marker_ids))
+
+    def with_bodies(self, names: Sequence[str]) -> Take:
+        """This take restricted to the bodies ``names`` (in that order).
+
+        Keeps the observation rows whose reported marker ID is on one of those bodies (in their order),
+        the bodies' truth, and the rig. ``meta`` is copied, with ``wrong_id_rows`` (row indices, read by
+        :func:`graphmocap.core.crlb.crlb_rms`) and the aligned ``wrong_id_true_marker`` re-indexed to
+        the kept rows; other row indices in ``meta`` still refer to the full take. Every method tracks
+        each body from its own rows only, so tracking the restricted take gives the same tracks.
+        """
+        bodies = tuple(self.body(n) for n in names)
+        ids = np.concatenate([b.marker_ids for b in bodies]) if bodies else np.zeros(0, np.int64)
+        rows = np.flatnonzero(np.isin(self.observations.marker, ids))
+        meta = dict(self.meta)
+        wrong = meta.get("wrong_id_rows")
+        if wrong is not None:
+            wrong = np.asarray(wrong, np.int64).reshape(-1)
+            kept = np.isin(wrong, rows)
+            meta["wrong_id_rows"] = np.searchsorted(rows, wrong[kept]).tolist()  # new index of each kept row
+            true_ids = meta.get("wrong_id_true_marker")
+            if true_ids is not None and len(true_ids) == len(wrong):
+                meta["wrong_id_true_marker"] = np.asarray(true_ids)[kept].tolist()
+        return Take(
+            self.rate_hz,
+            self.n_frames,
+            self.start_time,
+            bodies,
+            self.observations.select(rows),
+            self.rig,
+            {n: self.truth[n] for n in names if n in self.truth},
+            meta,
+        )
