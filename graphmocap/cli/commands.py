@@ -283,3 +283,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     replay.register(sub)
     live.register(sub)
+    from graphmocap.cli import study
+
+    study.register(sub)

@@ -38,12 +38,12 @@ from pathlib import Path
 import numpy as np
 
 from graphmocap.core.model import Observations, Rig, RigidBody, Take
+from graphmocap.core.readings import planes_from_readings
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.fixed_lag import FixedLagRecorder, fixed_lag_info
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.graph import pose_to_row
 from graphmocap.io.results import ResultAppender
-from graphmocap.core.readings import planes_from_readings
 from graphmocap.live.layout import END_OF_TAKE, DecodedFrame, check_against
 from graphmocap.live.lsl import SOURCE_TYPE, import_pylsl, layout_of, read_rig_text, resolve, rig_yaml_of
 
