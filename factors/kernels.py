@@ -15,6 +15,11 @@ tukey          k²/6 · (1 − (1 − u²/k²)³) if |u| ≤ k      (1 − u²/k
 geman_mcclure  k²u² / (2 (k² + u²))                      k⁴ / (k² + u²)²
 ============== ======================================== ==================================
 
+The curvature ``ρ″(u)`` (:func:`curvature`) is what a frame's *information* needs (the compressed
+frame factor, :mod:`factors.compressed`): ``1``; ``1`` inside / ``0`` outside (huber);
+``k²(k² − u²)/(k² + u²)²`` (cauchy); ``(1 − s)(1 − 5s)``, ``s = u²/k²``, inside / ``0`` outside (tukey);
+``k⁴(k² − 3u²)/(k² + u²)³`` (geman_mcclure). It is negative beyond the kernel's inflection point.
+
 ``ρ(0) = 0`` for every kernel, so a factor whose error is ``Σ ρ(u_i)`` has the same error as a
 GTSAM factor with ``noiseModel.Robust`` (GTSAM's robust error *is* ``ρ`` of the whitened residual).
 """
@@ -34,6 +39,7 @@ __all__ = [
     "kernel_split",
     "rho",
     "weight",
+    "curvature",
     "gtsam_mestimator",
     "robust_noise_model",
 ]
@@ -166,6 +172,29 @@ def rho(u: np.ndarray, kernel: str, kernel_param: float | None = None) -> np.nda
 def weight(u: np.ndarray, kernel: str, kernel_param: float | None = None) -> np.ndarray:
     """IRLS weight ``w(u) = ρ'(u)/u`` of whitened residuals ``u`` (any shape), in ``[0, 1]``."""
     return kernel_functions(kernel, kernel_param)(np.asarray(u, dtype=float))[1]
+
+
+def curvature(u: np.ndarray, kernel: str, kernel_param: float | None = None) -> np.ndarray:
+    """Second derivative ``ρ″(u)`` of the robust loss at whitened residuals ``u`` (any shape).
+
+    Unlike the IRLS weight ``w = ρ'/u`` it is the loss's true curvature: the exact Hessian of
+    ``Σ ρ(u_i)`` in the residuals. It can be negative (beyond the inflection point, for the
+    redescending kernels); callers that need an information matrix clip it at 0.
+    """
+    name, k = resolve_kernel(kernel, kernel_param)
+    u = np.asarray(u, dtype=float)
+    if name == "none":
+        return np.ones_like(u)
+    u2 = u * u
+    k2 = k * k
+    if name == "huber":
+        return (np.abs(u) <= k).astype(float)  # ρ″ = 1 inside, 0 outside
+    if name == "cauchy":
+        return k2 * (k2 - u2) / (k2 + u2) ** 2  # ρ″ = k²(k² − u²)/(k² + u²)²
+    if name == "tukey":
+        s = u2 / k2
+        return np.where(s <= 1.0, (1.0 - s) * (1.0 - 5.0 * s), 0.0)  # ρ″ = (1 − s)(1 − 5s) inside
+    return k2 * k2 * (k2 - 3.0 * u2) / (k2 + u2) ** 3  # geman_mcclure: ρ″ = k⁴(k² − 3u²)/(k² + u²)³
 
 
 def gtsam_mestimator(kernel: str, kernel_param: float | None = None) -> gtsam.noiseModel.mEstimator.Base | None:
