@@ -112,7 +112,7 @@ def rig_yaml_of(info: Any) -> str | None:
 
 def read_rig_text(text: str):
     """``read_rig`` of a rig YAML text (rig, nominal ranges)."""
-    from graphmocap.io.take_io import read_rig
+    from graphmocap.io.schema import read_rig
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rig.yaml"
@@ -122,7 +122,7 @@ def read_rig_text(text: str):
 
 def rig_text(rig, nominal) -> str:
     """The YAML text :func:`graphmocap.io.take_io.write_rig` writes for ``rig``."""
-    from graphmocap.io.take_io import write_rig
+    from graphmocap.io.schema import write_rig
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "rig.yaml"
