@@ -1,7 +1,8 @@
 """End-to-end latency of ``graphmocap replay`` → ``graphmocap live`` → an LSL inlet (a benchmark, not a test).
 
 A simulated take (12-camera ring, N six-marker plates, 300 Hz, raw readings) is replayed in real time
-by ``graphmocap replay`` (one process) into ``graphmocap live`` (another); this script subscribes to the
+by ``graphmocap replay``'s function (one process, the take simulated in memory) into ``graphmocap live``
+(another); this script subscribes to the
 pose stream and stamps every sample's arrival with ``pylsl.local_clock``. The latency of a frame is
 arrival − the sample's timestamp (the frame's measurement time, i.e. when replay sent it).
 
@@ -77,7 +78,9 @@ def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) 
 
 
 def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float) -> dict:
-    take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies)
+    # the take's bodies (and rig) as files for live; the replay process simulates the take in memory (a
+    # 10-body minute is 13 million readings: writing and parsing that CSV would dominate the run)
+    take = make_take(n_bodies, 0.1, rate_hz, seed=n_bodies)
     folder = work / f"take{n_bodies}"
     write_take(take, folder, readings=readings_of(take))
     cfg = work / "solver.yaml"
@@ -102,7 +105,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     for t in threads:
         t.start()
     replay = subprocess.Popen(
-        [sys.executable, "-c", _ENTRY, "replay", str(folder), "--name", src, "--wait", "120"],
+        [sys.executable, __file__, "--replay", str(n_bodies), str(seconds), str(rate_hz), src],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -124,7 +127,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     info = doc["info"]
     arr = np.array(got) if got else np.zeros((0, 3))
     lat_ms = (arr[:, 2] - arr[:, 1]) * 1e3
-    n = take.n_frames
+    n = int(round(seconds * rate_hz))
     return {
         "bodies": n_bodies,
         "cameras": len(take.rig),
@@ -149,7 +152,19 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     }
 
 
+def replay_process(n_bodies: int, seconds: float, rate_hz: float, name: str) -> int:
+    """The replay side: ``graphmocap replay``'s function on the take simulated in memory."""
+    from graphmocap.live.replay import replay
+
+    take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies)
+    rep = replay(take, readings_of(take), name=name, wait_s=120.0)
+    print(f"replay: sent {rep['frames_sent']} frames in {rep['seconds']:.2f} s", flush=True)
+    return 0
+
+
 def main() -> int:
+    if len(sys.argv) == 6 and sys.argv[1] == "--replay":
+        return replay_process(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), sys.argv[5])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="take length (s), replayed in real time")
     ap.add_argument("--bodies", type=int, nargs="+", default=[10, 1])

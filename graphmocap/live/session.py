@@ -1,7 +1,7 @@
 """``graphmocap live``: track the bodies of a live LSL source frame by frame and publish their poses.
 
 Per sample (one frame): decode the channels (:mod:`graphmocap.live.layout`), turn the readings into
-planes exactly as a take's are (:func:`~graphmocap.io.take_io.planes_from_readings`,
+planes exactly as a take's are (:func:`~graphmocap.core.readings.planes_from_readings`,
 :class:`~graphmocap.engine.frames.BodyFrames` of a one-frame take), push each body's planes through its
 :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder` (the code behind ``graphmocap track --method
 fixed-lag``), publish the zero-latency poses, and append the rows that left the window to the result
