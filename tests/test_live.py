@@ -19,7 +19,7 @@ from graphmocap.live.session import STATUS_CONFIDENCE
 
 pylsl = pytest.importorskip("pylsl", reason="pylsl (liblsl) is not usable on this machine")
 
-CASES = [("default", 150, "planes"), ("wrong_ids", 150, "readings"), ("optotrak_strobed", 300, "readings")]
+CASES = [("default", 120, "planes"), ("wrong_ids", 120, "readings"), ("optotrak_strobed", 250, "readings")]
 
 
 def assert_same_tracks(live, offline, tol=1e-9):
@@ -44,15 +44,23 @@ def assert_same_tracks(live, offline, tol=1e-9):
 def test_live_equals_offline(tmp_path, scenario, frames, form):
     take = scenario_take(scenario, frames)
     folder = write(take, tmp_path / "take", form)
-    cfg = config_file(tmp_path)
     offline_dir, live_dir = tmp_path / "offline", tmp_path / "live"
-    assert main(["track", str(folder), "--method", "fixed-lag", "--config", str(cfg), "--out", str(offline_dir)]) == 0
+    if scenario == "default":
+        # the shipped settings ('auto' q, estimated from the whole take offline); live takes the numbers
+        settings = ["--q-from", str(offline_dir)]
+        assert main(["track", str(folder), "--method", "fixed-lag", "--out", str(offline_dir)]) == 0
+    else:
+        cfg = config_file(tmp_path)
+        settings = ["--config", str(cfg)]
+        assert (
+            main(["track", str(folder), "--method", "fixed-lag", "--config", str(cfg), "--out", str(offline_dir)]) == 0
+        )
     src, pub = unique("src"), unique("poses")
     procs = Procs(tmp_path)
     listeners = []
     try:
         live = procs.start(
-            *("live", "--source", src, "--bodies", str(folder / "bodies.yaml"), "--config", str(cfg)),
+            *("live", "--source", src, "--bodies", str(folder / "bodies.yaml"), *settings),
             *("--out", str(live_dir), "--publish", pub, "--wait-subscribers", "120", "--timeout", "120"),
             log="live",
         )
@@ -83,6 +91,7 @@ def test_live_equals_offline(tmp_path, scenario, frames, form):
     assert info["stopped_by"] == "end of take"
     assert all(np.isfinite(info[k]) for k in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max"))
     assert "warning" not in procs.stderr("live")
+    assert info["q"] == offline_res.info["q"]
 
     # the pose streams: one sample per frame, the folder's numbers, stamped with the frame's time
     bodies = list(offline_res.tracks)

@@ -119,13 +119,18 @@ class _Series:
         self.n = 0
 
     def add(self, x: float) -> None:
-        if self.n == self.data.shape[0]:
-            self.data = np.concatenate([self.data, np.zeros(self.n)])
-        self.data[self.n] = x
-        self.n += 1
+        self.extend(np.array([x]))
 
-    def stats_ms(self, prefix: str) -> dict[str, float]:
-        x = self.data[: self.n] * 1e3
+    def extend(self, xs: np.ndarray) -> None:
+        need = self.n + len(xs)
+        if need > self.data.shape[0]:
+            self.data = np.concatenate([self.data[: self.n], np.zeros(max(need, 2 * self.n) - self.n)])
+        self.data[self.n : need] = xs
+        self.n = need
+
+    def stats_ms(self, prefix: str, last: int | None = None) -> dict[str, float]:
+        """p50, p99, max in ms (of the ``last`` values only, when given)."""
+        x = self.data[max(0, self.n - last) if last else 0 : self.n] * 1e3
         if not x.size:
             return {f"{prefix}_p50": float("nan"), f"{prefix}_p99": float("nan"), f"{prefix}_max": float("nan")}
         p50, p99 = np.percentile(x, [50, 99])
@@ -156,7 +161,7 @@ class LiveSession:
         self.gaps_logged = 0
         self.latency = _Series()  # sample taken from the inlet → its pose pushed (s)
         self.age = _Series()  # sample's timestamp → its pose pushed (s)
-        self.update_s: list[np.ndarray] = []
+        self.update_s = _Series()  # tracker update per body and frame (s)
         self._cpu0 = time.process_time()
 
     # ------------------------------------------------------------------ setup
@@ -325,7 +330,7 @@ class LiveSession:
             if rows.n_frames:
                 chunks[b.name] = (rows, f0)
                 self.writer.append(b.name, rows, f0)
-                self.update_s.append(rows.extra["latency_s"].copy())
+                self.update_s.extend(rows.extra["latency_s"])
         if not chunks:
             return
         rows0, first = next(iter(chunks.values()))
@@ -433,17 +438,18 @@ class LiveSession:
         self.writer = ResultAppender(self.o.out, head, "fixed-lag", with_std=with_std, flush_s=self.o.flush_s)
 
     # ------------------------------------------------------------------ info / status
-    def info(self) -> dict:
+    def info(self, last: int | None = None) -> dict:
+        """``result.json``'s info; ``last``: latency figures of the last ``last`` frames only (while running)."""
         cfg = next(iter(self.o.configs.values())) if self.o.configs else SmootherConfig()
-        upd = self.update_s or [np.zeros(0)]
-        info = fixed_lag_info(cfg, upd, {n: int(r.tracker.resets) for n, r in self.recorders.items()}, {})
+        upd = self.update_s.data[max(0, self.update_s.n - last * len(self.recorders)) if last else 0 : self.update_s.n]
+        info = fixed_lag_info(cfg, [upd], {n: int(r.tracker.resets) for n, r in self.recorders.items()}, {})
         info["q"] = {n: [c.q_rotation, c.q_translation] for n, c in self.o.configs.items()}
         # offline's latency_ms_* is the update time; live reports arrival → pose pushed under those names
         info["update_ms_p50"] = info.pop("latency_ms_p50")
         info["update_ms_p99"] = info.pop("latency_ms_p99")
         info["update_ms_mean"] = info.pop("latency_ms_mean")
-        info.update(self.latency.stats_ms("latency_ms"))
-        info.update(self.age.stats_ms("age_ms"))
+        info.update(self.latency.stats_ms("latency_ms", last))
+        info.update(self.age.stats_ms("age_ms", last))
         info.update(
             {
                 "live": True,
@@ -470,7 +476,7 @@ class LiveSession:
             return
         rate = (self.frames_received - self._n_status) / max(now - self._t_status, 1e-9)
         self._t_status, self._n_status = now, self.frames_received
-        lat = self.latency.stats_ms("l")
+        lat = self.latency.stats_ms("l", last=int(10 * self.layout.rate_hz))
         bodies = " ".join(f"{n}:{s}" for n, s in self.status_now.items())
         line = (
             f"{rate:7.1f} frames/s  latency p50 {lat['l_p50']:.2f} ms p99 {lat['l_p99']:.2f} ms  "
@@ -539,7 +545,9 @@ class LiveSession:
                 self._last_sample = time.monotonic()
                 self._on_sample(x, ts, self.pylsl.local_clock())
                 if self.writer is not None and self.writer.due():
-                    self.writer.flush(self.info(), time.monotonic() - t_start)
+                    # while running, the latency figures cover the last minute (cheap to recompute)
+                    last = int(60 * self.layout.rate_hz)
+                    self.writer.flush(self.info(last), time.monotonic() - t_start)
                 self._status()
             if self.stop.is_set() and not self.stop_reason:
                 self.stop_reason = "signal"
