@@ -40,45 +40,80 @@ def assert_same_tracks(live, offline, tol=1e-9):
         assert np.nanmax(np.abs(b.std - a.std), initial=0.0) <= tol
 
 
-@pytest.mark.parametrize(("scenario", "frames", "form"), CASES)
-def test_live_equals_offline(tmp_path, scenario, frames, form):
-    take = scenario_take(scenario, frames)
-    folder = write(take, tmp_path / "take", form)
-    offline_dir, live_dir = tmp_path / "offline", tmp_path / "live"
-    if scenario == "default":
-        # the shipped settings ('auto' q, estimated from the whole take offline); live takes the numbers
-        settings = ["--q-from", str(offline_dir)]
-        assert main(["track", str(folder), "--method", "fixed-lag", "--out", str(offline_dir)]) == 0
-    else:
-        cfg = config_file(tmp_path)
-        settings = ["--config", str(cfg)]
-        assert (
-            main(["track", str(folder), "--method", "fixed-lag", "--config", str(cfg), "--out", str(offline_dir)]) == 0
-        )
-    src, pub = unique("src"), unique("poses")
-    procs = Procs(tmp_path)
-    listeners = []
-    try:
-        live = procs.start(
-            *("live", "--source", src, "--bodies", str(folder / "bodies.yaml"), *settings),
-            *("--out", str(live_dir), "--publish", pub, "--wait-subscribers", "120", "--timeout", "120"),
+class Case:
+    """One scenario replayed into live (processes started by :meth:`start`, collected by :meth:`finish`)."""
+
+    def __init__(self, root, scenario: str, frames: int, form: str) -> None:
+        self.root = root / scenario
+        self.root.mkdir()
+        self.scenario = scenario
+        self.take = scenario_take(scenario, frames)
+        self.folder = write(self.take, self.root / "take", form)
+        self.offline_dir, self.live_dir = self.root / "offline", self.root / "live"
+        self.procs = Procs(self.root)
+        self.listeners: list[Listener] = []
+        if scenario == "default":
+            # the shipped settings ('auto' q, estimated from the whole take offline); live takes the numbers
+            self.settings = ["--q-from", str(self.offline_dir)]
+            self.track_offline([])
+        else:
+            cfg = config_file(self.root)
+            self.settings = ["--config", str(cfg)]
+
+    def track_offline(self, settings) -> None:
+        argv = ["track", str(self.folder), "--method", "fixed-lag", *settings, "--out", str(self.offline_dir)]
+        assert main(argv) == 0
+
+    def start(self) -> None:
+        src, pub = unique("src"), unique("poses")
+        self.live = self.procs.start(
+            *("live", "--source", src, "--bodies", str(self.folder / "bodies.yaml"), *self.settings),
+            *("--out", str(self.live_dir), "--publish", pub, "--wait-subscribers", "120", "--timeout", "120"),
             log="live",
         )
-        poses, smoothed = Listener(pub), Listener(f"{pub}-smoothed")
-        listeners += [poses, smoothed]
-        if scenario == "optotrak_strobed":
+        self.poses, self.smoothed = Listener(pub), Listener(f"{pub}-smoothed")
+        self.listeners += [self.poses, self.smoothed]
+        if self.scenario == "optotrak_strobed":
             # a consumer that subscribes and never reads (one-second buffer) must not change anything
-            listeners.append(Listener(pub, read=False, buflen=1))
-        replay = procs.start("replay", str(folder), "--name", src, "--speed", "10", "--wait", "120", log="replay")
-        assert procs.wait(live, 180) == 0, procs.stderr("live")
-        assert procs.wait(replay, 30) == 0, procs.stderr("replay")
-        P, P_t = poses.result()
-        S, S_t = smoothed.result()
-    finally:
-        for lst in listeners:
-            lst.stop()
-        procs.cleanup()
+            self.listeners.append(Listener(pub, read=False, buflen=1))
+        self.replay = self.procs.start(
+            *("replay", str(self.folder), "--name", src, "--speed", "10", "--wait", "120"), log="replay"
+        )
 
+    def finish(self) -> None:
+        try:
+            if self.scenario != "default":
+                self.track_offline(self.settings)  # while live runs
+            self.rc_live = self.procs.wait(self.live, 240)
+            self.rc_replay = self.procs.wait(self.replay, 60)
+            self.P, self.P_t = self.poses.result()
+            self.S, self.S_t = self.smoothed.result()
+        finally:
+            for lst in self.listeners:
+                lst.stop()
+            self.procs.cleanup()
+
+
+@pytest.fixture(scope="module")
+def cases(tmp_path_factory):
+    """The three scenarios run at once (most of a run is waiting: resolving, clock sync, start-up)."""
+    root = tmp_path_factory.mktemp("live")
+    runs = {sc: Case(root, sc, frames, form) for sc, frames, form in CASES}
+    for case in runs.values():
+        case.start()
+    for case in runs.values():
+        case.finish()
+    return runs
+
+
+@pytest.mark.parametrize("scenario", [c[0] for c in CASES])
+def test_live_equals_offline(cases, scenario):
+    case = cases[scenario]
+    assert case.rc_live == 0, case.procs.stderr("live")
+    assert case.rc_replay == 0, case.procs.stderr("replay")
+    take, procs, frames = case.take, case.procs, case.take.n_frames
+    live_dir, offline_dir = case.live_dir, case.offline_dir
+    P, P_t, S, S_t = case.P, case.P_t, case.S, case.S_t
     live_res, offline_res = read_result(live_dir)[0], read_result(offline_dir)[0]
     assert_same_tracks(live_res, offline_res)
     info = json.loads((live_dir / "result.json").read_text())["info"]
@@ -118,9 +153,9 @@ def test_live_equals_offline(tmp_path, scenario, frames, form):
         assert ok.mean() > 0.9
         assert np.median(np.linalg.norm(t.position[ok] - truth[ok, :3], axis=1)) < 1e-3
 
-    channels = poses_channels(poses.info)
+    channels = poses_channels(case.poses.info)
     assert channels[1] == {"label": f"{bodies[0]}_X", "object": bodies[0], "type": "PositionX", "unit": "meters"}
-    assert float(smoothed.info.desc().child("smoothing").child_value("lag_s")) == pytest.approx(0.1)
+    assert float(case.smoothed.info.desc().child("smoothing").child_value("lag_s")) == pytest.approx(0.1)
 
 
 def poses_channels(info) -> list[dict[str, str]]:

@@ -387,6 +387,7 @@ class LiveSession:
         if d.frame == END_OF_TAKE:
             self.stop_reason = "end of take"
             self.stop.set()
+            self._close_inlet()  # before the source's outlet goes (liblsl logs a broken transmission otherwise)
             return
         self.frames_received += 1
         if d.frame < 0:
