@@ -15,7 +15,8 @@ up, how long after the last frame it finished (the backlog).
     python benchmarks/bench_live.py                    # 60 s each, 10 bodies and 1 body
     python benchmarks/bench_live.py --seconds 10 --bodies 1 --json live.json
 
-Every process uses the repository's machine-scope LSL configuration (loopback only).
+Every process uses a copy of the repository's machine-scope LSL configuration (loopback only) on
+ports of this run.
 """
 
 from __future__ import annotations
@@ -33,11 +34,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-os.environ["LSLAPICFG"] = str(ROOT / "configs" / "lsl" / "lsl_api.cfg")  # before pylsl is imported
+from graphmocap.io.take_io import write_take
+from graphmocap.live.lsl import private_config
+from graphmocap.sim import offset_marker_ids, plate_6, ring_rig, simulate
 
-from graphmocap.io.take_io import write_take  # noqa: E402
-from graphmocap.sim import offset_marker_ids, plate_6, ring_rig, simulate  # noqa: E402
+if "--replay" not in sys.argv:
+    # machine scope on ports of this run (set before pylsl is imported; the processes started inherit it)
+    _cfg_dir = tempfile.mkdtemp(prefix="bench-live-lsl-")
+    os.environ["LSLAPICFG"] = str(private_config(_cfg_dir, 30000 + 100 * (os.getpid() % 20)))
 
 _ENTRY = "from graphmocap.cli.main import entry; entry()"
 
@@ -63,8 +67,10 @@ def readings_of(take) -> np.ndarray:
 def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) -> None:
     import pylsl
 
-    found = pylsl.resolve_bypred(f"name='{name}'", 1, 120.0)
-    inlet = pylsl.StreamInlet(found[0], max_buflen=120, recover=True)
+    from graphmocap.live.lsl import resolve
+
+    found = resolve(name, 900.0)  # the replay simulates first
+    inlet = pylsl.StreamInlet(found, max_buflen=120, recover=True)
     inlet.time_correction(10.0)
     inlet.open_stream(10.0)
     ready.set()
@@ -90,7 +96,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     live = subprocess.Popen(
         [sys.executable, "-c", _ENTRY, "live", "--source", src, "--bodies", str(folder / "bodies.yaml")]
         + ["--config", str(cfg), "--out", str(work / f"live{n_bodies}"), "--publish", pub]
-        + ["--wait-subscribers", "120", "--timeout", "120", "--end-after", "10", "--duration", str(seconds + grace)],
+        + ["--wait-subscribers", "900", "--timeout", "900", "--end-after", "10", "--duration", str(seconds + grace)],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -111,7 +117,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         stderr=subprocess.PIPE,
         text=True,
     )
-    replay_out, _ = replay.communicate(timeout=seconds * 3 + 120)
+    replay_out, _ = replay.communicate(timeout=seconds * 3 + 900)
     import pylsl
 
     t_sent = pylsl.local_clock()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ from graphmocap.live.layout import SourceLayout
 __all__ = [
     "MACHINE_SCOPE_CONFIG",
     "import_pylsl",
+    "private_config",
     "source_info",
     "layout_of",
     "rig_yaml_of",
@@ -39,6 +41,22 @@ def _configs_dir() -> Path:
 
 
 MACHINE_SCOPE_CONFIG = _configs_dir() / "lsl" / "lsl_api.cfg"
+
+
+def private_config(folder: str | Path, base_port: int, port_range: int = 64) -> Path:
+    """A copy of :data:`MACHINE_SCOPE_CONFIG` on ports of its own: ``folder/lsl_api.cfg``.
+
+    Outlets bind ``base_port .. base_port + port_range − 1`` and resolvers ask there (and on
+    ``base_port − 1``), so processes using it see only each other — a test session or a benchmark
+    then neither sees nor disturbs other LSL users of the machine (liblsl's default range holds 32
+    outlets; beyond that outlets get random ports that unicast discovery cannot find).
+    """
+    text = MACHINE_SCOPE_CONFIG.read_text(encoding="utf-8")
+    ports = f"[ports]\nMulticastPort = {base_port - 1}\nBasePort = {base_port}\nPortRange = {port_range}\n"
+    text = text.replace("[ports]\n", ports, 1)
+    path = Path(folder) / "lsl_api.cfg"
+    path.write_text(text, encoding="utf-8")
+    return path
 
 
 def import_pylsl() -> Any:
@@ -138,8 +156,15 @@ def resolve(name_or_id: str, timeout: float, *, stream_type: str | None = None) 
     pred = f"(source_id='{name_or_id}' or name='{name_or_id}')"
     if stream_type is not None:
         pred += f" and type='{stream_type}'"
-    found = pylsl.resolve_bypred(pred, 1, max(0.0, float(timeout)))
-    return found[0] if found else None
+    # fresh one-second resolves until the timeout: a resolve started before the outlet appeared can miss it
+    # for good when several processes start at once (seen with liblsl 1.16/pylsl 1.18.6, machine scope)
+    t_end = time.monotonic() + max(0.0, float(timeout))
+    while True:
+        found = pylsl.resolve_bypred(pred, 1, max(0.05, min(1.0, t_end - time.monotonic())))
+        if found:
+            return found[0]
+        if time.monotonic() >= t_end:
+            return None
 
 
 def config_warning() -> str | None:

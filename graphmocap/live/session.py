@@ -176,11 +176,15 @@ class LiveSession:
             processing_flags=self.pylsl.proc_clocksync,
             as_numpy=True,
         )
-        full = inlet.info(max(timeout, 2.0))
-        # the first clock-offset estimate takes ~0.6 s: get it before the data flows, not on the first sample
-        inlet.time_correction(max(timeout, 2.0))
-        if open_stream:
-            inlet.open_stream(max(timeout, 2.0))
+        try:
+            full = inlet.info(max(timeout, 2.0))
+            # the first clock-offset estimate takes ~0.6 s: get it before the data flows, not on the first sample
+            inlet.time_correction(max(timeout, 2.0))
+            if open_stream:
+                inlet.open_stream(max(timeout, 2.0))
+        except (self.pylsl.util.TimeoutError, self.pylsl.util.LostError, RuntimeError):
+            del inlet  # it went away while we connected: as if not found
+            return None, None
         return inlet, full
 
     def _setup(self) -> None:
@@ -224,7 +228,10 @@ class LiveSession:
             t_end = time.monotonic() + o.wait_subscribers_s
             for outlet in self.outlets:
                 outlet.wait_for_consumers(max(0.0, t_end - time.monotonic()))
-        self.inlet.open_stream(max(o.timeout_s, 2.0))
+        try:
+            self.inlet.open_stream(max(o.timeout_s, 2.0))
+        except (self.pylsl.util.TimeoutError, self.pylsl.util.LostError, RuntimeError):
+            raise LiveError(f"the source {o.source!r} went away before its data could be opened") from None
 
     def _make_outlets(self) -> None:
         o, pylsl = self.o, self.pylsl
