@@ -441,7 +441,7 @@ def test_multiple_bodies_independent_and_unknown_ids_ignored():
     junk = obs.select(np.arange(len(obs)) % 5 == 0)
     junk_obs = Observations(junk.frame, junk.time, junk.camera, junk.marker + 5000, junk.normal,
                             junk.offset + 0.3, junk.sigma)  # fmt: skip
-    cat = [np.concatenate([getattr(obs, k), getattr(junk_obs, k)]) for k in Observations.__dataclass_fields__][:7]
+    cat = [np.concatenate([getattr(obs, k), getattr(junk_obs, k)]) for k in list(Observations.__dataclass_fields__)[:7]]
     order = np.argsort(cat[0], kind="stable")
     take = Take(250.0, 80, 0.0, (b1, b2), Observations(*(c[order] for c in cat)), rig, take.truth, {})
     res = track_baseline(take)

@@ -9,7 +9,7 @@ import pytest
 
 from graphmocap.cli.main import main
 from graphmocap.io.results import read_result
-from graphmocap.io.take_io import read_take
+from graphmocap.io.take_io import read_take, read_take_with_readings
 
 SCENARIO = """\
 name: cli-small
@@ -40,6 +40,31 @@ def test_simulate_writes_a_take_that_reloads(take_dir):
     take = read_take(take_dir)
     assert take.n_frames == 160 and take.rate_hz == 200
     assert "plate" in take.truth
+
+
+def test_simulate_readings_writes_the_raw_readings_behind_the_planes(take_dir, tmp_path):
+    # same scenario and seed as take_dir, written as raw readings u (px) instead of world planes
+    raw_dir = tmp_path / "raw"
+    assert (
+        main(["simulate", str(raw_dir), "--scenario", str(take_dir.parent / "small.yaml"), "--seed", "5", "--readings"])
+        == 0
+    )
+    assert (raw_dir / "observations.csv").read_text().splitlines()[0] == "frame,time,camera,marker,u"
+    raw, u = read_take_with_readings(raw_dir)
+    planes = read_take(take_dir)
+    a, b = raw.observations, planes.observations
+    assert u is not None and len(a) == len(b) > 0
+    for name in ("frame", "time", "camera", "marker"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    # the planes re-derived from the readings are the simulator's planes (reading → plane round trip)
+    np.testing.assert_allclose(a.normal, b.normal, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(a.offset, b.offset, rtol=0, atol=1e-12)
+    # a raw reading's sigma is the nominal-range approximation noise_px / f · 3 m, not the simulator's exact one
+    f = {c.id: c.focal_length_px for c in raw.rig.cameras}
+    noise = {c.id: c.noise_px for c in raw.rig.cameras}
+    expect = np.array([noise[c] / f[c] * 3.0 for c in a.camera])
+    np.testing.assert_allclose(a.sigma, expect, rtol=1e-15)
+    np.testing.assert_array_equal(raw.truth["plate"], planes.truth["plate"])
 
 
 def test_info_json(take_dir, capsys):

@@ -204,6 +204,8 @@ class Observations:
     normal : (N, 3) float64 unit plane normals (world)
     offset : (N,) float64 plane offsets ``d`` (m): the plane is ``normal·p = offset``
     sigma : (N,) float64 plane-distance sigma (m); NaN where unknown
+    reading : (N,) float64 raw reading ``u`` (px) each plane was made from, or None when the planes
+        came without readings (a planes-format file); kept by :meth:`rows` and :meth:`select`
     """
 
     frame: np.ndarray
@@ -213,6 +215,7 @@ class Observations:
     normal: np.ndarray
     offset: np.ndarray
     sigma: np.ndarray
+    reading: np.ndarray | None = field(default=None, repr=False, compare=False)
     _starts: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -224,6 +227,8 @@ class Observations:
         object.__setattr__(self, "normal", np.asarray(self.normal, float).reshape(n, 3))
         object.__setattr__(self, "offset", np.asarray(self.offset, float).reshape(n))
         object.__setattr__(self, "sigma", np.asarray(self.sigma, float).reshape(n))
+        if self.reading is not None:
+            object.__setattr__(self, "reading", np.asarray(self.reading, float).reshape(n))
         if n and np.any(np.diff(self.frame) < 0):
             raise ModelError("observations: frame index decreases")
         object.__setattr__(self, "_starts", np.zeros(0, np.int64))
@@ -244,7 +249,14 @@ class Observations:
         """The contiguous rows ``[start, stop)`` as a new :class:`Observations`."""
         s = slice(start, stop)
         return Observations(
-            self.frame[s], self.time[s], self.camera[s], self.marker[s], self.normal[s], self.offset[s], self.sigma[s]
+            self.frame[s],
+            self.time[s],
+            self.camera[s],
+            self.marker[s],
+            self.normal[s],
+            self.offset[s],
+            self.sigma[s],
+            None if self.reading is None else self.reading[s],
         )
 
     def select(self, mask: np.ndarray) -> Observations:
@@ -257,6 +269,7 @@ class Observations:
             self.normal[mask],
             self.offset[mask],
             self.sigma[mask],
+            None if self.reading is None else self.reading[mask],
         )
 
 
@@ -310,10 +323,3 @@ class Take:
             if b.name == name:
                 return b
         raise KeyError(name)
-
-    def body_of_marker(self) -> dict[int, str]:
-        return {int(i): b.name for b in self.bodies for i in b.marker_ids}
-
-    def observations_of(self, body: RigidBody) -> Observations:
-        """Rows whose reported marker ID belongs to ``body``."""
-        return self.observations.select(np.isin(self.observations.marker, body.marker_ids))

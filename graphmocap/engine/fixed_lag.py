@@ -291,12 +291,6 @@ class FixedLagTracker:
             out.append((kl, pose, self._covariance(X(kl)) if self.cfg.covariance else None))
         return out
 
-    def drop_window(self) -> list[int]:
-        """Frames in the window (used after a reset: their last estimates stand)."""
-        ks = [k for k, _ in self._window]
-        self._window.clear()
-        return ks
-
 
 def _std_from_cov(cov: np.ndarray | None) -> np.ndarray:
     if cov is None:

@@ -252,7 +252,7 @@ def _read_observations(
             normal[fix] /= norm[fix, None]  # (n, d) ← (n, d) / |n|
             offset[fix] /= norm[fix]
         sigma = floats[:, 5].copy() if kind == "planes+sigma" else np.full(n, np.nan)
-    obs = Observations(frame.copy(), time.copy(), camera.copy(), marker.copy(), normal, offset, sigma)
+    obs = Observations(frame.copy(), time.copy(), camera.copy(), marker.copy(), normal, offset, sigma, readings)
     return obs, readings
 
 
@@ -363,7 +363,8 @@ def read_take(folder: str | Path, *, engine: str = "auto") -> Take:
 def read_take_with_readings(folder: str | Path, *, engine: str = "auto") -> tuple[Take, np.ndarray | None]:
     """:func:`read_take`, plus the raw readings ``u`` (N,) (px) of a raw-readings take (None for planes).
 
-    The readings are what :func:`write_take` needs to write the take back in the raw format.
+    The readings (also in ``take.observations.reading``) are what :func:`write_take` needs to write the
+    take back in the raw format.
     """
     folder = Path(folder)
     if not folder.is_dir():

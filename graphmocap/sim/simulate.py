@@ -95,7 +95,8 @@ def simulate(
 
     Returns
     -------
-    Take with ``observations``, ``truth`` (per body ``(n_frames, 7)`` at the frame times — with
+    Take with ``observations`` (with the noisy readings ``u`` the planes were made from in
+    ``observations.reading``), ``truth`` (per body ``(n_frames, 7)`` at the frame times — with
     strobing, the measuring time of the first marker) and
     ``meta``: ``scenario``, ``seed``, ``wrong_id_rows`` / ``wrong_id_true_marker`` (row indices and
     true IDs of relabelled rows), ``label_swap_rows``, ``dropout_frames``, ``dropout_bursts``,
@@ -301,6 +302,7 @@ def simulate(
         normal=normal,
         offset=offset,
         sigma=sigma,
+        reading=u_noisy,  # what the cameras reported: `graphmocap simulate --readings` writes these
     )
     meta = {
         "generator": "graphmocap.sim",

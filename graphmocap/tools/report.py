@@ -1,77 +1,165 @@
-"""Plain-text tables of comparison and sweep reports (what the CLI prints)."""
+"""Plain-text tables of takes, evaluations, comparisons and sweeps (what the CLI prints).
+
+Every table goes through :func:`text_table`: fixed-width columns, right-aligned numbers, ``-`` for a
+missing or non-finite value, a blank for a cell the row does not have.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
-__all__ = ["comparison_table", "sweep_table"]
+__all__ = ["Column", "text_table", "info_table", "evaluate_table", "comparison_table", "sweep_table"]
 
 
-def _f(v, fmt: str, width: int) -> str:
+@dataclass(frozen=True)
+class Column:
+    """One column of :func:`text_table`: ``header`` over values ``row[key]`` formatted with ``fmt``.
+
+    ``width`` is the column's width in characters; ``left`` aligns it left (labels) instead of right.
+    """
+
+    key: str
+    header: str
+    width: int
+    fmt: str = ""
+    left: bool = False
+
+
+def _cell(row: Mapping, col: Column) -> str:
+    if col.key not in row:
+        return " " * col.width  # the row has no such value: a blank cell
+    v = row[col.key]
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
-        return f"{'-':>{width}}"
-    return f"{v:>{width}{fmt}}"
+        return f"{'-':>{col.width}}"
+    return f"{v:<{col.width}{col.fmt}}" if col.left else f"{v:>{col.width}{col.fmt}}"
+
+
+def text_table(
+    columns: Sequence[Column], rows: Sequence[Mapping], *, header: bool = True, rule: bool = True
+) -> list[str]:
+    """Lines of a fixed-width table: the header (and a ``-`` rule under it), then one line per row.
+
+    Lines carry no trailing blanks (rows that stop early end at their last value).
+    """
+    lines = []
+    if header:
+        head = "".join(f"{c.header:<{c.width}}" if c.left else f"{c.header:>{c.width}}" for c in columns)
+        lines += [head] + (["-" * len(head)] if rule else [])
+    lines += ["".join(_cell(r, c) for c in columns).rstrip() for r in rows]
+    return lines
+
+
+def info_table(info: dict) -> str:
+    """``graphmocap info``: what :func:`graphmocap.tools.info.take_info` found, one labelled line each."""
+    rows = [
+        ("take", info["path"] or "(in memory)"),
+        ("rate", f"{info['rate_hz']:g} Hz, {info['frames']} frames, {info['duration_s']:.3f} s"),
+        ("cameras", info["cameras"]),
+        (
+            "planes",
+            f"{info['planes']} ({info['planes_per_frame_mean']:.1f}/frame mean, "
+            f"min {info['planes_per_frame_min']}, max {info['planes_per_frame_max']})",
+        ),
+        ("empty", f"{info['empty_frames']} frames without planes"),
+    ]
+    for b in info["bodies"]:
+        rows.append(
+            (
+                "body",
+                f"{b['name']}: {b['markers']} markers, {b['planes_per_frame_mean']:.1f} planes/frame, "
+                f"{b['underdetermined_frames']} frames with < 6 planes",
+            )
+        )
+    cols = (Column("label", "", 11, left=True), Column("value", "", 0, left=True))
+    return "\n".join(text_table(cols, [{"label": k, "value": v} for k, v in rows], header=False))
+
+
+_EVALUATE = (
+    Column("body", "body", 16, left=True),
+    Column("rmse_translation_mm", "RMSE mm", 10, ".4f"),
+    Column("median_translation_mm", "median", 10, ".4f"),
+    Column("p95_translation_mm", "p95 mm", 10, ".4f"),
+    Column("max_translation_mm", "max mm", 10, ".4f"),
+    Column("rmse_rotation_deg", "RMSE deg", 10, ".5f"),
+    Column("failed_frames", "failed", 8, "d"),
+    Column("frames", "frames", 8, "d"),
+)
+
+
+def evaluate_table(report: dict) -> str:
+    """``graphmocap evaluate``: error statistics per body of :func:`graphmocap.tools.evaluate.evaluate_result`."""
+    rows = [{"body": name, **s} for name, s in report["bodies"].items()]
+    return "\n".join(text_table(_EVALUATE, rows, rule=False))
+
+
+_COMPARISON = (
+    Column("method", "method", 20, left=True),
+    Column("rmse_translation_mm", "RMSE mm", 10, ".4f"),
+    Column("p95_translation_mm", "p95 mm", 10, ".4f"),
+    Column("max_translation_mm", "max mm", 10, ".3f"),
+    Column("rmse_rotation_deg", "RMSE deg", 10, ".5f"),
+    Column("failed_frames", "failed", 8, "d"),
+    Column("frames_per_second", "frames/s", 11, ",.0f"),
+    Column("latency_ms_p50", "lat p50 ms", 11, ".3f"),
+    Column("latency_ms_p99", "lat p99 ms", 11, ".3f"),
+    Column("ratio_to_baseline", "x baseline", 11, ".3f"),
+)
+_EFFICIENCY = (
+    Column("method", "efficiency", 20, left=True),
+    Column("crlb_ratio_median", "median x", 10, ".2f"),
+    Column("crlb_ratio_p99", "p99 x", 10, ".2f"),
+    Column("crlb_ratio_max", "max x", 10, ".1f"),
+    Column("frames_over_5x", "> 5x", 8, "d"),
+    Column("frames_over_20x", "> 20x", 8, "d"),
+    Column("crlb_frames", "frames", 8, "d"),
+    Column("solved_frames_over_20x", "solved>20x", 11, "d"),
+)
+#: the per-method statistics of a comparison row (a missing one prints as ``-``)
+_STAT_KEYS = tuple(c.key for c in _COMPARISON[1:])
+_EFFICIENCY_KEYS = tuple(c.key for c in _EFFICIENCY[1:])
 
 
 def comparison_table(report: dict) -> str:
     """One table per body: accuracy (mm, deg), failed frames, speed and latency of every method."""
     lines = [f"take: {report.get('take')}  ({report.get('frames')} frames)"]
-    head = (
-        f"{'method':<20}{'RMSE mm':>10}{'p95 mm':>10}{'max mm':>10}{'RMSE deg':>10}{'failed':>8}"
-        f"{'frames/s':>11}{'lat p50 ms':>11}{'lat p99 ms':>11}{'x baseline':>11}"
-    )
     for body, entry in report["bodies"].items():
-        lines += ["", f"body {body}", head, "-" * len(head)]
-        for method, r in entry.items():
-            if method == "crlb":
-                continue
-            lines.append(
-                f"{method:<20}{_f(r.get('rmse_translation_mm'), '.4f', 10)}{_f(r.get('p95_translation_mm'), '.4f', 10)}"
-                f"{_f(r.get('max_translation_mm'), '.3f', 10)}{_f(r.get('rmse_rotation_deg'), '.5f', 10)}"
-                f"{_f(r.get('failed_frames'), 'd', 8)}{_f(r.get('frames_per_second'), ',.0f', 11)}"
-                f"{_f(r.get('latency_ms_p50'), '.3f', 11)}{_f(r.get('latency_ms_p99'), '.3f', 11)}"
-                f"{_f(r.get('ratio_to_baseline'), '.3f', 11)}"
-            )
+        rows = [{"method": m, **{k: r.get(k) for k in _STAT_KEYS}} for m, r in entry.items() if m != "crlb"]
         if "crlb" in entry:
             c = entry["crlb"]
-            lines.append(
-                f"{'CRLB (per frame)':<20}{_f(c.get('rmse_translation_mm'), '.4f', 10)}{'':>20}"
-                f"{_f(c.get('rmse_rotation_deg'), '.5f', 10)}"
+            rows.append(
+                {
+                    "method": "CRLB (per frame)",
+                    "rmse_translation_mm": c.get("rmse_translation_mm"),
+                    "rmse_rotation_deg": c.get("rmse_rotation_deg"),
+                }
             )
+        lines += ["", f"body {body}"] + text_table(_COMPARISON, rows)
+        if "crlb" in entry:
             lines += _efficiency_lines(entry)
     return "\n".join(lines)
 
 
 def _efficiency_lines(entry: dict) -> list[str]:
     """Per-frame efficiency table: |translation error| / per-frame CRLB over the frames it bounds."""
-    head = (
-        f"{'efficiency':<20}{'median x':>10}{'p99 x':>10}{'max x':>10}{'> 5x':>8}{'> 20x':>8}{'frames':>8}"
-        f"{'solved>20x':>11}"
-    )
-    out = ["", f"{'':<20}|translation error| / per-frame CRLB (frames whose own planes bound the pose)", head]
-    for method, r in entry.items():
-        if method == "crlb" or "crlb_ratio_median" not in r:
-            continue
-        out.append(
-            f"{method:<20}{_f(r.get('crlb_ratio_median'), '.2f', 10)}{_f(r.get('crlb_ratio_p99'), '.2f', 10)}"
-            f"{_f(r.get('crlb_ratio_max'), '.1f', 10)}{_f(r.get('frames_over_5x'), 'd', 8)}"
-            f"{_f(r.get('frames_over_20x'), 'd', 8)}{_f(r.get('crlb_frames'), 'd', 8)}"
-            f"{_f(r.get('solved_frames_over_20x'), 'd', 11)}"
-        )
-    return out
+    rows = [
+        {"method": m, **{k: r.get(k) for k in _EFFICIENCY_KEYS}}
+        for m, r in entry.items()
+        if m != "crlb" and "crlb_ratio_median" in r
+    ]
+    title = f"{'':<20}|translation error| / per-frame CRLB (frames whose own planes bound the pose)"
+    return ["", title] + text_table(_EFFICIENCY, rows, rule=False)
 
 
 def sweep_table(res: dict) -> str:
     """Translation RMSE (mm) of every method and the CRLB per camera count."""
-    counts = res["camera_counts"]
     names = list(res["methods"]) + ["CRLB"]
     w = max(14, max(len(n) for n in names) + 2)
-    head = f"{'cameras':>8}" + "".join(f"{n:>{w}}" for n in names)
-    lines = [f"scenario: {res.get('scenario')}  translation RMSE (mm)", head, "-" * len(head)]
-    for i, n in enumerate(counts):
-        row = f"{n:>8d}"
-        for m in res["methods"].values():
-            row += _f(m["rmse_translation_mm"][i], ".4f", w)
-        row += _f(res["crlb"]["rmse_translation_mm"][i], ".4f", w)
-        lines.append(row)
+    cols = [Column("cameras", "cameras", 8, "d")] + [Column(n, n, w, ".4f") for n in names]
+    series = {n: m["rmse_translation_mm"] for n, m in res["methods"].items()} | {
+        "CRLB": res["crlb"]["rmse_translation_mm"]
+    }
+    rows = [{"cameras": n, **{k: v[i] for k, v in series.items()}} for i, n in enumerate(res["camera_counts"])]
+    lines = [f"scenario: {res.get('scenario')}  translation RMSE (mm)"] + text_table(cols, rows)
     return "\n".join(lines)

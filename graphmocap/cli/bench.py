@@ -1,0 +1,42 @@
+"""``graphmocap bench --method M``: speed of a method on a simulated take held in memory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__ = ["register", "run"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``graphmocap bench`` to the subcommands."""
+    p = sub.add_parser("bench", help="speed of a method on a simulated take held in memory")
+    p.add_argument("--method", default="baseline", choices=["baseline", "fixed-lag", "batch"])
+    p.add_argument("--cameras", type=int, default=12)
+    p.add_argument("--markers", type=int, default=6)
+    p.add_argument(
+        "--frames", type=int, default=None, help="default: 20000 (baseline), 3000 (fixed-lag), 10000 (batch)"
+    )
+    p.add_argument("--lag", type=float, default=0.1, help="fixed-lag window (s)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
+    from graphmocap.tools.bench import run_bench
+
+    rep = run_bench(
+        args.method, cameras=args.cameras, markers=args.markers, frames=args.frames, lag_s=args.lag, seed=args.seed
+    )
+    line = (
+        f"{rep['method']}: {rep['frames']} frames, {rep['planes_per_frame']:.1f} planes/frame: "
+        f"{rep['frames_per_second']:,.0f} frames/s ({rep['frames_per_second'] / 10000:.2f}x the document's 10,000 frames/s)"
+    )
+    if "latency_ms_p50" in rep:
+        line += f"; update latency p50 {rep['latency_ms_p50']:.3f} ms, p99 {rep['latency_ms_p99']:.3f} ms"
+    print(line)
+    if args.json:
+        print(json.dumps(rep))
+    return 0

@@ -1,0 +1,42 @@
+"""``graphmocap track TAKE --method M --out DIR``: track the bodies of a take."""
+
+from __future__ import annotations
+
+import argparse
+
+from graphmocap.cli.common import load_settings
+
+__all__ = ["register", "run"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``graphmocap track`` to the subcommands."""
+    p = sub.add_parser("track", help="track the bodies of a take")
+    p.add_argument("take", help="take folder")
+    p.add_argument("--method", default="fixed-lag", choices=["baseline", "fixed-lag", "batch"])
+    p.add_argument("--direction", default="forward", choices=["forward", "backward", "both"], help="baseline only")
+    p.add_argument("--lag", type=float, default=None, help="fixed-lag window in seconds")
+    p.add_argument("--config", default=None, help="solver settings YAML (default: configs/solvers/default.yaml)")
+    p.add_argument("--out", required=True, help="result folder")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code."""
+    from graphmocap.cli.progress import progress_bar
+    from graphmocap.io.results import write_result
+    from graphmocap.io.take_io import read_take
+    from graphmocap.tools.track import run_method
+
+    take = read_take(args.take)
+    settings = load_settings(args.config)
+    total = take.n_frames * max(1, len(take.bodies))
+    with progress_bar(total, f"{args.method}") as bar:
+        result = run_method(take, args.method, settings, direction=args.direction, lag_s=args.lag, progress=bar)
+    write_result(result, args.out, take)
+    n_failed = {name: int((t.status == "failed").sum()) for name, t in result.tracks.items()}
+    fps = take.n_frames / result.seconds if result.seconds > 0 else float("nan")
+    print(f"{args.method}: {take.n_frames} frames in {result.seconds:.2f} s ({fps:,.0f} frames/s); wrote {args.out}")
+    for name, nf in n_failed.items():
+        print(f"  {name}: {nf} failed frames")
+    return 0
