@@ -1,7 +1,7 @@
 """``graphmocap live``: track the bodies of a live LSL source frame by frame and publish their poses.
 
 Per sample (one frame): decode the channels (:mod:`graphmocap.live.layout`), turn the readings into
-planes exactly as a take's are (:func:`~graphmocap.io.take_io.planes_from_readings`,
+planes exactly as a take's are (:func:`~graphmocap.core.readings.planes_from_readings`,
 :class:`~graphmocap.engine.frames.BodyFrames` of a one-frame take), push each body's planes through its
 :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder` (the code behind ``graphmocap track --method
 fixed-lag``), publish the zero-latency poses, and append the rows that left the window to the result
@@ -103,6 +103,14 @@ def pose_channels(bodies: tuple[RigidBody, ...]) -> list[dict[str, str]]:
     return out
 
 
+def _warm_up(cfg: SmootherConfig) -> None:
+    """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
+    from graphmocap.baseline.bench import ring_take
+    from graphmocap.engine.fixed_lag import track_fixed_lag
+
+    track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), dataclasses.replace(cfg, covariance=False))
+
+
 class _Series:
     """A growing float array (latencies)."""
 
@@ -111,13 +119,18 @@ class _Series:
         self.n = 0
 
     def add(self, x: float) -> None:
-        if self.n == self.data.shape[0]:
-            self.data = np.concatenate([self.data, np.zeros(self.n)])
-        self.data[self.n] = x
-        self.n += 1
+        self.extend(np.array([x]))
 
-    def stats_ms(self, prefix: str) -> dict[str, float]:
-        x = self.data[: self.n] * 1e3
+    def extend(self, xs: np.ndarray) -> None:
+        need = self.n + len(xs)
+        if need > self.data.shape[0]:
+            self.data = np.concatenate([self.data[: self.n], np.zeros(max(need, 2 * self.n) - self.n)])
+        self.data[self.n : need] = xs
+        self.n = need
+
+    def stats_ms(self, prefix: str, last: int | None = None) -> dict[str, float]:
+        """p50, p99, max in ms (of the ``last`` values only, when given)."""
+        x = self.data[max(0, self.n - last) if last else 0 : self.n] * 1e3
         if not x.size:
             return {f"{prefix}_p50": float("nan"), f"{prefix}_p99": float("nan"), f"{prefix}_max": float("nan")}
         p50, p99 = np.percentile(x, [50, 99])
@@ -148,7 +161,8 @@ class LiveSession:
         self.gaps_logged = 0
         self.latency = _Series()  # sample taken from the inlet → its pose pushed (s)
         self.age = _Series()  # sample's timestamp → its pose pushed (s)
-        self.update_s: list[np.ndarray] = []
+        self.update_s = _Series()  # tracker update per body and frame (s)
+        self._cpu0 = time.process_time()
 
     # ------------------------------------------------------------------ setup
     def _connect(self, timeout: float, open_stream: bool = True):
@@ -204,6 +218,7 @@ class LiveSession:
         self.recorders = {b.name: FixedLagRecorder(b.name, o.configs[b.name], self.layout.rate_hz) for b in o.bodies}
         self.lag_frames = next(iter(self.recorders.values())).tracker.lag_frames if o.bodies else 0
         self._make_outlets()
+        _warm_up(next(iter(o.configs.values())) if o.configs else SmootherConfig(q_rotation=0.5, q_translation=0.05))
         if o.wait_subscribers_s > 0:
             # a consumer that must not miss the first poses subscribes before the source's data flows
             t_end = time.monotonic() + o.wait_subscribers_s
@@ -299,7 +314,11 @@ class LiveSession:
         self.pose_outlet.push_sample(sample, stamp)
         self.stamps.append((row, stamp))
         self.next_row = row + 1
-        self._emit_final()
+        # rows leave the window every frame; they are written and published in chunks of ~30 ms
+        # (one call per chunk costs what one per row would: the smoothed stream is late by the lag anyway)
+        if row + 1 - self._emitted_upto >= self._emit_every:
+            self._emit_final()
+            self._emitted_upto = row + 1
 
     def _emit_final(self, final: bool = False) -> None:
         """Rows that left the window (``final``: all rows, the window flushed): to the folder and the smoothed stream."""
@@ -311,7 +330,7 @@ class LiveSession:
             if rows.n_frames:
                 chunks[b.name] = (rows, f0)
                 self.writer.append(b.name, rows, f0)
-                self.update_s.append(rows.extra["latency_s"].copy())
+                self.update_s.extend(rows.extra["latency_s"])
         if not chunks:
             return
         rows0, first = next(iter(chunks.values()))
@@ -419,17 +438,18 @@ class LiveSession:
         self.writer = ResultAppender(self.o.out, head, "fixed-lag", with_std=with_std, flush_s=self.o.flush_s)
 
     # ------------------------------------------------------------------ info / status
-    def info(self) -> dict:
+    def info(self, last: int | None = None) -> dict:
+        """``result.json``'s info; ``last``: latency figures of the last ``last`` frames only (while running)."""
         cfg = next(iter(self.o.configs.values())) if self.o.configs else SmootherConfig()
-        upd = self.update_s or [np.zeros(0)]
-        info = fixed_lag_info(cfg, upd, {n: int(r.tracker.resets) for n, r in self.recorders.items()}, {})
+        upd = self.update_s.data[max(0, self.update_s.n - last * len(self.recorders)) if last else 0 : self.update_s.n]
+        info = fixed_lag_info(cfg, [upd], {n: int(r.tracker.resets) for n, r in self.recorders.items()}, {})
         info["q"] = {n: [c.q_rotation, c.q_translation] for n, c in self.o.configs.items()}
         # offline's latency_ms_* is the update time; live reports arrival → pose pushed under those names
         info["update_ms_p50"] = info.pop("latency_ms_p50")
         info["update_ms_p99"] = info.pop("latency_ms_p99")
         info["update_ms_mean"] = info.pop("latency_ms_mean")
-        info.update(self.latency.stats_ms("latency_ms"))
-        info.update(self.age.stats_ms("age_ms"))
+        info.update(self.latency.stats_ms("latency_ms", last))
+        info.update(self.age.stats_ms("age_ms", last))
         info.update(
             {
                 "live": True,
@@ -443,6 +463,7 @@ class LiveSession:
                 "counter_restarts": self.counter_restarts,
                 "stopped_by": self.stop_reason or "running",
                 "final_updates": self.o.final_updates,
+                "cpu_s": time.process_time() - self._cpu0,  # this process, all threads (liblsl's included)
             }
         )
         return info
@@ -455,7 +476,7 @@ class LiveSession:
             return
         rate = (self.frames_received - self._n_status) / max(now - self._t_status, 1e-9)
         self._t_status, self._n_status = now, self.frames_received
-        lat = self.latency.stats_ms("l")
+        lat = self.latency.stats_ms("l", last=int(10 * self.layout.rate_hz))
         bodies = " ".join(f"{n}:{s}" for n, s in self.status_now.items())
         line = (
             f"{rate:7.1f} frames/s  latency p50 {lat['l_p50']:.2f} ms p99 {lat['l_p99']:.2f} ms  "
@@ -470,9 +491,15 @@ class LiveSession:
 
         Returns ``result.json``'s info. Raises :class:`LiveError` before tracking starts.
         """
-        self._setup()
+        try:
+            self._setup()
+        except BaseException:
+            self._close_inlet()  # inlets go before the outlets they read
+            raise
         o = self.o
         self.max_gap = max(1, int(round(o.max_gap_s * self.layout.rate_hz)))
+        self._emit_every = max(1, int(round(0.03 * self.layout.rate_hz)))
+        self._emitted_upto = 0
         self.last_equiv = self.first_equiv = self.last_ts = None
         self.shift, self._run, self.next_row, self.frames_out = 0, None, 0, 0
         self.stamps: deque[tuple[int, float]] = deque()
@@ -518,7 +545,9 @@ class LiveSession:
                 self._last_sample = time.monotonic()
                 self._on_sample(x, ts, self.pylsl.local_clock())
                 if self.writer is not None and self.writer.due():
-                    self.writer.flush(self.info(), time.monotonic() - t_start)
+                    # while running, the latency figures cover the last minute (cheap to recompute)
+                    last = int(60 * self.layout.rate_hz)
+                    self.writer.flush(self.info(last), time.monotonic() - t_start)
                 self._status()
             if self.stop.is_set() and not self.stop_reason:
                 self.stop_reason = "signal"
@@ -542,7 +571,7 @@ class LiveSession:
     def _probe(self) -> None:
         """No samples for a while: is the source still there (quiet), gone, or restarted under its name?"""
         self._last_probe = time.monotonic()
-        info = resolve(self.o.source, 0.3, stream_type=SOURCE_TYPE)
+        info = resolve(self.o.source, 1.0, stream_type=SOURCE_TYPE)  # resolving can take ~1 s
         if info is None:
             self._gone("source gone")
         elif info.uid() != self.source_meta["uid"]:
@@ -563,7 +592,7 @@ class LiveSession:
         if layout is None or (layout.to_dict(), layout.channels()) != (self.layout.to_dict(), self.layout.channels()):
             if full.uid() not in self._refused:
                 self._refused.add(full.uid())
-                self._malformed("wrong channel count", self.next_row, count_sample=False)
+                self.malformed["wrong channel count"] = self.malformed.get("wrong channel count", 0) + 1
                 self.log(
                     f"graphmocap live: warning: {self.o.source!r} came back with {full.channel_count()} channels "
                     f"(expected {self.layout.n_channels} in this layout): not tracked, waiting for the source"
