@@ -9,6 +9,7 @@ import numpy as np
 from graphmocap.core.model import Take
 from graphmocap.io.scenario import load_scenario, simulate_scenario
 from graphmocap.io.take_io import write_take
+from graphmocap.sim.readings import readings_from_planes
 
 __all__ = ["simulated_take", "readings_of", "write_study"]
 
@@ -21,14 +22,8 @@ def simulated_take(frames: int, seed: int, bodies=("bodies/plate_6.yaml",), rig=
 
 
 def readings_of(take: Take) -> np.ndarray:
-    """(N,) raw readings ``u`` (px) that give back the take's planes: ``n_c = Rᵀn ∝ (1, 0, −(u − u0)/f)``."""
-    obs = take.observations
-    u = np.empty(len(obs))
-    for cam in take.rig.cameras:
-        rows = obs.camera == cam.id
-        n_c = obs.normal[rows] @ cam.rotation  # Rᵀn, row-wise
-        u[rows] = cam.principal_point_px - cam.focal_length_px * n_c[:, 2] / n_c[:, 0]  # u = u0 − f·n_z/n_x
-    return u
+    """(N,) raw readings (px) of the take's planes."""
+    return readings_from_planes(take.rig, take.observations.camera, take.observations.normal)
 
 
 def write_study(root: Path, frames: int = 200) -> dict[str, str]:

@@ -164,13 +164,24 @@ def replace_folder(new: Path, final: Path, trash_root: Path) -> None:
         ``final`` exists and is not a result folder (no ``result.json``): it is left alone.
     """
     final.parent.mkdir(parents=True, exist_ok=True)
-    old = None
-    if final.exists():
-        if not (final / RESULT_JSON).is_file():
-            raise FileExistsError(f"{final} exists and is not a result folder (no {RESULT_JSON}); not replacing it")
-        trash_root.mkdir(parents=True, exist_ok=True)
-        old = trash_root / uuid.uuid4().hex
-        os.rename(final, old)
-    os.rename(new, final)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
+    for attempt in range(3):  # another writer of the same take (a cancelled task of an earlier run) may race
+        old = None
+        if final.exists():
+            if not (final / RESULT_JSON).is_file():
+                raise FileExistsError(f"{final} exists and is not a result folder (no {RESULT_JSON}); not replacing it")
+            trash_root.mkdir(parents=True, exist_ok=True)
+            old = trash_root / uuid.uuid4().hex
+            try:
+                os.rename(final, old)
+            except FileNotFoundError:  # the other writer moved it first
+                old = None
+        try:
+            os.rename(new, final)
+        except OSError:  # ENOTEMPTY / EEXIST: a folder appeared at final in between
+            if attempt == 2:
+                raise
+            continue
+        finally:
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+        return
