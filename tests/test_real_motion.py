@@ -9,16 +9,9 @@ import numpy as np
 import pytest
 
 from graphmocap.core.geometry import quat_to_rotmat, so3_exp, so3_log
-from graphmocap.io.c3d_motion import (
-    REAL_MOTION_ENV,
-    fit_cluster,
-    load_cluster,
-    placement_transform,
-    read_c3d_points,
-    resolve_real_motion_file,
-    select_labels,
-)
+from graphmocap.io.c3d_motion import REAL_MOTION_ENV, load_cluster, read_c3d_points, resolve_real_motion_file
 from graphmocap.io.scenario import simulate_scenario_file
+from graphmocap.sim.recorded import fit_cluster, placement_transform, select_labels
 
 REAL_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "real-motion"
 needs_data = pytest.mark.skipif(not REAL_DIR.exists(), reason=f"real-motion data absent ({REAL_DIR})")
@@ -155,6 +148,20 @@ def test_wheel_turns_full_turns() -> None:
     assert step.sum() > 4 * 2 * np.pi  # several full turns
     span = np.ptp(take.truth["wheel"][:, :3], axis=0)
     assert np.all(span < 1.0)  # the chair's travel is removed: the wheel stays in the volume
+
+
+@needs_data
+def test_wheel_full_recording_reacquires_with_three_markers() -> None:
+    take = simulate_scenario_file("scenarios/real_wheel_full.yaml")
+    assert take.n_frames == 3678 and len(take.rig.cameras) == 24  # the whole recording
+    R = quat_to_rotmat(take.truth["wheel"][:, 3:])
+    rate_deg = np.degrees(np.linalg.norm(so3_log(np.einsum("fba,fbc->fac", R[:-1], R[1:])), axis=1)) * take.rate_hz
+    assert rate_deg.max() > 1000
+    planes = np.array(take.meta["planes_per_frame"]["wheel"])
+    markers = np.array(take.meta["markers_per_frame"]["wheel"])
+    under = (planes < 6) | (markers < 3)
+    after_gap = np.flatnonzero(under[:-1] & ~under[1:]) + 1
+    assert len(after_gap) >= 20 and np.sum(markers[after_gap] == 3) >= 20  # the recording's real gaps
 
 
 def test_placement_transform_up_axis() -> None:
