@@ -13,6 +13,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from graphmocap.io.configs import configs_root
 from graphmocap.live.layout import SourceLayout
 
 __all__ = [
@@ -29,16 +30,7 @@ __all__ = [
 SOURCE_TYPE = "LinearCameraPlanes"
 
 
-def _configs_dir() -> Path:
-    try:  # installed: the configs ship as graphmocap.configs
-        import graphmocap.configs as pkg
-
-        return Path(pkg.__file__).resolve().parent
-    except ImportError:  # pragma: no cover - source tree without the package mapping
-        return Path(__file__).resolve().parents[2] / "configs"
-
-
-MACHINE_SCOPE_CONFIG = _configs_dir() / "lsl" / "lsl_api.cfg"
+MACHINE_SCOPE_CONFIG = configs_root() / "lsl" / "lsl_api.cfg"
 
 
 def import_pylsl() -> Any:

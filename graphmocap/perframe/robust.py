@@ -17,8 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
-from graphmocap.baseline import _kernels as K
-from graphmocap.baseline.solver import COST_RTOL, MAX_COND, P_MAX
+from graphmocap.perframe import _kernels as K
+from graphmocap.perframe.solver import COST_RTOL, MAX_COND, P_MAX
 
 __all__ = ["KERNEL_IDS", "OK", "BAIL", "FrameStart", "robust_refine", "frame_start"]
 
