@@ -15,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 PURE = {"factors", "core", "perframe", "baseline", "engine", "sim"}
-#: graphmocap packages each package may import (besides itself)
+#: graphmocap packages each package may import (besides itself); ``configs`` is the shipped data
 ALLOWED = {
     "factors": set(),
     "core": set(),
@@ -23,12 +23,12 @@ ALLOWED = {
     "sim": {"core"},
     "baseline": {"core", "perframe"},
     "engine": {"core", "perframe", "factors"},
-    "io": PURE,
-    "plots": PURE | {"io"},
-    "tools": PURE | {"io", "plots"},
-    "live": PURE | {"io", "tools"},
-    "study": PURE | {"io", "plots", "tools", "live"},
-    "cli": PURE | {"io", "plots", "tools", "live", "study"},
+    "io": PURE | {"configs"},
+    "plots": PURE | {"io", "configs"},
+    "tools": PURE | {"io", "plots", "configs"},
+    "live": PURE | {"io", "tools", "configs"},
+    "study": PURE | {"io", "plots", "tools", "live", "configs"},
+    "cli": PURE | {"io", "plots", "tools", "live", "study", "configs"},
 }
 #: modules the pure layers must not import: file I/O, command lines, drawing, networking
 PURE_FORBIDDEN = {
