@@ -132,3 +132,14 @@ def test_the_checker_catches_what_it_forbids() -> None:
     assert not violations("engine", "from graphmocap.factors import StackedPlaneFactor\nimport gtsam\n")
     assert not violations("cli", "import argparse\nfrom graphmocap.io.take_io import read_take\n")
     assert not violations("io", "from graphmocap.sim.scenario import synthetic_take\nimport yaml\n")
+
+
+def test_one_cli_module_per_subcommand() -> None:
+    """Every ``graphmocap/cli/<name>.py`` (besides main, common, progress) is one subcommand in SUBCOMMANDS."""
+    from graphmocap.cli.main import SUBCOMMANDS, build_parser
+
+    modules = {p.stem for p in (ROOT / "graphmocap" / "cli").glob("*.py")} - {"__init__", "main", "common", "progress"}
+    assert {m.__name__.rsplit(".", 1)[1] for m in SUBCOMMANDS} == modules
+    assert all(callable(getattr(m, "register", None)) for m in SUBCOMMANDS)
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert set(sub.choices) == modules  # each module registers the subcommand of its own name

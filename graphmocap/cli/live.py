@@ -88,7 +88,7 @@ def live_configs(settings: dict, bodies, lag_s: float | None, q_from: str | None
 
 
 def _cmd_live(args: argparse.Namespace) -> int:
-    from graphmocap.cli.main import CliError
+    from graphmocap.cli.common import CliError
     from graphmocap.io.schema import read_bodies, read_rig
     from graphmocap.io.solver_config import load_solver_config
     from graphmocap.live.session import LiveError, LiveOptions, LiveSession

@@ -31,7 +31,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _cmd_replay(args: argparse.Namespace) -> int:
-    from graphmocap.io.take_io import read_rig, read_take_with_readings
+    from graphmocap.io.schema import read_rig
+    from graphmocap.io.take_io import read_take_with_readings
     from graphmocap.live.replay import replay
 
     take, readings = read_take_with_readings(args.take)

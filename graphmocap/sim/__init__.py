@@ -1,4 +1,10 @@
-"""Simulator (pure numpy): rigs, bodies, true motions, visibility and faults → simulated takes."""
+"""Everything that makes a take (pure numpy): rigs, bodies, true motions, visibility and faults → simulated takes.
+
+Modules: :mod:`~graphmocap.sim.simulate` (the simulator), :mod:`~graphmocap.sim.scenario` (scenario dict →
+take, the one builder behind ``simulate``, ``sweep`` and studies), :mod:`~graphmocap.sim.recorded` (rigid
+cluster fits of recorded motion), :mod:`~graphmocap.sim.ring` (the benchmark and unit-test ring), rigs,
+bodies, motion, visibility.
+"""
 
 from graphmocap.sim.bodies import ID_STRIDE, offset_marker_ids, plate_6, tool_4
 from graphmocap.sim.motion import Motion, SampledMotion, SyntheticMotion, pose7, slerp

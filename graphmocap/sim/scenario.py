@@ -60,7 +60,7 @@ def scenario_spec(
     spec["seed"] = scenario_seed(scenario, seed)
     if frames is not None:
         if int(frames) < 1:
-            raise ValueError(f"sweep: frames must be >= 1, got {frames}")
+            raise ValueError(f"scenario {scenario.get('name')!r}: frames must be >= 1, got {frames}")
         spec["frames"] = int(frames)
         spec["duration_s"] = None
     params = dict((spec.get("motion") or {}).get("params") or {})
@@ -94,8 +94,8 @@ def synthetic_take(
     motion = scenario.get("motion") or {}
     if motion.get("type", "synthetic") != "synthetic":
         raise ValueError(
-            f"sweep: scenario {scenario.get('name')!r} has motion type {motion.get('type')!r}; "
-            "only synthetic motion can be re-simulated without file I/O"
+            f"scenario {scenario.get('name')!r} has motion type {motion.get('type')!r}; "
+            "only synthetic motion can be simulated from objects alone (recorded motion: recorded_take)"
         )
     spec = scenario_spec(scenario, seed, frames=frames, motion_center=motion_center)
     return simulate(spec, np.random.default_rng(spec["seed"]), rig=rig, bodies=offset_marker_ids(list(bodies)))
