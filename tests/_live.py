@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from graphmocap.core.readings import readings_from_planes
 from graphmocap.io.scenario import load_scenario, simulate_scenario
 from graphmocap.io.take_io import write_take
 
@@ -39,13 +40,7 @@ def scenario_take(scenario: str, frames: int, seed: int | None = None):
 
 def readings_of(take) -> np.ndarray:
     """The raw readings ``u`` (px) behind the take's planes (inverse of ``LinearCamera.plane_of``)."""
-    obs = take.observations
-    u = np.empty(len(obs))
-    for cam in take.rig.cameras:
-        rows = obs.camera == cam.id
-        nc = obs.normal[rows] @ cam.rotation  # n_c = Rᵀ n ∝ (1, 0, −(u − u0)/f)
-        u[rows] = cam.principal_point_px - cam.focal_length_px * nc[:, 2] / nc[:, 0]
-    return u
+    return readings_from_planes(take.rig, take.observations.camera, take.observations.normal)
 
 
 def write(take, folder: Path, form: str) -> Path:

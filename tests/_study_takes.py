@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 
 from graphmocap.core.model import Take
+from graphmocap.core.readings import readings_from_planes
 from graphmocap.io.scenario import load_scenario, simulate_scenario
 from graphmocap.io.take_io import write_take
-from graphmocap.sim.readings import readings_from_planes
 
 __all__ = ["simulated_take", "readings_of", "write_study"]
 

@@ -88,7 +88,7 @@ def assert_same_result(got: Path, want: Path) -> None:
                 assert len(fx) == len(fy) and all(map(_fields_equal, fx, fy)), f"{name}: {x!r} != {y!r}"
 
 
-def test_study_gives_serial_track_folders_and_a_summary(study, serial, client, tmp_path):
+def test_study_gives_serial_track_folders_and_a_summary(study, serial, client, tmp_path, capsys):
     out = tmp_path / "results"
     rep = run_study(study, out, client=client)
     assert set(rep.takes) == set(GOOD) | {"lab_b/corrupt"}
@@ -103,7 +103,12 @@ def test_study_gives_serial_track_folders_and_a_summary(study, serial, client, t
     walk = by[("lab_a/s01/walk", "tool")]
     assert walk["status"] == "ok" and walk["frames"] == FRAMES
     assert sum(walk[s] for s in ("solved", "extrapolated", "predicted", "failed")) == FRAMES
-    assert walk["rmse_translation_mm"] > 0 and walk["crlb_ratio"] > 0  # the take has truth
+    assert walk["rmse_translation_mm"] > 0 and walk["crlb_ratio_median"] > 0  # the take has truth
+    capsys.readouterr()
+    assert main(["evaluate", str(serial["lab_a/s01/walk"]), str(study / "lab_a/s01/walk"), "--json"]) == 0
+    ev = json.loads(capsys.readouterr().out)["bodies"]["tool"]  # the summary's accuracy is `evaluate`'s
+    for k in ("rmse_translation_mm", "rmse_rotation_deg", "crlb_ratio_median", "crlb_ratio_p99"):
+        assert walk[k] == pytest.approx(ev[k], rel=1e-12)
     assert rep.totals["takes_failed"] == 1 and rep.totals["takes_ok"] == 5 and rep.totals["bodies"] == 7
     header = (out / "summary.csv").read_text().splitlines()
     assert header[0] == ",".join(COLUMNS) and len(header) == 1 + len(rep.rows)

@@ -14,7 +14,7 @@ import numpy as np
 
 from graphmocap.core.model import Rig
 
-__all__ = ["DEFAULT_NOMINAL_RANGE_M", "nominal_range_for", "planes_from_readings"]
+__all__ = ["DEFAULT_NOMINAL_RANGE_M", "nominal_range_for", "planes_from_readings", "readings_from_planes"]
 
 #: Range (m) used for the sigma of raw readings when a camera gives no ``nominal_range_m``.
 DEFAULT_NOMINAL_RANGE_M = 3.0
@@ -72,3 +72,35 @@ def planes_from_readings(
     if not np.all(covered):
         raise ValueError(f"planes_from_readings: camera {int(camera[~covered][0])} is not in the rig")
     return normals, offsets, sigma
+
+
+def readings_from_planes(rig: Rig, camera: np.ndarray, normal: np.ndarray) -> np.ndarray:
+    """The readings ``u`` (px) whose planes have the world normals ``normal``.
+
+    Inverts :meth:`LinearCamera.plane_of` (what :func:`planes_from_readings` computes from readings): the camera-frame normal ``n_c = Rᵀn`` is parallel to
+    ``(1, 0, −(u − u0)/f)``, so ``u = u0 − f·n_c,z / n_c,x`` (either sign of ``n``).
+
+    Parameters
+    ----------
+    rig : the cameras
+    camera : (N,) camera ID of each plane
+    normal : (N, 3) unit plane normals (world)
+
+    Returns
+    -------
+    (N,) readings in px
+
+    Raises
+    ------
+    KeyError
+        A camera ID not in the rig.
+    """
+    camera = np.asarray(camera, np.int64).reshape(-1)
+    normal = np.asarray(normal, float).reshape(-1, 3)
+    u = np.full(camera.shape[0], np.nan)
+    for cam_id in np.unique(camera):
+        cam = rig.camera(int(cam_id))
+        rows = camera == cam_id
+        n_c = normal[rows] @ cam.rotation  # row-wise Rᵀn
+        u[rows] = cam.principal_point_px - cam.focal_length_px * n_c[:, 2] / n_c[:, 0]  # u = u0 − f·n_z/n_x
+    return u

@@ -26,7 +26,8 @@ from pathlib import Path
 
 import graphmocap
 from graphmocap.io.results import RESULT_JSON
-from graphmocap.io.take_io import BODIES_FILE, OBS_FILE, RIG_FILE, TAKE_FILE, TRUTH_DIR
+from graphmocap.io.schema import BODIES_FILE, RIG_FILE
+from graphmocap.io.take_io import OBS_FILE, TAKE_FILE, TRUTH_DIR
 
 __all__ = [
     "STATE_DIR",

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from graphmocap.core.result import STATUSES
 from graphmocap.study.manifest import write_json_atomic
+from graphmocap.study.tasks import METRICS
 
 __all__ = ["COLUMNS", "body_rows", "failure_rows", "pending_rows", "totals", "write_summary"]
 
@@ -18,7 +19,8 @@ __all__ = ["COLUMNS", "body_rows", "failure_rows", "pending_rows", "totals", "wr
 #: or ``pending`` (not run: the study was interrupted). Frame counts per status; ``seconds``: tracking time
 #: of the body (wall clock on its worker); accuracy only when the take has ``truth/<body>.tum``:
 #: ``rmse_*`` over frames with an estimate, ``crlb_translation_mm`` the RMS of the per-frame Cramér–Rao
-#: bound at the true poses, ``crlb_ratio`` = ``rmse_translation_mm / crlb_translation_mm``.
+#: bound at the true poses, ``crlb_ratio_median`` / ``_p99`` the per-frame translation error ÷ that frame's
+#: own-planes bound (:func:`graphmocap.core.metrics.crlb_ratio_stats`, as ``graphmocap evaluate``).
 COLUMNS = (
     "take",
     "body",
@@ -29,11 +31,12 @@ COLUMNS = (
     "rmse_translation_mm",
     "rmse_rotation_deg",
     "crlb_translation_mm",
-    "crlb_ratio",
+    "crlb_ratio_median",
+    "crlb_ratio_p99",
     "computed_at",
     "error",
 )
-_NUMERIC = ("seconds", "rmse_translation_mm", "rmse_rotation_deg", "crlb_translation_mm", "crlb_ratio")
+_NUMERIC = ("seconds", *METRICS)
 
 
 def _row(take: str, body: str, status: str, computed_at: str, **values) -> dict:

@@ -24,6 +24,9 @@ import numpy as np
 
 __all__ = ["load_take", "take_info", "take_header", "take_piece", "track_body", "write_take_result", "failure"]
 
+#: Accuracy figures of a body with truth (summary columns): RMSE over the frames with an estimate, the RMS of
+#: the per-frame CRLB, and the per-frame efficiency |t error| / CRLB (median, 99th percentile).
+METRICS = ("rmse_translation_mm", "rmse_rotation_deg", "crlb_translation_mm", "crlb_ratio_median", "crlb_ratio_p99")
 #: ``BodyTrack.extra`` entries worth shipping back: the written real-time output and the update times.
 _EXTRA_KEPT = ("realtime_position", "realtime_quat", "latency_s")
 
@@ -88,9 +91,7 @@ def track_body(piece, job: dict) -> dict:
     Returns
     -------
     ``{"ok": True, "track": BodyTrack, "info": dict, "seconds": float, "metrics": dict}`` or an error
-    record. ``metrics`` holds ``rmse_translation_mm``, ``rmse_rotation_deg``, ``crlb_translation_mm``
-    and ``crlb_ratio`` (RMSE ÷ per-frame CRLB RMS, :func:`graphmocap.core.crlb.crlb_rms`) when the take
-    has truth for the body, else NaN.
+    record. ``metrics`` holds :data:`METRICS` (NaN without truth for the body).
     """
     from graphmocap.tools.track import run_method
 
@@ -108,21 +109,19 @@ def track_body(piece, job: dict) -> dict:
 
 
 def _metrics(piece, track) -> dict:
-    from graphmocap.core.crlb import crlb_rms
+    """Accuracy against the take's truth (``graphmocap evaluate``'s figures), NaN without truth."""
+    from graphmocap.core.crlb import crlb_summary, frame_bounds
     from graphmocap.tools.evaluate import evaluate_track
 
-    nan = float("nan")
-    out = {"rmse_translation_mm": nan, "rmse_rotation_deg": nan, "crlb_translation_mm": nan, "crlb_ratio": nan}
+    out = dict.fromkeys(METRICS, float("nan"))
     truth = piece.truth.get(track.body)
     if truth is None:
         return out
-    ev = evaluate_track(track, truth)
-    out["rmse_translation_mm"] = ev["rmse_translation_mm"]
-    out["rmse_rotation_deg"] = ev["rmse_rotation_deg"]
-    crlb = crlb_rms(piece, track.body)["translation_mm"]
-    out["crlb_translation_mm"] = crlb
-    if np.isfinite(crlb) and crlb > 0:
-        out["crlb_ratio"] = ev["rmse_translation_mm"] / crlb  # RMSE / CRLB RMS (< 1: the prior adds information)
+    bounds = frame_bounds(piece, track.body)  # per-frame CRLB from each frame's own planes (None: no sigma)
+    ev = evaluate_track(track, truth, None if bounds is None else bounds["translation_m"])
+    out.update({k: ev[k] for k in METRICS if k in ev})
+    if bounds is not None:
+        out["crlb_translation_mm"] = crlb_summary(bounds)["translation_mm"]
     return out
 
 
