@@ -283,7 +283,9 @@ def track_body(
                 solved = True
                 residuals(pts, rows, N, midx, nrm, off, R_sol, t_sol, res, zpos)
                 best = weighted_ss(res, rows, N, w)
-        if N >= ip[IP_BOOT_MIN] and N >= min_planes and (n_hist == 0 or (solved and not conv_pred)):
+        # bootstrap also on re-acquisition after extrapolated frames (see reference.py)
+        reacquired = solved and n_extrap > 0
+        if N >= ip[IP_BOOT_MIN] and N >= min_planes and (n_hist == 0 or (solved and not conv_pred) or reacquired):
             # bootstrap (no usable prediction): Newton from each of the 24 cube rotations (every rotation is
             # within 63° of one of them), keep the converged solution of least cost
             Ssum = S[8]
@@ -449,6 +451,10 @@ def track_body(
             out_t[f, :] = t_sol
             out_used[f] = n_used
             out_rej[f] = N - n_used
+            if status == SOLVED and n_extrap > 0:
+                # re-acquired after a gap: restart the history and the Kalman filters (see reference.py)
+                n_hist = 0
+                kf_init = False
             # history (most recent first)
             for j in range(2, 0, -1):
                 hist_s[j] = hist_s[j - 1]

@@ -23,7 +23,9 @@ For each frame of a body, in processing order (forward or backward in time):
    extra planes carry a low weight (``extrapolation_weight`` relative to a real plane of typical sigma).
    Status ``extrapolated``; at most ``max_extrapolated_frames`` in a row, and only with a history.
 5. Frames with an estimate update the history and the Kalman filters (with the world positions of all
-   markers from the solved pose). A failed frame breaks the history: the next frame bootstraps.
+   markers from the solved pose). A failed frame breaks the history: the next frame bootstraps. A frame
+   solved right after extrapolated ones (re-acquisition) is also bootstrapped (the solution of least cost
+   over the prediction and the 24 cube starts is kept) and restarts the history and the Kalman filters.
 """
 
 from __future__ import annotations
@@ -131,7 +133,14 @@ def track_body_numpy(
             if sol.ok:
                 solved, R_sol, t_sol = True, sol.R, sol.t
                 best = float(np.sum(w[rows] * sol.residuals**2))
-        if N >= cfg.bootstrap_min_planes and N >= cfg.min_planes and (not hist or (solved and not conv_pred)):
+        # bootstrap without a history, when Newton did not settle, and on re-acquisition after extrapolated
+        # frames: the prediction through a gap may be far off, and Newton from it may settle in a wrong minimum
+        reacquired = solved and n_extrap > 0
+        if (
+            N >= cfg.bootstrap_min_planes
+            and N >= cfg.min_planes
+            and (not hist or (solved and not conv_pred) or reacquired)
+        ):
             wr, nr = w[rows], nrm[rows]
             Ssum = np.einsum("n,ni,nj->ij", wr, nr, nr)
             if np.linalg.det(Ssum) != 0.0:
@@ -201,6 +210,11 @@ def track_body_numpy(
             out["rms"][f] = np.sqrt(np.mean(r**2)) if len(used) else np.nan
             out["R"][f], out["t"][f] = R_sol, t_sol
             out["used"][f], out["rejected"][f] = len(used), N - len(used)
+            if status == SOLVED and n_extrap > 0:
+                # re-acquired after a gap: the history and the Kalman filters hold the extrapolation's own
+                # output, not data; restart them here (else each gap extrapolates from the last one's drift)
+                hist = []
+                kf.reset()
             hist = [(s, R_sol, t_sol)] + hist[:2]
             kf.update(pts @ R_sol.T + t_sol)
             n_extrap = n_extrap + 1 if status == EXTRAPOLATED else 0

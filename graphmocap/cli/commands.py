@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 __all__ = ["register"]
 
@@ -30,7 +31,7 @@ def _cmd_track(args: argparse.Namespace) -> int:
     from graphmocap.io.progress import progress_bar
     from graphmocap.io.results import write_result
     from graphmocap.io.take_io import read_take
-    from graphmocap.tools.track import run_method
+    from graphmocap.tools.track import convergence_warnings, run_method
 
     take = read_take(args.take)
     settings = _load_settings(args.config)
@@ -38,6 +39,8 @@ def _cmd_track(args: argparse.Namespace) -> int:
     with progress_bar(total, f"{args.method}") as bar:
         result = run_method(take, args.method, settings, direction=args.direction, lag_s=args.lag, progress=bar)
     write_result(result, args.out, take)
+    for line in convergence_warnings(result):
+        print(line, file=sys.stderr)
     n_failed = {name: int((t.status == "failed").sum()) for name, t in result.tracks.items()}
     fps = take.n_frames / result.seconds if result.seconds > 0 else float("nan")
     print(f"{args.method}: {take.n_frames} frames in {result.seconds:.2f} s ({fps:,.0f} frames/s); wrote {args.out}")
@@ -163,6 +166,11 @@ def _cmd_compare(args: argparse.Namespace) -> int:
 
 def _emit_comparison(take, comp, as_json: bool, plot: str | None) -> None:
     from graphmocap.tools.report import comparison_table
+    from graphmocap.tools.track import convergence_warnings
+
+    for res in comp.results.values():
+        for line in convergence_warnings(res):
+            print(line, file=sys.stderr)
 
     if plot:
         from graphmocap.plots import plot_comparison

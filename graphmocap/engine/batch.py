@@ -11,7 +11,7 @@ reaches the same optimum as GTSAM's LM on a small take.
 from __future__ import annotations
 
 import time as _time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -21,19 +21,21 @@ from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import (
+    REACQUIRE_FRAMES,
     V,
     X,
     first_state_priors,
     interpolated_plane_factor,
     motion_factor,
     plane_factor,
+    reacquired_plane_factors,
     record_frame,
     strobe_split,
 )
 from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.qestimate import resolve_q
 
-__all__ = ["BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
+__all__ = ["solve_graduated", "gauss_newton_run", "BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
 
 
 @dataclass
@@ -92,7 +94,11 @@ def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, init: InitPass 
         at, later = strobe_split(fp)
         if not cfg.strobe_interpolation or k == last or not later.any():
             at, later = np.ones(fp.n, bool), np.zeros(fp.n, bool)  # timing ignored (or nothing after)
-        if at.any():
+        if at.any() and ok[k] and k > first and not ok[max(first, k - REACQUIRE_FRAMES) : k].all():
+            # re-acquisition after a gap: inliers decided by the frame's own solve, Gaussian (see graph.py)
+            for f in reacquired_plane_factors(X(k), fp.subset(at), inits[k], cfg):
+                graph.add(f)
+        elif at.any():
             graph.add(plane_factor(X(k), fp.subset(at), cfg))
         if later.any():
             # strobed planes: on the WNOA interpolation between this frame's state and the next
@@ -122,17 +128,38 @@ def gauss_newton(
     tolerance: float = 1e-9,
     step_tolerance: float = 1e-9,
 ) -> tuple[gtsam.Values, int, float]:
-    """Gauss–Newton with backtracking, driven from Python.
-
-    Stops when the relative decrease of the error is below ``tolerance``, when the largest update of
-    any variable is below ``step_tolerance`` (m, rad, m/s, rad/s: the estimate no longer moves), or
-    after ``max_iterations``.
+    """Gauss–Newton with backtracking, driven from Python (:func:`gauss_newton_run` without the flag).
 
     Returns
     -------
     values : the optimum
     iterations : int
     error : float, final graph error (½ Σ whitened residual², robust loss for the stacked factors)
+    """
+    values, it, err, _ = gauss_newton_run(graph, values, max_iterations, tolerance, step_tolerance)
+    return values, it, err
+
+
+def gauss_newton_run(
+    graph: gtsam.NonlinearFactorGraph,
+    values: gtsam.Values,
+    max_iterations: int = 20,
+    tolerance: float = 1e-9,
+    step_tolerance: float = 1e-9,
+) -> tuple[gtsam.Values, int, float, bool]:
+    """Gauss–Newton with backtracking, driven from Python.
+
+    Stops when the relative decrease of the error is below ``tolerance``, when the largest update of
+    any variable is below ``step_tolerance`` (m, rad, m/s, rad/s: the estimate no longer moves), when no
+    step along the Gauss–Newton direction decreases the error (at the optimum to numerical precision) —
+    these three are convergence — or after ``max_iterations`` (not converged).
+
+    Returns
+    -------
+    values : the optimum
+    iterations : int
+    error : float, final graph error (½ Σ whitened residual², robust loss for the stacked factors)
+    converged : bool, stopped by the convergence rule rather than the iteration cap
     """
     err = graph.error(values)
     it = 0
@@ -142,8 +169,7 @@ def gauss_newton(
         if np.max(np.abs(delta.vector()), initial=0.0) < step_tolerance:
             # converged: the step is below numerical relevance; take it without another error pass
             values = values.retract(delta)
-            err = graph.error(values)
-            break
+            return values, it, graph.error(values), True
         step = 1.0
         while True:
             trial = values.retract(delta if step == 1.0 else delta.scale(step))
@@ -152,12 +178,41 @@ def gauss_newton(
                 break
             step *= 0.5
         if trial_err > err:
-            break  # no descent along the Gauss–Newton direction: at the optimum (to numerical precision)
+            return values, it, err, True  # no descent along the Gauss–Newton direction: at the optimum
         decrease = err - trial_err
         values, err = trial, trial_err
         if decrease <= tolerance * max(err, 1e-300):
-            break
-    return values, it, err
+            return values, it, err, True
+    return values, it, err, False
+
+
+#: Kernels whose loss is convex: a single Gauss–Newton stage converges to the one optimum.
+CONVEX_KERNELS = ("none", "huber")
+
+
+def solve_graduated(
+    frames: BodyFrames, cfg: SmootherConfig, init: InitPass, problem: BatchProblem
+) -> tuple[gtsam.Values, int, float, bool]:
+    """Optimise ``problem`` with graduated non-convexity: first the convex Huber loss, then ``cfg.kernel``.
+
+    A redescending kernel (Cauchy, Tukey, Geman–McClure) started far from the optimum may discount good
+    planes that merely disagree with a poor start, and converges slowly (reweighted least squares far
+    from its fixed point). The Huber stage (same threshold) is convex: it reaches its single optimum from
+    the initialisation, close to the robust one; the final kernel then starts there and decides the
+    outliers from poses that are already consistent with the good planes. With a convex ``cfg.kernel``
+    (or ``cfg.graduated`` off) there is one stage.
+
+    Returns
+    -------
+    values, iterations (all stages), final error, converged (every stage stopped by the convergence rule)
+    """
+    values, iters, converged = problem.initial, 0, True
+    if cfg.graduated and cfg.kernel not in CONVEX_KERNELS:
+        convex = build_batch_problem(frames, replace(cfg, kernel="huber"), init)
+        values, it, _, conv = gauss_newton_run(convex.graph, values, cfg.max_iterations, cfg.tolerance)
+        iters, converged = iters + it, converged and conv
+    values, it, err, conv = gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance)
+    return values, iters + it, err, converged and conv
 
 
 def track_batch(take: Take, config: SmootherConfig | None = None, progress=None) -> TrackResult:
@@ -171,7 +226,7 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
     cfg = config or SmootherConfig()
     t_start = _time.perf_counter()
     tracks: dict[str, BodyTrack] = {}
-    info: dict = {"iterations": {}, "final_error": {}, "config": cfg.to_dict()}
+    info: dict = {"iterations": {}, "converged": {}, "final_error": {}, "config": cfg.to_dict()}
     for body in take.bodies:
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
@@ -183,11 +238,12 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
             tracks[body.name] = track
             continue
         try:
-            values, iters, err = gauss_newton(problem.graph, problem.initial, cfg_b.max_iterations, cfg_b.tolerance)
+            values, iters, err, converged = solve_graduated(frames, cfg_b, ip, problem)
         except RuntimeError:
             # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
-            values, iters, err = problem.initial, 0, float("nan")
+            values, iters, err, converged = problem.initial, 0, float("nan"), False
         info["iterations"][body.name] = iters
+        info["converged"][body.name] = bool(converged)
         info["final_error"][body.name] = err
         track.status = problem.status
         track.iterations = problem.iterations

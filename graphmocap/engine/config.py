@@ -58,6 +58,9 @@ class SmootherConfig:
     tolerance : float
         Batch: stop when the relative decrease of the error is below this (1e-7: the poses then move
         by far less than a micrometre per iteration).
+    graduated : bool
+        Batch: graduated non-convexity — optimise with the convex Huber loss first, then with ``kernel``
+        (robust convergence from a poor start; see :func:`graphmocap.engine.batch.solve_graduated`).
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
     jump_m, jump_rad : float
@@ -88,6 +91,7 @@ class SmootherConfig:
     flag_weight: float = 0.1
     max_iterations: int = 20
     tolerance: float = 1e-7
+    graduated: bool = False
     strobe_interpolation: bool = True
     jump_m: float = 0.05
     jump_rad: float = 0.5

@@ -18,7 +18,9 @@ from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
+from graphmocap.engine.gaps import GapExtrapolator
 from graphmocap.engine.graph import (
+    REACQUIRE_FRAMES,
     V,
     X,
     first_state_priors,
@@ -28,6 +30,7 @@ from graphmocap.engine.graph import (
     plane_factor,
     pose_to_row,
     predict,
+    reacquired_plane_factors,
     record_frame,
     strobe_split,
 )
@@ -104,6 +107,9 @@ class FixedLagTracker:
         self._last_in: tuple[int, float] | None = None
         self._carry: FramePlanes | None = None  # strobed planes measured after the newest state
         self._t_last_fix = -np.inf  # time of the last frame fixed by its own planes
+        self._t_last_unfixed = -np.inf  # time of the last frame its own planes did not fix (a gap)
+        # zero-latency output of frames without planes: constant acceleration from the latest fixes
+        self._gap_output = GapExtrapolator()
         self.resets = 0
 
     def _new_smoother(self) -> None:
@@ -168,7 +174,11 @@ class FixedLagTracker:
         graph = gtsam.NonlinearFactorGraph()
         carried = self._carry
         now = self._split(fp)
-        if now.n:
+        if now.n and init.ok and t - self._t_last_unfixed <= REACQUIRE_FRAMES / self.rate_hz + 1e-9:
+            # re-acquisition after a gap: the frame's own solve decides its inliers, the prior enters after
+            for f in reacquired_plane_factors(X(k), now, init.pose, self.cfg):
+                graph.add(f)
+        elif now.n:
             graph.add(plane_factor(X(k), now, self.cfg))
         if carried is not None:
             # strobed planes of the previous frame lie between its state and this one
@@ -185,7 +195,19 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
-        return self._after_update(k, t, pose, vel, status, init.iterations)
+        est = self._after_update(k, t, pose, vel, status, init.iterations)
+        if fp.n == 0:
+            self._extrapolate_output(est, t)
+        return est
+
+    def _extrapolate_output(self, est: FixedLagEstimate, t: float) -> None:
+        """Zero-latency pose of a frame without planes: the world-frame constant-acceleration extrapolation
+        from the latest fixes (:class:`~graphmocap.engine.gaps.GapExtrapolator`), not the motion prior's
+        constant body twist, which curls a fast-spinning body's travel onto a circle (the graph and the
+        lagged output are unchanged)."""
+        pose = self._gap_output.predict(t)
+        if pose is not None:
+            est.pose = pose
 
     def _start(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray) -> FixedLagEstimate:
         """(Re)start the window at frame ``fp`` with weak priors at ``pose0``/``vel0``."""
@@ -200,6 +222,7 @@ class FixedLagTracker:
         values.insert(X(k), pose0)
         values.insert(V(k), vel0)
         self._window.clear()
+        self._gap_output.clear()
         try:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
@@ -247,6 +270,9 @@ class FixedLagTracker:
         self.k_last, self.t_last, self.pose_last, self.vel_last = k, t, pose, np.asarray(vel, float)
         if status == "solved":
             self._t_last_fix = t
+            self._gap_output.add_fix(t, pose, self.vel_last)
+        else:
+            self._t_last_unfixed = t
         self._window.append((k, t))
         est = FixedLagEstimate(k, status, pose=pose, velocity=self.vel_last, iterations=iterations)
         if self.cfg.realtime_covariance:

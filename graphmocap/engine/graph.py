@@ -6,6 +6,8 @@ State of frame ``k``: pose ``X(k)`` (``gtsam.Pose3``, body → world) and body-f
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import V, X
@@ -30,6 +32,9 @@ __all__ = [
     "strobe_split",
     "interpolated_plane_factor",
     "STROBE_TOL_S",
+    "REACQUIRE_FRAMES",
+    "REACQUIRE_INLIER_SIGMAS",
+    "reacquired_plane_factors",
     "frame_diagnostics",
     "record_frame",
 ]
@@ -59,6 +64,31 @@ def predict(pose: gtsam.Pose3, twist: np.ndarray, dt: float) -> gtsam.Pose3:
 def plane_factor(key: int, fp: FramePlanes, cfg: SmootherConfig) -> gtsam.CustomFactor:
     """One stacked point-on-plane factor holding every plane of ``fp``."""
     return StackedPlaneFactor(key, fp.normals, fp.offsets, fp.points, fp.sigmas, cfg.kernel, cfg.kernel_param)
+
+
+#: Frames fixed by their own planes within this many frames after a gap count as re-acquisition.
+REACQUIRE_FRAMES = 3
+
+#: A re-acquired frame's planes within this many sigmas of its own per-frame solution are its inliers.
+REACQUIRE_INLIER_SIGMAS = 5.0
+
+
+def reacquired_plane_factors(key: int, fp: FramePlanes, pose: gtsam.Pose3, cfg: SmootherConfig) -> list:
+    """Plane factors of a frame that its own planes fix right after a gap (re-acquisition).
+
+    Through the gap the motion prior's prediction drifts; a redescending kernel evaluated against that
+    prediction would throw away exactly the good planes that contradict it. So the inliers are decided
+    by the frame's own converged solve ``pose`` (within ``REACQUIRE_INLIER_SIGMAS`` sigmas of it) and enter
+    as plain Gaussian planes, which the prior cannot discount; the rest keep the robust kernel (wrong IDs).
+    """
+    r = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
+    inlier = np.abs(r) < REACQUIRE_INLIER_SIGMAS * fp.sigmas
+    out = []
+    if inlier.any():
+        out.append(plane_factor(key, fp.subset(inlier), replace(cfg, kernel="none")))
+    if not inlier.all():
+        out.append(plane_factor(key, fp.subset(~inlier), cfg))
+    return out
 
 
 #: Plane times closer than this to their frame time (s) count as measured at the frame time.

@@ -16,6 +16,7 @@ import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
+from graphmocap.engine.gaps import bridge_gap, fix_rates
 from graphmocap.engine.graph import pose3, pose_to_row, predict
 from graphmocap.factors.kernels import weight as robust_weight
 from graphmocap.perframe.solver import cube_rotations, solve_frame, solve_frames
@@ -224,9 +225,10 @@ class InitPass:
 def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
     """Per-frame Newton solves from the constant-velocity prediction (the engine's initialisation).
 
-    Frames that are not fixed by their own planes start on the geodesic between the fixes around
-    them, ``T_a·Exp(s·Log(T_a⁻¹T_b))`` (after the last fix: held), never on an extrapolation that a
-    few wrong planes could drag away.
+    Frames that are not fixed by their own planes start between the fixes around them, bridged from
+    both sides (:func:`graphmocap.engine.gaps.bridge_gap`: the forward and backward extrapolations with
+    the rates at each fix, blended; after the last fix: held), never on an extrapolation that a few
+    wrong planes could drag away.
     """
     n = frames.n_frames
     times = frames.frame_times
@@ -258,9 +260,11 @@ def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
     good = np.flatnonzero(ok)
     for a, b in zip(good[:-1], good[1:], strict=True):
         if b - a > 1 and not jumps[b]:
-            xi = gtsam.Pose3.Logmap(inits[a].between(inits[b]))
-            for k in range(a + 1, b):
-                inits[k] = inits[a].compose(gtsam.Pose3.Expmap(xi * (k - a) / (b - a)))
+            # from both sides: a fast-spinning body may turn a full turn or more in the gap, which the
+            # geodesic between the two fixes would lose (see graphmocap.engine.gaps)
+            rates_a = None if jumps[a] else fix_rates(inits, ok, times, a, -1)
+            rates_b = None if b + 1 < n and jumps[b + 1] else fix_rates(inits, ok, times, b, +1)
+            inits[a + 1 : b] = bridge_gap(times[a + 1 : b], inits[a], inits[b], rates_a, rates_b, times[a], times[b])
         elif b - a > 1:
             for k in range(a + 1, b):
                 inits[k] = inits[a]

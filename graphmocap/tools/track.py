@@ -7,7 +7,7 @@ from collections.abc import Callable
 from graphmocap.core.model import Take
 from graphmocap.core.result import TrackResult
 
-__all__ = ["METHODS", "run_method"]
+__all__ = ["METHODS", "run_method", "convergence_warnings"]
 
 #: Method names accepted by :func:`run_method` (``fixed-lag-realtime`` is an output of ``fixed-lag``).
 METHODS = ("baseline", "fixed-lag", "batch")
@@ -56,3 +56,14 @@ def run_method(
 
         return track_batch(take, cfg, progress=progress)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+
+
+def convergence_warnings(result: TrackResult) -> list[str]:
+    """One line per body whose batch optimisation stopped at the iteration cap instead of converging."""
+    its = result.info.get("iterations") or {}
+    return [
+        f"warning: {result.method} did not converge for body {name!r} ({its.get(name, '?')} iterations, the "
+        "max_iterations cap); raise smoother.max_iterations or check the take"
+        for name, ok in (result.info.get("converged") or {}).items()
+        if not ok
+    ]
