@@ -15,6 +15,7 @@ Linear camera convention
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -204,6 +205,8 @@ class Observations:
     normal : (N, 3) float64 unit plane normals (world)
     offset : (N,) float64 plane offsets ``d`` (m): the plane is ``normal·p = offset``
     sigma : (N,) float64 plane-distance sigma (m); NaN where unknown
+    reading : (N,) float64 raw reading ``u`` (px) each plane was made from, or None when the planes
+        came without readings (a planes-format file); kept by :meth:`rows` and :meth:`select`
     """
 
     frame: np.ndarray
@@ -213,6 +216,7 @@ class Observations:
     normal: np.ndarray
     offset: np.ndarray
     sigma: np.ndarray
+    reading: np.ndarray | None = field(default=None, repr=False, compare=False)
     _starts: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -224,6 +228,8 @@ class Observations:
         object.__setattr__(self, "normal", np.asarray(self.normal, float).reshape(n, 3))
         object.__setattr__(self, "offset", np.asarray(self.offset, float).reshape(n))
         object.__setattr__(self, "sigma", np.asarray(self.sigma, float).reshape(n))
+        if self.reading is not None:
+            object.__setattr__(self, "reading", np.asarray(self.reading, float).reshape(n))
         if n and np.any(np.diff(self.frame) < 0):
             raise ModelError("observations: frame index decreases")
         object.__setattr__(self, "_starts", np.zeros(0, np.int64))
@@ -244,7 +250,14 @@ class Observations:
         """The contiguous rows ``[start, stop)`` as a new :class:`Observations`."""
         s = slice(start, stop)
         return Observations(
-            self.frame[s], self.time[s], self.camera[s], self.marker[s], self.normal[s], self.offset[s], self.sigma[s]
+            self.frame[s],
+            self.time[s],
+            self.camera[s],
+            self.marker[s],
+            self.normal[s],
+            self.offset[s],
+            self.sigma[s],
+            None if self.reading is None else self.reading[s],
         )
 
     def select(self, mask: np.ndarray) -> Observations:
@@ -257,6 +270,7 @@ class Observations:
             self.normal[mask],
             self.offset[mask],
             self.sigma[mask],
+            None if self.reading is None else self.reading[mask],
         )
 
 
@@ -311,9 +325,34 @@ class Take:
                 return b
         raise KeyError(name)
 
-    def body_of_marker(self) -> dict[int, str]:
-        return {int(i): b.name for b in self.bodies for i in b.marker_ids}
+    def with_bodies(self, names: Sequence[str]) -> Take:
+        """This take restricted to the bodies ``names`` (in that order).
 
-    def observations_of(self, body: RigidBody) -> Observations:
-        """Rows whose reported marker ID belongs to ``body``."""
-        return self.observations.select(np.isin(self.observations.marker, body.marker_ids))
+        Keeps the observation rows whose reported marker ID is on one of those bodies (in their order),
+        the bodies' truth, and the rig. ``meta`` is copied, with ``wrong_id_rows`` (row indices, read by
+        :func:`graphmocap.core.crlb.crlb_rms`) and the aligned ``wrong_id_true_marker`` re-indexed to
+        the kept rows; other row indices in ``meta`` still refer to the full take. Every method tracks
+        each body from its own rows only, so tracking the restricted take gives the same tracks.
+        """
+        bodies = tuple(self.body(n) for n in names)
+        ids = np.concatenate([b.marker_ids for b in bodies]) if bodies else np.zeros(0, np.int64)
+        rows = np.flatnonzero(np.isin(self.observations.marker, ids))
+        meta = dict(self.meta)
+        wrong = meta.get("wrong_id_rows")
+        if wrong is not None:
+            wrong = np.asarray(wrong, np.int64).reshape(-1)
+            kept = np.isin(wrong, rows)
+            meta["wrong_id_rows"] = np.searchsorted(rows, wrong[kept]).tolist()  # new index of each kept row
+            true_ids = meta.get("wrong_id_true_marker")
+            if true_ids is not None and len(true_ids) == len(wrong):
+                meta["wrong_id_true_marker"] = np.asarray(true_ids)[kept].tolist()
+        return Take(
+            self.rate_hz,
+            self.n_frames,
+            self.start_time,
+            bodies,
+            self.observations.select(rows),
+            self.rig,
+            {n: self.truth[n] for n in names if n in self.truth},
+            meta,
+        )
