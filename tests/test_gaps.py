@@ -154,3 +154,20 @@ def test_baseline_reacquires_and_realtime_output_beats_it_in_gaps(spin_take):
     te_rt, _ = pose_errors(np.hstack([rt.position, rt.quat]), take.truth["tool"])
     ok = rt.status != "failed"
     assert np.sqrt(np.mean(te_rt[ok] ** 2)) <= np.sqrt(np.nanmean(te_base[base.status != "failed"] ** 2))
+
+
+def test_prior_conflicts_flags_a_frame_its_own_planes_contradict(spin_take):
+    from graphmocap.engine.batch import build_batch_problem, prior_conflicts
+    from graphmocap.engine.frames import BodyFrames
+    from graphmocap.engine.graph import X
+    from graphmocap.engine.init import init_pass
+
+    cfg = SmootherConfig(q_rotation=1.0, q_translation=1.0)
+    frames = BodyFrames(spin_take, spin_take.bodies[0])
+    ip = init_pass(frames, cfg)
+    problem = build_batch_problem(frames, cfg, ip)
+    values = gtsam.Values(problem.initial)  # the per-frame solutions: no conflict anywhere
+    assert not prior_conflicts(frames, values, problem, cfg, ip).any()
+    k = int(np.flatnonzero(problem.status == "solved")[50])
+    values.update(X(k), values.atPose3(X(k)).compose(gtsam.Pose3.Expmap(np.r_[0, 0, 0, 2e-3, 0, 0])))  # 2 mm off
+    assert np.flatnonzero(prior_conflicts(frames, values, problem, cfg, ip)).tolist() == [k]

@@ -34,6 +34,7 @@ from graphmocap.engine.graph import (
 )
 from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.qestimate import resolve_q
+from graphmocap.factors import plane_residuals
 
 __all__ = ["solve_graduated", "gauss_newton_run", "BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
 
@@ -60,8 +61,13 @@ class BatchProblem:
     iterations: np.ndarray
 
 
-def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, init: InitPass | None = None) -> BatchProblem | None:
+def build_batch_problem(
+    frames: BodyFrames, cfg: SmootherConfig, init: InitPass | None = None, q_scale: np.ndarray | None = None
+) -> BatchProblem | None:
     """Initialise every frame (:func:`init_pass`) and build the graph of one body.
+
+    ``q_scale`` (F,), optional: the motion factor into frame ``k`` uses the PSD ``q_scale[k]·q`` (see
+    :func:`loosen_where_the_prior_conflicts`).
 
     Returns ``None`` when no frame of the take is well determined (nothing can fix the pose).
     """
@@ -104,7 +110,12 @@ def build_batch_problem(frames: BodyFrames, cfg: SmootherConfig, init: InitPass 
             # strobed planes: on the WNOA interpolation between this frame's state and the next
             graph.add(interpolated_plane_factor(k, times[k], k + 1, times[k + 1], fp.subset(later), cfg))
         if k > first and not jumps[k]:
-            graph.add(motion_factor(k - 1, times[k - 1], k, times[k], cfg))
+            cfg_k = cfg
+            if q_scale is not None and q_scale[k] != 1.0:
+                cfg_k = replace(
+                    cfg, q_rotation=cfg.q_rotation * q_scale[k], q_translation=cfg.q_translation * q_scale[k]
+                )
+            graph.add(motion_factor(k - 1, times[k - 1], k, times[k], cfg_k))
         elif k > first:
             # the body jumped: a new segment with its own weak priors, no motion prior across the jump
             for f in first_state_priors(k, inits[k], np.zeros(6), cfg):
@@ -215,6 +226,68 @@ def solve_graduated(
     return values, iters + it, err, converged and conv
 
 
+#: A frame fixed by its own planes whose smoothed pose costs its planes this much more than their own
+#: optimum (Δχ² = Σ u² − Σ u²_own over its inliers; a χ²₆ variable if the prior were right, 25 = a 5σ offset
+#: along the frame's weakest direction) contradicts the motion prior there.
+CONFLICT_DELTA_CHI2 = 25.0
+#: Frames on each side of a conflicting frame whose motion factors are loosened, and by how much per round.
+CONFLICT_SPAN, CONFLICT_Q_FACTOR, CONFLICT_ROUNDS = 3, 10.0, 2
+
+
+def prior_conflicts(
+    frames: BodyFrames, values: gtsam.Values, problem: BatchProblem, cfg: SmootherConfig, init: InitPass
+) -> np.ndarray:
+    """(F,) bool: frames fixed by their own planes whose planes disagree with the smoothed pose.
+
+    The test compares the planes' whitened squared residuals ``u = r/σ`` at the smoothed pose with those at
+    the frame's own per-frame optimum (``init``), over the planes measured at the frame time that are
+    inliers of the own optimum (``|u| < 5``; wrong IDs stay out): ``Σ u² − Σ u²_own > CONFLICT_DELTA_CHI2``.
+    The motion prior is then too stiff there for the real motion (a single PSD over a take whose motion
+    has bursts), not the planes.
+    """
+    out = np.zeros(frames.n_frames, bool)
+    for k in np.flatnonzero(problem.status == "solved"):
+        fp = frames[k]
+        at, _ = strobe_split(fp)
+        if at.sum() < cfg.min_planes or init.inits[k] is None:
+            continue
+        sub = fp.subset(at)
+        u_own = plane_residuals(init.inits[k], sub.normals, sub.offsets, sub.points) / sub.sigmas
+        u = plane_residuals(values.atPose3(X(int(k))), sub.normals, sub.offsets, sub.points) / sub.sigmas
+        inl = np.abs(u_own) < 5.0
+        out[k] = float(np.sum(u[inl] ** 2) - np.sum(u_own[inl] ** 2)) > CONFLICT_DELTA_CHI2
+    return out
+
+
+def loosen_where_the_prior_conflicts(
+    frames: BodyFrames, cfg: SmootherConfig, init: InitPass, problem: BatchProblem, values: gtsam.Values
+) -> tuple[BatchProblem, gtsam.Values, int, bool, int]:
+    """Re-solve with the motion prior loosened around frames whose own planes contradict it.
+
+    Up to ``CONFLICT_ROUNDS`` rounds: the PSD of the motion factors within ``CONFLICT_SPAN`` frames of each
+    conflicting frame is multiplied by ``CONFLICT_Q_FACTOR``, the graph rebuilt and Gauss–Newton continued
+    from ``values``. A take without conflicts is returned unchanged.
+
+    Returns
+    -------
+    problem, values, extra iterations, converged (of the last re-solve; True without one), frames loosened
+    """
+    q_scale = np.ones(frames.n_frames)
+    iters, converged = 0, True
+    for _ in range(CONFLICT_ROUNDS):
+        bad = np.flatnonzero(prior_conflicts(frames, values, problem, cfg, init))
+        if bad.size == 0:
+            break
+        near = np.zeros(frames.n_frames, bool)
+        for k in bad:
+            near[max(0, k - CONFLICT_SPAN) : k + CONFLICT_SPAN + 1] = True
+        q_scale[near] *= CONFLICT_Q_FACTOR
+        problem = build_batch_problem(frames, cfg, init, q_scale)
+        values, it, _, converged = gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance)
+        iters += it
+    return problem, values, iters, converged, int(np.count_nonzero(q_scale > 1.0))
+
+
 def track_batch(take: Take, config: SmootherConfig | None = None, progress=None) -> TrackResult:
     """Smooth every body of ``take`` over the whole take (offline, highest accuracy).
 
@@ -242,6 +315,12 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
         except RuntimeError:
             # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
             values, iters, err, converged = problem.initial, 0, float("nan"), False
+        if cfg.adaptive_prior and np.isfinite(err):
+            problem, values, extra, conv2, loosened = loosen_where_the_prior_conflicts(
+                frames, cfg_b, ip, problem, values
+            )
+            iters, converged = iters + extra, converged and conv2
+            info.setdefault("prior_loosened_frames", {})[body.name] = loosened
         info["iterations"][body.name] = iters
         info["converged"][body.name] = bool(converged)
         info["final_error"][body.name] = err

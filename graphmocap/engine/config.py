@@ -58,6 +58,10 @@ class SmootherConfig:
     tolerance : float
         Batch: stop when the relative decrease of the error is below this (1e-7: the poses then move
         by far less than a micrometre per iteration).
+    adaptive_prior : bool
+        Batch: where a frame's own planes contradict the smoothed pose (the single PSD is too stiff for a
+        burst of real motion), loosen the motion prior around it and re-solve
+        (:func:`graphmocap.engine.batch.loosen_where_the_prior_conflicts`).
     graduated : bool
         Batch: graduated non-convexity — optimise with the convex Huber loss first, then with ``kernel``
         (robust convergence from a poor start; see :func:`graphmocap.engine.batch.solve_graduated`).
@@ -91,6 +95,7 @@ class SmootherConfig:
     flag_weight: float = 0.1
     max_iterations: int = 20
     tolerance: float = 1e-7
+    adaptive_prior: bool = True
     graduated: bool = False
     strobe_interpolation: bool = True
     jump_m: float = 0.05
