@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 from graphmocap.cli.common import load_settings
 
@@ -26,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     from graphmocap.cli.progress import progress_bar
     from graphmocap.io.results import write_result
     from graphmocap.io.take_io import read_take
-    from graphmocap.tools.track import run_method
+    from graphmocap.tools.track import convergence_warnings, run_method
 
     take = read_take(args.take)
     settings = load_settings(args.config)
@@ -34,6 +35,8 @@ def run(args: argparse.Namespace) -> int:
     with progress_bar(total, f"{args.method}") as bar:
         result = run_method(take, args.method, settings, direction=args.direction, lag_s=args.lag, progress=bar)
     write_result(result, args.out, take)
+    for line in convergence_warnings(result):
+        print(line, file=sys.stderr)
     n_failed = {name: int((t.status == "failed").sum()) for name, t in result.tracks.items()}
     fps = take.n_frames / result.seconds if result.seconds > 0 else float("nan")
     print(f"{args.method}: {take.n_frames} frames in {result.seconds:.2f} s ({fps:,.0f} frames/s); wrote {args.out}")
