@@ -105,8 +105,8 @@ def pose_channels(bodies: tuple[RigidBody, ...]) -> list[dict[str, str]]:
 
 def _warm_up(cfg: SmootherConfig) -> None:
     """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
-    from graphmocap.baseline.bench import ring_take
     from graphmocap.engine.fixed_lag import track_fixed_lag
+    from graphmocap.sim.ring import ring_take
 
     track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), dataclasses.replace(cfg, covariance=False))
 
