@@ -4,7 +4,7 @@
   frames are rows (``predicted``, then ``failed``), tracking resumes — equal to offline on the take
   with those frames emptied;
 * malformed samples of each kind: counted, one warning line per kind, the rest tracked as offline;
-* SIGTERM / --duration finish the folder; SIGKILL leaves a readable folder missing at most ~1 s;
+* SIGTERM / SIGINT / --duration finish the folder; SIGKILL leaves a readable folder missing at most ~1 s;
 * bodies/rig that do not match the stream, no stream, ``auto`` q: one error line, exit status 2.
 """
 
@@ -199,7 +199,7 @@ def test_sigterm_duration_and_sigkill(tmp_path):
     folder = write(take, tmp_path / "take", "readings")
     cfg = config_file(tmp_path)
     src = unique("src")
-    pubs = {k: unique(k) for k in ("term", "kill", "dur")}
+    pubs = {k: unique(k) for k in ("term", "int", "kill", "dur")}
     procs = Procs(tmp_path)
     listeners = {}
     try:
@@ -215,11 +215,13 @@ def test_sigterm_duration_and_sigkill(tmp_path):
         listeners = {k: Listener(pubs[k]) for k in pubs}
         smoothed = [Listener(f"{pub}-smoothed", read=False) for pub in pubs.values()]
         replay = procs.start("replay", str(folder), "--name", src, "--loop", "--wait", "120", log="replay")  # 100 Hz
-        wait_for(lambda: min(listeners[k].count() for k in ("term", "kill")) >= 150, 180, "150 poses")
+        wait_for(lambda: min(listeners[k].count() for k in ("term", "int", "kill")) >= 150, 180, "150 poses")
         lives["kill"].send_signal(signal.SIGKILL)
         n_kill = listeners["kill"].count()
         lives["term"].send_signal(signal.SIGTERM)
+        lives["int"].send_signal(signal.SIGINT)  # Ctrl-C
         assert procs.wait(lives["term"], 60) == 0, procs.stderr("term")
+        assert procs.wait(lives["int"], 60) == 0, procs.stderr("int")
         assert procs.wait(lives["dur"], 60) == 0, procs.stderr("dur")
         assert procs.wait(lives["kill"], 10) == -signal.SIGKILL
         replay.send_signal(signal.SIGTERM)
@@ -236,6 +238,11 @@ def test_sigterm_duration_and_sigkill(tmp_path):
     # the window was flushed: every frame tracked is a row, and every row was published
     assert term.n_frames == info["frames_out"] == info["frames_received"] == P.shape[0]
     assert info_of(tmp_path / "dur")["stopped_by"] == "duration"
+    stopped = read_result(tmp_path / "int")[0].tracks["tool"]
+    assert (
+        info_of(tmp_path / "int")["stopped_by"] == "SIGINT"
+        and stopped.n_frames == info_of(tmp_path / "int")["frames_out"]
+    )
     # SIGKILL: a readable folder that lost at most the window and one second (100 Hz) of frames
     killed = read_result(tmp_path / "kill")[0].tracks["tool"]
     assert killed.n_frames >= n_kill - 10 - 100 - 5
