@@ -75,3 +75,29 @@ def test_frames_must_come_in_order():
     rec.push(frames[0])
     with pytest.raises(ValueError, match="expected frame 1, got 2"):
         rec.push(frames[2])
+
+
+def test_appended_folder_is_byte_identical_to_write_result(tmp_path):
+    from graphmocap.io.results import ResultAppender, read_result, write_result
+
+    take = _take(120, seed=4)
+    cfg = SmootherConfig(lag_s=0.03, q_rotation=0.5, q_translation=0.05, covariance=True, max_predicted_s=0.02)
+    result = track_fixed_lag(take, cfg)
+    write_result(result, tmp_path / "whole", take)
+    writer = ResultAppender(tmp_path / "appended", take, "fixed-lag", with_std=True, flush_s=0.0)
+    rec = FixedLagRecorder("plate", cfg, take.rate_hz)
+    frames = BodyFrames(take, take.bodies[0], cfg.default_plane_sigma_m)
+    for k in range(take.n_frames):
+        rec.push(frames[k])
+        if k % 5 == 0:
+            first = rec.first_frame
+            writer.append("plate", rec.pop_final(), first)
+            writer.flush({}, float("nan"))
+            assert read_result(tmp_path / "appended")[0].tracks["plate"].n_frames == rec.first_frame
+    first = rec.first_frame
+    writer.append("plate", rec.finish(), first)
+    writer.close(result.info, result.seconds)
+    for name in ("plate.csv", "plate.tum", "plate.realtime.tum", "bodies.yaml", "rig.yaml", "take.yaml", "result.json"):
+        assert (tmp_path / "appended" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+    with pytest.raises(ValueError, match="expected 120"):
+        writer.append("plate", rec.pop_final(), 7)
