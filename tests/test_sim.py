@@ -354,6 +354,24 @@ def test_scenario_errors_name_the_file(tmp_path: Path) -> None:
         load_scenario(tmp_path / "missing.yaml")
 
 
+@pytest.mark.parametrize(
+    ("text", "line", "message"),
+    [
+        ("motion: {type: synthetic}\nwrong_id_rat: 0.1\n", 5, "unknown key"),
+        ("motion: {type: synthetic}\nframes: 10\nseed: -1\n", 6, "seed"),
+        ("motion: {type: synthetic}\nframes: 10\ndropouts:\n  bursts: 1\n  length: 0.1\n", 8, "dropouts: unknown key"),
+        ("motion:\n  type: synthetic\n  param: {}\nframes: 10\n", 6, "motion: unknown key"),
+        ("motion: {type: synthetic}\nframes: 10\nframes: 20\n", 6, "duplicate key"),
+        ("motion: {type: synthetic, params: [1, 2}\nframes: 10\n", 4, "invalid YAML"),
+    ],
+)
+def test_scenario_errors_name_file_and_line(tmp_path: Path, text: str, line: int, message: str) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("rig: rigs/document_40.yaml\nbodies: bodies/plate_6.yaml\nrate_hz: 300\n" + text)  # lines 1-3
+    with pytest.raises(ValueError, match=rf"bad\.yaml:{line}: .*{message}"):
+        load_scenario(bad)
+
+
 def test_scenario_dict_round_trip() -> None:
     sc = load_scenario("scenarios/default.yaml")
     sc["frames"], sc["duration_s"] = 90, None

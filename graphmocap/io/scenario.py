@@ -38,12 +38,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import yaml
-
 from graphmocap.core.model import Rig, RigidBody, Take
 from graphmocap.io.c3d_motion import load_cluster, read_c3d_points, resolve_real_motion_file
 from graphmocap.io.configs import config_path
 from graphmocap.io.schema import read_bodies, read_rig
+from graphmocap.io.yaml_doc import YamlDoc, YMap, plain_yaml
 from graphmocap.sim.recorded import ClusterFit
 from graphmocap.sim.scenario import ScenarioError, recorded_take, synthetic_take
 
@@ -83,21 +82,19 @@ _C3D_KEYS = {"file", "clusters", "frames", "gaps", "label_swaps", "placement", "
 _PLACEMENT_KEYS = {"center", "up_axis", "yaw_deg", "detrend_s"}
 
 
-def _read_yaml(path: Path) -> dict:
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except yaml.YAMLError as e:
-        raise ScenarioError(f"{path}: not valid YAML: {e}") from e
-    if not isinstance(data, dict):
-        raise ScenarioError(f"{path}: expected a mapping at the top level")
-    return data
+def _at(w: str, m: object, key: str | None = None) -> str:
+    """``file:line`` of ``m[key]`` (or of the mapping ``m``) when the YAML recorded it, else ``file``."""
+    if isinstance(m, YMap):
+        return f"{w}:{m.lines[key] if key in m.lines else m.line}"
+    return w
 
 
-def _check_keys(where: str, d: dict, allowed: set[str]) -> None:
-    unknown = sorted(set(d) - allowed)
+def _check_keys(w: str, d: dict, allowed: set[str], what: str = "") -> None:
+    unknown = [k for k in d if k not in allowed]
     if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        raise ScenarioError(
+            f"{_at(w, d, unknown[0])}: {what}unknown key(s) {sorted(map(str, unknown))}; allowed: {sorted(allowed)}"
+        )
 
 
 def _num(where: str, v: object, *, lo: float | None = None, hi: float | None = None, integer: bool = False) -> float:
@@ -116,12 +113,13 @@ def load_scenario(path: str | Path) -> dict:
     Returns
     -------
     dict with every top-level key present (``None`` / defaults filled in), plus ``path`` (the resolved
-    file). Raises :class:`ScenarioError` (naming the file) on any problem; ``FileNotFoundError`` if
-    the file does not exist.
+    file). Raises :class:`ScenarioError` (``file:line: message``) on any problem, a
+    :class:`~graphmocap.io.errors.TakeFormatError` for a file that is no YAML mapping, and
+    ``FileNotFoundError`` if the file does not exist.
     """
     p = config_path(path)
-    sc = _read_yaml(p)
     w = str(p)
+    sc = YamlDoc(p, w).load()
     _check_keys(w, sc, _TOP_KEYS)
     out = {
         "name": str(sc.get("name", p.stem)),
@@ -144,63 +142,74 @@ def load_scenario(path: str | Path) -> dict:
         "path": w,
     }
     if not isinstance(out["rig"], str):
-        raise ScenarioError(f"{w}: 'rig' must be a path to a rig file")
-    _num(f"{w}: seed", out["seed"], lo=0, integer=True)
+        raise ScenarioError(f"{_at(w, sc, 'rig')}: 'rig' must be a path to a rig file")
+    _num(f"{_at(w, sc, 'seed')}: seed", out["seed"], lo=0, integer=True)
     for k in ("noise_px", "sigma_px"):
         if out[k] is not None:
-            _num(f"{w}: {k}", out[k], lo=0)
-    _num(f"{w}: wrong_id_rate", out["wrong_id_rate"], lo=0, hi=1)
+            _num(f"{_at(w, sc, k)}: {k}", out[k], lo=0)
+    _num(f"{_at(w, sc, 'wrong_id_rate')}: wrong_id_rate", out["wrong_id_rate"], lo=0, hi=1)
     if out["wrong_id_scope"] not in ("any", "same_body", "other_body"):
-        raise ScenarioError(f"{w}: wrong_id_scope must be any, same_body or other_body")
+        raise ScenarioError(f"{_at(w, sc, 'wrong_id_scope')}: wrong_id_scope must be any, same_body or other_body")
     if not isinstance(out["strobe"], bool):
-        raise ScenarioError(f"{w}: strobe must be true or false")
+        raise ScenarioError(f"{_at(w, sc, 'strobe')}: strobe must be true or false")
     if out["dropouts"] is not None:
         if not isinstance(out["dropouts"], dict):
-            raise ScenarioError(f"{w}: dropouts must be a mapping")
-        _check_keys(f"{w}: dropouts", out["dropouts"], _DROPOUT_KEYS)
-        _num(f"{w}: dropouts.bursts", out["dropouts"].get("bursts", 0), lo=0, integer=True)
+            raise ScenarioError(f"{_at(w, sc, 'dropouts')}: dropouts must be a mapping")
+        _check_keys(w, out["dropouts"], _DROPOUT_KEYS, "dropouts: ")
+        _num(
+            f"{_at(w, out['dropouts'], 'bursts')}: dropouts.bursts",
+            out["dropouts"].get("bursts", 0),
+            lo=0,
+            integer=True,
+        )
     if out["occlusion"] is not None:
         if not isinstance(out["occlusion"], dict):
-            raise ScenarioError(f"{w}: occlusion must be a mapping")
-        _check_keys(f"{w}: occlusion", out["occlusion"], _OCCLUSION_KEYS)
+            raise ScenarioError(f"{_at(w, sc, 'occlusion')}: occlusion must be a mapping")
+        _check_keys(w, out["occlusion"], _OCCLUSION_KEYS, "occlusion: ")
     m = out["motion"]
     if not isinstance(m, dict) or m.get("type") not in ("synthetic", "c3d"):
-        raise ScenarioError(f"{w}: motion must be a mapping with type synthetic or c3d")
-    _check_keys(f"{w}: motion", m, {"type", "params"})
+        raise ScenarioError(f"{_at(w, sc, 'motion')}: motion must be a mapping with type synthetic or c3d")
+    _check_keys(w, m, {"type", "params"}, "motion: ")
     params = m.get("params") or {}
     if not isinstance(params, dict):
-        raise ScenarioError(f"{w}: motion.params must be a mapping")
+        raise ScenarioError(f"{_at(w, m, 'params')}: motion.params must be a mapping")
     if m["type"] == "synthetic":
         if out["bodies"] is None:
-            raise ScenarioError(f"{w}: synthetic motion needs 'bodies'")
+            raise ScenarioError(f"{_at(w, m)}: synthetic motion needs 'bodies'")
         if out["rate_hz"] is None:
-            raise ScenarioError(f"{w}: synthetic motion needs 'rate_hz'")
-        _num(f"{w}: rate_hz", out["rate_hz"], lo=1e-9)
+            raise ScenarioError(f"{_at(w, m)}: synthetic motion needs 'rate_hz'")
+        _num(f"{_at(w, sc, 'rate_hz')}: rate_hz", out["rate_hz"], lo=1e-9)
         if (out["frames"] is None) == (out["duration_s"] is None):
-            raise ScenarioError(f"{w}: give exactly one of 'frames' and 'duration_s'")
+            raise ScenarioError(f"{_at(w, sc)}: give exactly one of 'frames' and 'duration_s'")
         if out["frames"] is not None:
-            _num(f"{w}: frames", out["frames"], lo=1, integer=True)
+            _num(f"{_at(w, sc, 'frames')}: frames", out["frames"], lo=1, integer=True)
         else:
-            _num(f"{w}: duration_s", out["duration_s"], lo=1e-9)
+            _num(f"{_at(w, sc, 'duration_s')}: duration_s", out["duration_s"], lo=1e-9)
     else:
-        _check_keys(f"{w}: motion.params", params, _C3D_KEYS)
+        _check_keys(w, params, _C3D_KEYS, "motion.params: ")
         if not isinstance(params.get("file"), str):
-            raise ScenarioError(f"{w}: c3d motion needs params.file")
+            raise ScenarioError(f"{_at(w, params, 'file')}: c3d motion needs params.file")
         clusters = params.get("clusters")
         if not isinstance(clusters, list) or not clusters:
-            raise ScenarioError(f"{w}: c3d motion needs params.clusters: [{{name, labels}}, ...]")
+            raise ScenarioError(
+                f"{_at(w, params, 'clusters')}: c3d motion needs params.clusters: [{{name, labels}}, ...]"
+            )
         for c in clusters:
             if not isinstance(c, dict) or "name" not in c or "labels" not in c:
-                raise ScenarioError(f"{w}: every cluster needs 'name' and 'labels'")
+                raise ScenarioError(f"{_at(w, c)}: every cluster needs 'name' and 'labels'")
         if out["bodies"] is not None:
-            raise ScenarioError(f"{w}: c3d motion fits the bodies from the recording; remove 'bodies'")
+            raise ScenarioError(
+                f"{_at(w, sc, 'bodies')}: c3d motion fits the bodies from the recording; remove 'bodies'"
+            )
         for k in ("rate_hz", "frames", "duration_s"):
             if out[k] is not None:
-                raise ScenarioError(f"{w}: c3d motion takes {k} from the file (use params.frames for a window)")
-        _check_keys(f"{w}: motion.params.placement", params.get("placement") or {}, _PLACEMENT_KEYS)
+                raise ScenarioError(
+                    f"{_at(w, sc, k)}: c3d motion takes {k} from the file (use params.frames for a window)"
+                )
+        _check_keys(w, params.get("placement") or {}, _PLACEMENT_KEYS, "motion.params.placement: ")
         if params.get("smooth_hz"):
-            _num(f"{w}: motion.params.smooth_hz", params["smooth_hz"], lo=0.1)
-    return out
+            _num(f"{_at(w, params, 'smooth_hz')}: motion.params.smooth_hz", params["smooth_hz"], lo=0.1)
+    return {k: plain_yaml(v) for k, v in out.items()}  # plain dicts and lists, as yaml.safe_load gives
 
 
 def scenario_rig(sc: dict) -> Rig:
