@@ -8,6 +8,7 @@ the tuple of those modules.
 from __future__ import annotations
 
 import json
+import sys
 
 __all__ = ["CliError", "load_settings", "parse_methods", "run_compare", "emit_comparison"]
 
@@ -47,7 +48,11 @@ def run_compare(take, methods, settings, lag, name, quiet):
 def emit_comparison(take, comp, as_json: bool, plot: str | None) -> None:
     """Print a comparison (table or JSON) and draw its figure when ``plot`` names a PNG."""
     from graphmocap.tools.report import comparison_table
+    from graphmocap.tools.track import convergence_warnings
 
+    for res in comp.results.values():
+        for line in convergence_warnings(res):
+            print(line, file=sys.stderr)
     if plot:
         from graphmocap.plots import plot_comparison
 
