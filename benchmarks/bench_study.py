@@ -2,7 +2,7 @@
 
 Usage::
 
-    python benchmarks/bench_study.py [--takes 16] [--frames 3000] [--workers 2] [--method batch] [--json]
+    python benchmarks/bench_study.py [--takes 16] [--frames 3000] [--workers 2] [--method batch] [--repeat 1] [--json]
 
 Writes ``--takes`` simulated takes (the ``clean`` scenario on the 12-camera ring, one 6-marker body,
 ``--frames`` frames at 300 Hz, 72 planes per frame) to a temporary folder, then times, on the same
@@ -98,6 +98,7 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=3000)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--method", default="batch", choices=["batch", "fixed-lag", "baseline"])
+    ap.add_argument("--repeat", type=int, default=1, help="alternate 1-worker and N-worker runs this many times")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     settings = load_solver_config(None)
@@ -107,9 +108,13 @@ def main() -> int:
         paths = write_takes(root / "study", args.takes, args.frames)
         write_takes(root / "warm", args.workers, 300)  # one small take per worker
         t_serial = serial(paths, root / "serial", args.method, settings)
-        one = on_cluster(1, root / "study", root / "warm", root / "one", args.method, settings)
-        many = on_cluster(args.workers, root / "study", root / "warm", root / "many", args.method, settings)
+        runs = []  # alternating, so a change of the machine's load between runs hits both sides
+        for _ in range(max(1, args.repeat)):
+            runs.append((on_cluster(1, root / "study", root / "warm", root / "one", args.method, settings),
+                         on_cluster(args.workers, root / "study", root / "warm", root / "many", args.method, settings)))  # fmt: skip
     load1 = os.getloadavg()
+    # the pair with the median speed-up
+    one, many = sorted(runs, key=lambda r: r[0]["wall_s"] / r[1]["wall_s"])[len(runs) // 2]
     tasks = args.takes  # one body per take: one tracking task per take
     speedup = one["wall_s"] / many["wall_s"]
     frames_per_worker_s = args.takes * args.frames / (many["wall_s"] * args.workers)
@@ -131,6 +136,7 @@ def main() -> int:
         "frames_per_worker_s": frames_per_worker_s,
         "projected_hours": projected_s / 3600,
         "project": p,
+        "speedups_all": [a["wall_s"] / b["wall_s"] for a, b in runs],
         "loadavg_before": load0,
         "loadavg_after": load1,
     }
@@ -144,6 +150,10 @@ def main() -> int:
             f"of which tracking {r['track_s']:.2f} s)"
         )
     print(f"  speed-up {args.workers} vs 1 worker   {speedup:.2f}x   efficiency {100 * rep['efficiency']:.0f} %")
+    if len(runs) > 1:
+        print(
+            f"  speed-ups of the {len(runs)} alternating pairs: {', '.join(f'{x:.2f}x' for x in rep['speedups_all'])}"
+        )
     print(
         f"  overhead per task     {rep['overhead_per_task_s']:.3f} s on 1 worker, {rep['overhead_per_task_n_s']:.3f} s on "
         f"{args.workers} (worker time outside task functions / {tasks} takes); 1-worker study - serial: "

@@ -84,6 +84,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
         )
     except RuntimeError as exc:  # cluster and lock problems: one line like every other error
         raise ValueError(str(exc)) from None
+    except KeyboardInterrupt:
+        print(
+            f"study interrupted: finished takes are kept in {args.out}; run the same command to resume", file=sys.stderr
+        )
+        raise
     finally:
         if bar is not None:
             bar.close()
