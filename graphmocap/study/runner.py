@@ -81,6 +81,8 @@ def study_job(method: str, settings: dict, direction: str = "forward", lag_s: fl
 
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    if direction not in ("forward", "backward", "both"):
+        raise ValueError(f"direction must be forward, backward or both, got {direction!r}")
     return {
         "method": method,
         "direction": direction,
