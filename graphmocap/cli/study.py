@@ -7,7 +7,9 @@ import json
 import math
 import sys
 
-__all__ = ["register"]
+from graphmocap.cli.common import load_settings
+
+__all__ = ["register", "run"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,7 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--force", action="store_true", help="recompute takes that are up to date")
     p.add_argument("--json", action="store_true", help="print the summary totals as JSON on the last line")
-    p.set_defaults(func=_cmd_study)
+    p.set_defaults(func=run)
 
 
 class _Bar:
@@ -61,8 +63,8 @@ class _Bar:
         self.stream.flush()
 
 
-def _cmd_study(args: argparse.Namespace) -> int:
-    from graphmocap.io.solver_config import load_solver_config
+def run(args: argparse.Namespace) -> int:
+    """Run the subcommand with the parsed ``args``; returns the exit code (1 when a take failed)."""
     from graphmocap.study import run_study
 
     if args.scheduler and (args.workers is not None or args.dashboard is not None):
@@ -73,7 +75,7 @@ def _cmd_study(args: argparse.Namespace) -> int:
             args.study,
             args.out,
             method=args.method,
-            settings=load_solver_config(args.config),
+            settings=load_settings(args.config),
             direction=args.direction,
             lag_s=args.lag,
             workers=args.workers,
