@@ -31,9 +31,9 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 
-from factors.kernels import curvature, resolve_kernel
-from factors.kernels import weight as robust_weight
-from factors.point_on_plane import check_plane_arrays
+from graphmocap.factors.kernels import curvature, resolve_kernel
+from graphmocap.factors.kernels import weight as robust_weight
+from graphmocap.factors.point_on_plane import check_plane_arrays
 
 __all__ = [
     "MAX_INFORMATION_COND",

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import X
 
-from factors import StackedPlaneFactor, plane_residuals
-from factors.compressed import (
+from graphmocap.factors import StackedPlaneFactor, plane_residuals
+from graphmocap.factors.compressed import (
     CompressedFrameFactor,
     frame_information,
     information_is_usable,
     robust_frame_optimum,
 )
-from factors.kernels import KERNELS, curvature, rho
+from graphmocap.factors.kernels import KERNELS, curvature, rho
 
 KEY = X(0)
 KERNEL_K = {"none": 1.0, "huber": 1.345, "cauchy": 3.0, "tukey": 4.6851, "geman_mcclure": 3.0}

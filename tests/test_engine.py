@@ -67,7 +67,9 @@ def test_fixed_lag_with_lag_longer_than_take_equals_batch():
     take = make_take(frames=90, seed=3)
     # iSAM2 only relinearises variables that moved more than the threshold; with full relinearisation
     # and a few closing iterations it reaches the batch optimum (the default 0.01 leaves ~1e-6 m)
-    cfg = SmootherConfig(lag_s=10.0, covariance=False, relinearize_threshold=1e-12, tolerance=1e-15)
+    cfg = SmootherConfig(
+        lag_s=10.0, covariance=False, relinearize_threshold=1e-12, relinearize_threshold_velocity=1e-12, tolerance=1e-15
+    )
     fl = track_fixed_lag(take, cfg, final_updates=10).tracks["plate"]
     bt = track_batch(take, cfg).tracks["plate"]
     assert np.abs(fl.position - bt.position).max() < 1e-8

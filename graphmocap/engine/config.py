@@ -45,6 +45,9 @@ class SmootherConfig:
         (they stay in the graph, where the robust kernel decides).
     relinearize_threshold : float
         iSAM2 relinearisation threshold.
+    relinearize_threshold_velocity : float
+        Fixed-lag with ``chain_window``: iSAM2 relinearisation threshold of the velocity states (m/s,
+        rad/s); ``relinearize_threshold`` then applies to the poses only.
     relinearize_skip : int
         iSAM2 relinearisation interval (updates).
     covariance : bool
@@ -66,6 +69,18 @@ class SmootherConfig:
     max_predicted_s : float
         Fixed-lag: after this long without a well-determined frame the body is declared lost (status
         ``failed``) until a frame fixes it again; the prior alone no longer says where it is.
+    compressed_factors : bool
+        Summarise each well-determined frame by ONE built-in factor, its robust per-frame optimum and
+        information (:mod:`graphmocap.engine.compress`), found by one compiled call per frame; off: every
+        frame keeps the stacked point-on-plane ``CustomFactor`` (the reference, and the old path).
+    compress_min_planes : int
+        A frame is compressed only with at least this many planes within 5 σ of its robust optimum.
+    compress_min_inliers : float
+        ... and only if that is at least this fraction of its planes (else it keeps the stacked factor).
+    chain_window : bool
+        Fixed-lag: drive ``gtsam.ISAM2`` as a time-ordered chain (:class:`~graphmocap.engine.window.ChainWindow`)
+        instead of ``gtsam.IncrementalFixedLagSmoother``, whose reordering re-eliminates the whole window
+        every ~20 frames.
     """
 
     lag_s: float = 0.1
@@ -82,6 +97,7 @@ class SmootherConfig:
     newton_init: bool = True
     init_reject_k: float = 3.0
     relinearize_threshold: float = 0.01
+    relinearize_threshold_velocity: float = 0.1
     relinearize_skip: int = 1
     covariance: bool = True
     realtime_covariance: bool = False
@@ -92,6 +108,10 @@ class SmootherConfig:
     jump_m: float = 0.05
     jump_rad: float = 0.5
     max_predicted_s: float = 0.5
+    compressed_factors: bool = True
+    compress_min_planes: int = 12
+    compress_min_inliers: float = 0.8
+    chain_window: bool = True
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:

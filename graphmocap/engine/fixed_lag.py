@@ -16,6 +16,7 @@ import numpy as np
 
 from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.engine.compress import compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.graph import (
@@ -31,8 +32,9 @@ from graphmocap.engine.graph import (
     record_frame,
     strobe_split,
 )
-from graphmocap.engine.init import better_start, init_pass, is_jump, newton_init
+from graphmocap.engine.init import FrameInit, better_start, init_pass, is_jump, newton_init
 from graphmocap.engine.qestimate import resolve_q
+from graphmocap.engine.window import ChainWindow
 
 __all__ = ["FixedLagEstimate", "FixedLagRecorder", "FixedLagTracker", "track_fixed_lag"]
 
@@ -105,6 +107,11 @@ class FixedLagTracker:
         self._carry: FramePlanes | None = None  # strobed planes measured after the newest state
         self._t_last_fix = -np.inf  # time of the last frame fixed by its own planes
         self.resets = 0
+        # buffers of the compiled per-frame start (None: compression off, the general path only)
+        self._fs = frame_start_for(self.cfg)
+        #: seconds spent so far in the per-frame start (Newton), building factors, the GTSAM update
+        #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only)
+        self.split = np.zeros(4)
 
     def _new_smoother(self) -> None:
         params = gtsam.ISAM2Params()
@@ -115,12 +122,29 @@ class FixedLagTracker:
         # the window is (lag + a margin); GTSAM marginalises keys older than this. It must hold the
         # lag_frames frames even when lag_s is shorter than one frame interval (lag_frames >= 1)
         lag = max(self.cfg.lag_s, self.lag_frames / self.rate_hz)
-        self.smoother = gtsam.IncrementalFixedLagSmoother(lag + 0.5 / self.rate_hz, params)
+        if self.cfg.chain_window:
+            # per-variable thresholds: a velocity moves by acceleration × Δt each frame (0.03–0.08 m/s,
+            # rad/s measured), and WNOA is linear in it to ~|ξ|; re-linearising for that buys nothing
+            thresholds = gtsam.ISAM2ThresholdMap()
+            thresholds.insert(("x", np.full(6, self.cfg.relinearize_threshold)))
+            thresholds.insert(("v", np.full(6, self.cfg.relinearize_threshold_velocity)))
+            params.setRelinearizeThreshold(thresholds)
+            self.smoother = ChainWindow(
+                lag + 0.5 / self.rate_hz,
+                params,
+                self.cfg.relinearize_threshold,
+                self.cfg.relinearize_threshold_velocity,
+                self.cfg.relinearize_skip,
+                track_information=self.cfg.covariance,  # the lagged covariance without ISAM2's marginal
+            )
+        else:
+            self.smoother = gtsam.IncrementalFixedLagSmoother(lag + 0.5 / self.rate_hz, params)
 
     # ------------------------------------------------------------------ per frame
     def push(self, fp: FramePlanes) -> FixedLagEstimate:
         """Insert one frame and update; never raises on a GTSAM failure (the frame is marked ``reset``)."""
         k, t = fp.frame, fp.time
+        t_in = _time.perf_counter()  # time split (self.split): start, factors, update, covariance
         if self._last_in is not None and (k <= self._last_in[0] or t <= self._last_in[1]):
             raise ValueError(f"frames must arrive in order: got frame {k} at {t} s after frame {self._last_in[0]}")
         self._last_in = (k, t)
@@ -128,7 +152,12 @@ class FixedLagTracker:
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
         else:
             pred = self._pending[1] if self._pending is not None else None
-        init = newton_init(fp, pred, self.cfg)
+        # compiled start of an ordinary frame (one numba call; None: the general path below decides)
+        fast = fast_start(X(k), self._fs, fp, pred, self.cfg) if self.started else None
+        if fast is not None:
+            init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))
+        else:
+            init = newton_init(fp, pred, self.cfg)
         if not self.started:
             if self._pending is None:
                 if not init.ok:
@@ -143,21 +172,22 @@ class FixedLagTracker:
             v0 = np.zeros(6)
             if init.ok:
                 v0 = gtsam.Pose3.Logmap(pose_first.between(init.pose)) / (t - fp0.time)  # ξ ≈ Log(T0⁻¹T1)/Δt
-            self._start(fp0, pose_first, it0, v0)
+            self._start(fp0, pose_first, it0, v0, solved=True)
             if not self.started:
                 return FixedLagEstimate(k, "failed", iterations=init.iterations)
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
 
-        init = better_start(pred, init, fp)
+        if fast is None:
+            init = better_start(pred, init, fp)  # (the compiled start applied this test itself)
         # a jump is only told apart from drift when the previous frame was fixed: after a gap the
         # prediction is expected to be off, and the Newton start plus the graph absorb that
         recent_fix = t - self._t_last_fix <= 2.5 / self.rate_hz
-        if init.ok and recent_fix and is_jump(pred, init, fp, self.cfg):
+        if init.ok and recent_fix and (_fast_jump(fast, self.cfg) if fast else is_jump(pred, init, fp, self.cfg)):
             # the body jumped (teleport, or lost and found elsewhere): restart the window at the new
             # pose rather than let the motion prior drag the frames on both sides of the jump
             self.resets += 1
             self._new_smoother()
-            est = self._start(fp, init.pose, init.iterations, np.zeros(6))
+            est = self._start(fp, init.pose, init.iterations, np.zeros(6), solved=True)
             est.reset = True
             return est
         if not init.ok and t - self._t_last_fix > self.cfg.max_predicted_s:
@@ -165,10 +195,19 @@ class FixedLagTracker:
             self._lose()
             return FixedLagEstimate(k, "failed", iterations=init.iterations, reset=True)
         pose0 = init.pose if init.ok else pred
+        t_built = _time.perf_counter()
+        self.split[0] += t_built - t_in
         graph = gtsam.NonlinearFactorGraph()
         carried = self._carry
         now = self._split(fp)
-        if now.n:
+        # a well-determined frame enters as ONE compressed factor (engine/compress.py), else stacked
+        comp = None
+        if init.ok and now.n == fp.n:
+            comp = fast.compressed if fast is not None else compress_from(X(k), self._fs, fp, init.pose, self.cfg)
+        if comp is not None:
+            graph.add(comp.factor)
+            pose0 = comp.pose  # the robust optimum: the graph starts where the frame's cost is least
+        elif now.n:
             graph.add(plane_factor(X(k), now, self.cfg))
         if carried is not None:
             # strobed planes of the previous frame lie between its state and this one
@@ -178,6 +217,8 @@ class FixedLagTracker:
         values.insert(X(k), pose0)
         values.insert(V(k), self.vel_last)
         status = "solved" if init.ok else "predicted"
+        t_update = _time.perf_counter()
+        self.split[1] += t_update - t_built
         try:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
@@ -185,16 +226,26 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
+        self.split[2] += _time.perf_counter() - t_update
         return self._after_update(k, t, pose, vel, status, init.iterations)
 
-    def _start(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray) -> FixedLagEstimate:
-        """(Re)start the window at frame ``fp`` with weak priors at ``pose0``/``vel0``."""
+    def _start(
+        self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray, solved: bool = False
+    ) -> FixedLagEstimate:
+        """(Re)start the window at frame ``fp`` with weak priors at ``pose0``/``vel0``.
+
+        ``solved``: ``pose0`` is the frame's own solution, so the frame may enter compressed.
+        """
         k, t = fp.frame, fp.time
         graph = gtsam.NonlinearFactorGraph()
         for f in first_state_priors(k, pose0, vel0, self.cfg):
             graph.add(f)
         now = self._split(fp)
-        if now.n:
+        comp = compress_from(X(k), self._fs, fp, pose0, self.cfg) if solved and now.n == fp.n else None
+        if comp is not None:
+            graph.add(comp.factor)
+            pose0 = comp.pose
+        elif now.n:
             graph.add(plane_factor(X(k), now, self.cfg))
         values = gtsam.Values()
         values.insert(X(k), pose0)
@@ -235,7 +286,7 @@ class FixedLagTracker:
     def _reset(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, status: str) -> FixedLagEstimate:
         self.resets += 1
         self._new_smoother()
-        est = self._start(fp, pose0, iterations, self.vel_last)
+        est = self._start(fp, pose0, iterations, self.vel_last, solved=status == "solved")
         est.reset = True
         if est.status != "failed":
             est.status = status
@@ -261,7 +312,9 @@ class FixedLagTracker:
                 return est
             est.lagged_frame = kl
             if self.cfg.covariance:
+                t_cov = _time.perf_counter()
                 est.lagged_covariance = self._covariance(X(kl))
+                self.split[3] += _time.perf_counter() - t_cov
         return est
 
     def _covariance(self, key: int) -> np.ndarray | None:
@@ -296,6 +349,11 @@ class FixedLagTracker:
         ks = [k for k, _ in self._window]
         self._window.clear()
         return ks
+
+
+def _fast_jump(fast, cfg: SmootherConfig) -> bool:
+    """:func:`~graphmocap.engine.init.is_jump` from the compiled start's figures (its inliers are ≥ 95 %)."""
+    return fast.translation_from_prediction > cfg.jump_m or fast.rotation_from_prediction > cfg.jump_rad
 
 
 def _std_from_cov(cov: np.ndarray | None) -> np.ndarray:

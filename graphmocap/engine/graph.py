@@ -127,7 +127,8 @@ def frame_diagnostics(
     r = np.empty(fp.n)
     dts = fp.times - fp.time
     if twist is None or np.all(np.abs(dts) <= STROBE_TOL_S):
-        r[:] = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
+        M = pose.matrix()  # (the frame's arrays are validated already: no plane_residuals re-check)
+        r[:] = np.einsum("ij,ij->i", fp.normals, fp.points @ M[:3, :3].T + M[:3, 3]) - fp.offsets  # n·(RX+t) − d
     else:
         for dt in np.unique(dts):
             m = dts == dt

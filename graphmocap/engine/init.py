@@ -16,7 +16,7 @@ import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
-from graphmocap.engine.graph import pose3, pose_to_row, predict
+from graphmocap.engine.graph import X, pose3, pose_to_row, predict
 from graphmocap.factors.kernels import weight as robust_weight
 from graphmocap.perframe.solver import cube_rotations, solve_frame, solve_frames
 
@@ -211,6 +211,7 @@ class InitPass:
     ok: np.ndarray
     iterations: np.ndarray
     jumps: np.ndarray
+    compressed: list | None = None  # per frame: engine.compress.Compressed or None (stacked factor)
 
     def poses(self) -> np.ndarray:
         """(F, 7) rows of the initial poses (NaN where none)."""
@@ -235,14 +236,28 @@ def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
     ok = np.zeros(n, bool)
     jumps = np.zeros(n, bool)
     pose_prev, vel_prev, t_prev = None, np.zeros(6), None
+    from graphmocap.engine.compress import compress_from, fast_start, frame_start_for  # (compress imports init)
+
+    fs = frame_start_for(cfg)  # compressed factors: the compiled start + each frame's compressed factor
+    compressed: list = [None] * n
     for k in range(n):
         fp = frames[k]
         pred = predict(pose_prev, vel_prev, times[k] - t_prev) if pose_prev is not None else None
-        init = newton_init(fp, pred, cfg)
+        # compiled start of an ordinary frame (None: the general path decides, as without compression)
+        fast = fast_start(X(k), fs, fp, pred, cfg) if pred is not None else None
+        if fast is not None:
+            init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))
+            jump = bool(ok[k - 1]) and (
+                fast.translation_from_prediction > cfg.jump_m or fast.rotation_from_prediction > cfg.jump_rad
+            )
+        else:
+            init = newton_init(fp, pred, cfg)
+            jump = k > 0 and bool(ok[k - 1]) and is_jump(pred, init, fp, cfg)  # drift after a gap is no jump
+            if not jump:
+                init = better_start(pred, init, fp)
         iterations[k] = init.iterations
-        jump = k > 0 and bool(ok[k - 1]) and is_jump(pred, init, fp, cfg)  # drift after a gap is no jump
-        if not jump:
-            init = better_start(pred, init, fp)
+        if init.ok and fs is not None:
+            compressed[k] = fast.compressed if fast is not None else compress_from(X(k), fs, fp, init.pose, cfg)
         if init.ok:
             ok[k] = True
             jumps[k] = jump
@@ -267,4 +282,4 @@ def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
     if good.size:
         for k in range(good[-1] + 1, n):
             inits[k] = inits[good[-1]]
-    return InitPass(inits, ok, iterations, jumps)
+    return InitPass(inits, ok, iterations, jumps, compressed if fs is not None else None)

@@ -17,8 +17,8 @@ import math
 import numpy as np
 from numba import njit
 
-from graphmocap.baseline import _kernels as K
-from graphmocap.baseline.solver import COST_RTOL, MAX_COND, P_MAX
+from graphmocap.perframe import _kernels as K
+from graphmocap.perframe.solver import COST_RTOL, MAX_COND, P_MAX
 
 __all__ = ["KERNEL_IDS", "OK", "BAIL", "FrameStart", "robust_refine", "frame_start"]
 
@@ -287,10 +287,10 @@ def _fraction_within(nrm, off, X, sig, R, t):
 
 
 @njit(cache=True)
-def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_out, t_out, H, out_f):
+def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_ls, t_ls, R_out, t_out, H, out_f):
     """The per-frame start of an ordinary frame, compiled (see the module docstring).
 
-    Writes the robust optimum into ``R_out``/``t_out``, its information into ``H`` and the figures of
+    Writes the least-squares solution into ``R_ls``/``t_ls``, the robust optimum into ``R_out``/``t_out``, its information into ``H`` and the figures of
     the checks into ``out_f`` (``F_*`` slots). Returns ``(code, newton_iterations)``; ``code`` is
     :data:`OK` when every check of the general path would pass for this frame, else :data:`BAIL`.
     """
@@ -336,6 +336,8 @@ def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_
             tr += R_pred[b, a] * R1[0, b, a]
     out_f[F_ROT] = math.acos(min(1.0, max(-1.0, 0.5 * (tr - 1.0))))
     out_f[F_TRANS] = math.sqrt((t1[0, 0] - t_pred[0]) ** 2 + (t1[0, 1] - t_pred[1]) ** 2 + (t1[0, 2] - t_pred[2]) ** 2)
+    R_ls[:, :] = R1[0]
+    t_ls[:] = t1[0]
     R_out[:, :] = R1[0]
     t_out[:] = t1[0]
     _, _, n_rob, cH = robust_refine(nrm, off, X, sig, R_out, t_out, kid, k, 30, 1e-9, H)
@@ -366,7 +368,9 @@ class FrameStart:
             P_MAX,
             COST_RTOL,
         )
-        self.R = np.empty((3, 3))
+        self.R_ls = np.empty((3, 3))  # least-squares Newton solution (start)
+        self.t_ls = np.empty(3)
+        self.R = np.empty((3, 3))  # robust optimum
         self.t = np.empty(3)
         self.H = np.empty((6, 6))
         self.f = np.zeros(6)
@@ -375,7 +379,7 @@ class FrameStart:
         """:func:`frame_start` on one frame's (contiguous float) arrays; results in ``R``, ``t``, ``H``, ``f``."""
         code, iters = frame_start(
             nrm, off, X, sig, R_pred, t_pred, self.ip, self.fp, self.kid, self.k, self.reject_k,
-            self.R, self.t, self.H, self.f,
+            self.R_ls, self.t_ls, self.R, self.t, self.H, self.f,
         )  # fmt: skip
         return int(code), int(iters)
 

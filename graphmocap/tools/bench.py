@@ -2,18 +2,92 @@
 
 Every method runs on the same kind of take (:func:`graphmocap.baseline.bench.ring_take`: a ring of
 ``cameras`` linear cameras, one body of ``markers`` markers, every camera sees every marker, so about
-``cameras × markers`` planes per frame). The figures are wall-clock, one process, one thread.
+``cameras × markers`` planes per frame). The figures are wall-clock (and process CPU time, which a
+loaded machine inflates less), one process, one thread.
+
+``bodies`` > 1 (fixed-lag): that many independent bodies (each its own simulated take: other marker
+layout, other noise) tracked in ONE process, frame by frame in turn — what one core does for a lab that
+tracks several bodies live. ``variant='old'`` runs the engine with ``compressed_factors`` and
+``chain_window`` off (every frame a stacked ``CustomFactor`` under ``IncrementalFixedLagSmoother``,
+the path before the compressed factors), so old and new can be timed side by side in one run.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
 from graphmocap.baseline.bench import bench_baseline, ring_take
 
-__all__ = ["run_bench", "DEFAULT_FRAMES"]
+__all__ = ["run_bench", "DEFAULT_FRAMES", "VARIANTS", "bench_config"]
 
 DEFAULT_FRAMES = {"baseline": 20000, "fixed-lag": 3000, "batch": 10000}
+#: engine settings of each variant ("new": the defaults)
+VARIANTS = {"new": {}, "old": {"compressed_factors": False, "chain_window": False}}
+SPLIT_NAMES = ("newton", "factors", "gtsam_update", "covariance")
+
+
+def bench_config(lag_s: float = 0.1, covariance: bool = False, variant: str = "new"):
+    """The :class:`~graphmocap.engine.config.SmootherConfig` a benchmark variant runs with."""
+    from graphmocap.engine.config import SmootherConfig
+
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    return SmootherConfig(lag_s=lag_s, covariance=covariance, **VARIANTS[variant])
+
+
+def _latency_stats(lat_s: np.ndarray) -> dict:
+    lat = lat_s * 1e3
+    return {
+        "latency_ms_mean": float(lat.mean()),
+        "latency_ms_p50": float(np.percentile(lat, 50)),
+        "latency_ms_p99": float(np.percentile(lat, 99)),
+        "latency_ms_max": float(lat.max()),
+    }
+
+
+def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
+    """B bodies (one per take) through :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder`, frame by frame."""
+    from graphmocap.core.metrics import summarize
+    from graphmocap.engine.fixed_lag import FixedLagRecorder
+    from graphmocap.engine.frames import BodyFrames
+    from graphmocap.engine.init import init_pass
+    from graphmocap.engine.qestimate import resolve_q
+
+    recorders, frame_sets = [], []
+    for take in takes:
+        body = take.bodies[0]
+        frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
+        cfg_b = cfg
+        if cfg.q_is_auto:  # as track_fixed_lag: q from the take's per-frame track (not timed)
+            ip = init_pass(frames, cfg)
+            cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
+        recorders.append(FixedLagRecorder(body.name, cfg_b, rate_hz, capacity=take.n_frames))
+        frame_sets.append([frames[k] for k in range(take.n_frames)])
+    n = takes[0].n_frames
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    for k in range(n):
+        for rec, fr in zip(recorders, frame_sets, strict=True):
+            rec.push(fr[k])
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    tracks = [rec.finish() for rec in recorders]
+    body_frames = n * len(takes)
+    lat = np.concatenate([t.extra["latency_s"] for t in tracks])
+    split = np.sum([rec.tracker.split for rec in recorders], axis=0) / body_frames * 1e3
+    rmse = [summarize(t, take.truth["body"])["rmse_translation_mm"] for t, take in zip(tracks, takes, strict=True)]
+    rep = {
+        "seconds": wall,
+        "cpu_seconds": cpu,
+        "body_frames_per_second": body_frames / wall,
+        "cpu_body_frames_per_second": body_frames / cpu,
+        "frames_per_second": body_frames / wall,
+        "split_ms": {name: float(v) for name, v in zip(SPLIT_NAMES, split, strict=True)},
+        "rmse_translation_mm": float(np.mean(rmse)),
+        "resets": int(sum(rec.tracker.resets for rec in recorders)),
+    }
+    rep.update(_latency_stats(lat))
+    return rep
 
 
 def run_bench(
@@ -25,14 +99,18 @@ def run_bench(
     seed: int = 0,
     rate_hz: float = 300.0,
     covariance: bool = False,
+    bodies: int = 1,
+    variant: str = "new",
 ) -> dict:
     """Time one method.
 
     Returns
     -------
-    dict with ``method``, ``planes_per_frame``, ``frames``, ``frames_per_second``, ``seconds``,
-    ``ratio_to_10k``; fixed-lag adds ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_mean`` and
-    ``latency_ms_max`` (per-frame update time), all methods add ``rmse_translation_mm``.
+    dict with ``method``, ``variant``, ``planes_per_frame``, ``frames``, ``frames_per_second``, ``seconds``,
+    ``ratio_to_10k``, ``rmse_translation_mm``; fixed-lag adds ``bodies``, ``body_frames_per_second`` (and
+    its CPU-time twin), ``latency_ms_mean/p50/p99/max`` (per body-frame update) and ``split_ms`` (mean ms
+    per body-frame in the Newton start, factor building, the GTSAM update, the lagged covariance);
+    batch adds ``split_s`` (init, graph, solve, marginals, s).
     """
     n = int(frames or DEFAULT_FRAMES.get(method, 3000))
     rng = np.random.default_rng(seed)
@@ -42,38 +120,31 @@ def run_bench(
         rep["method"] = "baseline"
         return rep
     from graphmocap.core.metrics import summarize
-    from graphmocap.engine.config import SmootherConfig
+
+    cfg = bench_config(lag_s, covariance, variant)
+    base = {"method": method, "variant": variant, "frames": n, "covariance": covariance}
+    if method == "fixed-lag":
+        takes = [
+            ring_take(cameras, markers, n, np.random.default_rng(seed + b), rate_hz=rate_hz) for b in range(bodies)
+        ]
+        rep = _bench_fixed_lag(takes, cfg, rate_hz)
+        rep.update(base, bodies=int(bodies), lag_s=lag_s, planes_per_frame=len(takes[0].observations) / n)
+        rep["ratio_to_10k"] = rep["frames_per_second"] / 10000.0
+        return rep
+    if method != "batch":
+        raise ValueError(f"unknown method {method!r}")
+    from graphmocap.engine.batch import track_batch
 
     take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
-    cfg = SmootherConfig(lag_s=lag_s, covariance=covariance)
-    if method == "fixed-lag":
-        from graphmocap.engine.fixed_lag import track_fixed_lag
-
-        res = track_fixed_lag(take, cfg)
-    elif method == "batch":
-        from graphmocap.engine.batch import track_batch
-
-        res = track_batch(take, cfg)
-    else:
-        raise ValueError(f"unknown method {method!r}")
+    res = track_batch(take, cfg)
     track = res.tracks["body"]
-    rep = {
-        "method": method,
+    return {
+        **base,
         "planes_per_frame": len(take.observations) / n,
-        "frames": n,
         "frames_per_second": n / res.seconds,
         "seconds": res.seconds,
         "ratio_to_10k": n / res.seconds / 10000.0,
         "rmse_translation_mm": summarize(track, take.truth["body"])["rmse_translation_mm"],
-        "covariance": covariance,
+        "split_s": res.info.get("seconds", {}),
+        "solver": res.info.get("solver", {}).get("body"),
     }
-    if method == "fixed-lag":
-        lat = track.extra["latency_s"] * 1e3
-        rep.update(
-            latency_ms_p50=float(np.percentile(lat, 50)),
-            latency_ms_p99=float(np.percentile(lat, 99)),
-            latency_ms_mean=float(lat.mean()),
-            latency_ms_max=float(lat.max()),
-            lag_s=lag_s,
-        )
-    return rep

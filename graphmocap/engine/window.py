@@ -1,0 +1,547 @@
+"""The fixed-lag window as a chronological chain in ``gtsam.ISAM2`` (no periodic whole-window re-elimination).
+
+``gtsam.IncrementalFixedLagSmoother`` is ``ISAM2`` plus marginalisation of the states older than the
+lag. To make those states leaves of the Bayes tree it passes, on every update that marginalises, the
+ordering constraint "old keys first, *every other key in one group*"; COLAMD is then free to order the
+re-eliminated part of the window as it likes, the newest states need not end up at the root, and the
+next updates re-eliminate a path that grows frame by frame (measured: 8, 10, … 44 variables, then 64 =
+the whole window, where ISAM2 switches to a batch step that re-linearises *every* factor — a Python
+``CustomFactor`` callback each — every ~20 frames: the 2 ms p99 spikes).
+
+:class:`ChainWindow` drives ``ISAM2`` directly: new states enter with ISAM2's default constraint (the
+new factors' keys last, i.e. at the root), so the tree stays a chain ordered by time, every update
+re-eliminates only the top few cliques (8 variables), and the states that leave the window are the
+leaves ``ISAM2.marginalizeLeaves`` needs. It keeps the interface of ``IncrementalFixedLagSmoother``
+that :class:`~graphmocap.engine.fixed_lag.FixedLagTracker` uses (``update(graph, values, timestamps)``,
+``calculateEstimate*``, ``marginalCovariance``), so either can sit under the tracker.
+
+The lagged covariance. ``ISAM2.marginalCovariance`` of the oldest state costs 0.3–0.45 ms (the path
+from the root down to that leaf is recomputed after every update). :class:`InformationChain` keeps,
+beside ISAM2, the *same* linear system in information form: each factor is linearised once by GTSAM
+(``factor.linearize(θ).information()``, at ISAM2's own linearisation point θ), again only when ISAM2
+re-linearises one of its states (a state whose ``|δ|∞`` reached the threshold before the update), and a
+state leaving the window is eliminated (Schur complement) exactly as ``marginalizeLeaves`` does. The
+system is block-tridiagonal in the 12-dimensional states ``[X_j, V_j]``; the marginal covariance of the
+oldest state is one backward recursion ``Q_j = Λ_jj − Λ_j,j+1 Q_{j+1}⁻¹ Λ_j+1,j`` over the window,
+compiled (≈ 30 Cholesky steps of 12×12). A test checks it against ``gtsam.Marginals`` on ISAM2's factors.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import gtsam
+import numpy as np
+from numba import njit
+
+__all__ = ["ChainWindow", "InformationChain", "chain_marginal_covariances"]
+
+_S = 12  # state dimension: X (Pose3, 6) then V (Vector6, 6)
+
+
+@njit(cache=True)
+def _chol12(A, L):
+    """Cholesky ``A = L Lᵀ`` of a symmetric (12, 12) matrix into ``L``; False if not positive definite."""
+    for i in range(_S):
+        for j in range(i + 1):
+            s = A[i, j]
+            for m in range(j):
+                s -= L[i, m] * L[j, m]
+            if i == j:
+                if s <= 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+        for j in range(i + 1, _S):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _oldest_marginal(D, E, start, M, cap, out):
+    """(6, 6) pose block of ``[Λ⁻¹]_00`` of the block-tridiagonal window; False if not positive definite.
+
+    ``D[(start + j) % cap]`` (12, 12): unary information of state j (its marginal prior included);
+    ``E[(start + j) % cap]`` (24, 24): information of the factors between states j−1 and j (j ≥ 1).
+    Backward Schur recursion from the newest state: ``Q_j = Λ_jj − C_j Q_{j+1}⁻¹ C_jᵀ``, ``C_j = Λ_j,j+1``.
+    """
+    Q = np.empty((_S, _S))
+    L = np.empty((_S, _S))
+    W = np.empty((_S, _S))
+    j = M - 1
+    s = (start + j) % cap
+    Q[:, :] = D[s]
+    if j > 0:
+        Q += E[s][_S:, _S:]
+    while j > 0:
+        # Q_{j−1} = Λ_{j−1,j−1} − C Q_j⁻¹ Cᵀ with C = E_j[:12, 12:]; W = L⁻¹ Cᵀ, C Q⁻¹ Cᵀ = WᵀW
+        if not _chol12(Q, L):
+            return False
+        s = (start + j) % cap
+        Ej = E[s]
+        for c in range(_S):  # forward substitution, column c of Cᵀ = row c of C
+            for i in range(_S):
+                acc = Ej[c, _S + i]
+                for m in range(i):
+                    acc -= L[i, m] * W[m, c]
+                W[i, c] = acc / L[i, i]
+        j -= 1
+        s0 = (start + j) % cap
+        for a in range(_S):
+            for b in range(a + 1):
+                acc = D[s0][a, b] + Ej[a, b]
+                if j > 0:
+                    acc += E[s0][_S + a, _S + b]
+                for m in range(_S):
+                    acc -= W[m, a] * W[m, b]
+                Q[a, b] = acc
+                Q[b, a] = acc
+    return _pose_block_of_inverse(Q, L, out)
+
+
+@njit(cache=True)
+def _pose_block_of_inverse(A, L, out):
+    """``out = [A⁻¹][:6, :6]`` of a symmetric positive definite (12, 12) ``A`` (Cholesky; False if not PD)."""
+    if not _chol12(A, L):
+        return False
+    Linv = np.zeros((_S, _S))
+    for c in range(_S):
+        for i in range(c, _S):
+            acc = 1.0 if i == c else 0.0
+            for m in range(c, i):
+                acc -= L[i, m] * Linv[m, c]
+            Linv[i, c] = acc / L[i, i]
+    for a in range(6):  # A⁻¹ = L⁻ᵀ L⁻¹
+        for b in range(6):
+            acc = 0.0
+            for m in range(max(a, b), _S):
+                acc += Linv[m, a] * Linv[m, b]
+            out[a, b] = acc
+    return True
+
+
+@njit(cache=True)
+def _schur_step(Pprev, C, transpose, base, L, W, out):
+    """``out = base − Cᵀ Pprev⁻¹ C`` (``transpose``: ``base − C Pprev⁻¹ Cᵀ``); False if Pprev is not PD."""
+    if not _chol12(Pprev, L):
+        return False
+    for c in range(_S):  # W = L⁻¹ C (or L⁻¹ Cᵀ)
+        for i in range(_S):
+            acc = C[c, i] if transpose else C[i, c]
+            for m in range(i):
+                acc -= L[i, m] * W[m, c]
+            W[i, c] = acc / L[i, i]
+    for a in range(_S):
+        for b in range(a + 1):
+            acc = base[a, b]
+            for m in range(_S):
+                acc -= W[m, a] * W[m, b]
+            out[a, b] = acc
+            out[b, a] = acc
+    return True
+
+
+@njit(cache=True)
+def _chain_marginals(D, E, out):
+    """Pose blocks of the diagonal of ``Λ⁻¹`` for a block-tridiagonal chain of F states.
+
+    ``D[j]`` unary information of state j, ``E[j]`` (j ≥ 1) information between states j−1 and j.
+    Forward ``P_j = Λ_jj − C_{j−1}ᵀ P_{j−1}⁻¹ C_{j−1}``, backward ``Q_j = Λ_jj − C_j Q_{j+1}⁻¹ C_jᵀ``
+    (``C_j = Λ_j,j+1``); the marginal information of state j is ``P_j + Q_j − Λ_jj``.
+    """
+    F = D.shape[0]
+    Lam = np.empty((F, _S, _S))
+    for j in range(F):
+        Lam[j] = D[j]
+        if j > 0:
+            Lam[j] += E[j][_S:, _S:]
+        if j + 1 < F:
+            Lam[j] += E[j + 1][:_S, :_S]
+    P = np.empty((F, _S, _S))
+    Q = np.empty((F, _S, _S))
+    L = np.empty((_S, _S))
+    W = np.empty((_S, _S))
+    P[0] = Lam[0]
+    for j in range(1, F):
+        if not _schur_step(P[j - 1], E[j][:_S, _S:], False, Lam[j], L, W, P[j]):
+            return False
+    Q[F - 1] = Lam[F - 1]
+    for j in range(F - 2, -1, -1):
+        if not _schur_step(Q[j + 1], E[j + 1][:_S, _S:], True, Lam[j], L, W, Q[j]):
+            return False
+    for j in range(F):
+        if not _pose_block_of_inverse(P[j] + Q[j] - Lam[j], L, out[j]):
+            return False
+    return True
+
+
+def chain_marginal_covariances(
+    linear_graph: gtsam.GaussianFactorGraph, states: list[tuple[int, int]]
+) -> np.ndarray | None:
+    """(F, 6, 6) marginal covariances of the poses of a chain of states from its linearised graph.
+
+    ``states``: (X key, V key) of each state in time order. Every factor must touch one state or two
+    consecutive ones (the batch graph: frame factors, WNOA priors, strobe interpolation); else None.
+    Equal to ``gtsam.Marginals(graph, values).marginalCovariance(X(k))`` (a test checks), in O(F).
+    """
+    F = len(states)
+    slot = {}
+    offset = {}
+    for j, (xk, vk) in enumerate(states):
+        slot[xk], slot[vk] = j, j
+        offset[xk], offset[vk] = 0, 6
+    D = np.zeros((F, _S, _S))
+    E = np.zeros((F, 2 * _S, 2 * _S))
+    for i in range(linear_graph.size()):
+        f = linear_graph.at(i)
+        if f is None:
+            continue
+        keys = list(f.keys())
+        try:
+            js = [slot[key] for key in keys]
+        except KeyError:
+            return None
+        lo, hi = min(js), max(js)
+        if hi - lo > 1:
+            return None
+        offs = np.array([offset[key] + (_S if j > lo else 0) for key, j in zip(keys, js, strict=True)], np.int64)
+        _scatter_add(D[lo] if hi == lo else E[hi], f.information(), offs)
+    out = np.empty((F, 6, 6))
+    return out if _chain_marginals(D, E, out) else None
+
+
+@njit(cache=True)
+def _scatter_add(dst, info, offs):
+    """``dst[o_a:o_a+6, o_b:o_b+6] += info[6a:6a+6, 6b:6b+6]`` for the factor's keys' offsets ``offs``."""
+    n = offs.shape[0]
+    for a in range(n):
+        for b in range(n):
+            oa, ob = offs[a], offs[b]
+            for i in range(6):
+                for j in range(6):
+                    dst[oa + i, ob + j] += info[6 * a + i, 6 * b + j]
+
+
+@njit(cache=True)
+def _eliminate_oldest(D, E, s0, s1, prior):
+    """Schur complement of the oldest state onto the next: ``prior = E₁₁ − C ᵀ (D₀ + E₀₀)⁻¹ C``; D[s1] += prior."""
+    A = D[s0] + E[s1][:_S, :_S]
+    L = np.empty((_S, _S))
+    if not _chol12(A, L):
+        return False
+    W = np.empty((_S, _S))
+    for c in range(_S):  # W = L⁻¹ C, C = E[s1][:12, 12:]
+        for i in range(_S):
+            acc = E[s1][i, _S + c]
+            for m in range(i):
+                acc -= L[i, m] * W[m, c]
+            W[i, c] = acc / L[i, i]
+    for a in range(_S):
+        for b in range(a + 1):
+            acc = E[s1][_S + a, _S + b]
+            for m in range(_S):
+                acc -= W[m, a] * W[m, b]
+            prior[a, b] = acc
+            prior[b, a] = acc
+    D[s1] += prior
+    E[s1][:, :] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _relinearized_rows(d, M, thr_x, thr_v, out):
+    """Slots (0..M−1) with ``|δ| > threshold`` in some component; ``d`` = ISAM2's δ, keys sorted (all V, then all X)."""
+    n = 0
+    for r in range(2 * M):
+        thr = thr_v if r < M else thr_x
+        big = False
+        for i in range(6):
+            if abs(d[6 * r + i]) > thr:
+                big = True
+        if big:
+            out[n] = r % M
+            n += 1
+    return n
+
+
+class InformationChain:
+    """The window's linear system in information form, beside ISAM2 (module docstring).
+
+    Slots hold consecutive states ``[X_j, V_j]``; each factor is *unary* (keys of one state) or an
+    *edge* (keys of two consecutive states). Anything else (a factor across non-adjacent states) makes
+    the chain invalid, and :meth:`ChainWindow.marginalCovariance` falls back to ISAM2.
+    """
+
+    def __init__(self, capacity: int = 64) -> None:
+        self.cap = int(capacity)
+        self.D = np.zeros((self.cap, _S, _S))
+        self.E = np.zeros((self.cap, 2 * _S, 2 * _S))
+        self.start = 0
+        self.M = 0
+        self.valid = True
+        self.slot_of: dict[int, int] = {}  # key → absolute slot number
+        self.base = 0  # absolute slot number of the oldest slot
+        self.keys: list[tuple[int, int]] = []  # (X key, V key) per slot, oldest first
+        self.unary: list[list] = []  # factors per slot
+        self.edge: list[list] = []  # factors between slot j−1 and j, per slot j
+        self.prior = np.zeros((_S, _S))  # marginal prior on the oldest slot (from eliminated states)
+        self._out = np.empty((6, 6))
+
+    def _grow(self) -> None:
+        idx = [(self.start + j) % self.cap for j in range(self.M)]
+        D, E = self.D[idx], self.E[idx]
+        self.cap *= 2
+        self.D = np.zeros((self.cap, _S, _S))
+        self.E = np.zeros((self.cap, 2 * _S, 2 * _S))
+        self.D[: self.M], self.E[: self.M] = D, E
+        self.start = 0
+
+    def add_state(self, x_key: int, v_key: int) -> None:
+        if self.M == self.cap:
+            self._grow()
+        a = self.base + self.M
+        self.slot_of[x_key] = a
+        self.slot_of[v_key] = a
+        self.keys.append((x_key, v_key))
+        self.unary.append([])
+        self.edge.append([])
+        s = (self.start + self.M) % self.cap
+        self.D[s] = 0.0
+        self.E[s] = 0.0
+        self.M += 1
+
+    def _offset(self, key: int, first: int) -> int:
+        j = self.slot_of[key] - first
+        return _S * j + (0 if self.keys[self.slot_of[key] - self.base][0] == key else 6)
+
+    def _add_info(self, dst: np.ndarray, factor, theta: gtsam.Values, first: int) -> None:
+        """``dst += `` the factor's information at θ, its keys' blocks placed at their state offsets."""
+        lin = factor.linearize(theta)
+        offs = np.array([self._offset(key, first) for key in lin.keys()], np.int64)
+        _scatter_add(dst, lin.information(), offs)
+
+    def add_factors(self, graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values) -> None:
+        """Linearise the new factors at θ and add them to their slot (unary) or edge."""
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if f is None:
+                continue
+            try:
+                slots = {self.slot_of[key] for key in f.keys()}
+            except KeyError:
+                self.valid = False
+                return
+            lo, hi = min(slots), max(slots)
+            if hi - lo > 1 or lo < self.base:
+                self.valid = False
+                return
+            j = hi - self.base
+            s = (self.start + j) % self.cap
+            if hi == lo:
+                self.unary[j].append(f)
+                self._add_info(self.D[s], f, theta, hi)
+            else:
+                self.edge[j].append(f)
+                self._add_info(self.E[s], f, theta, lo)
+
+    def relinearize(self, slots: set[int], theta: gtsam.Values) -> None:
+        """Re-linearise every factor touching the given (absolute) slots at ISAM2's new θ."""
+        redo_u, redo_e = set(), set()
+        for a in slots:
+            j = a - self.base
+            if 0 <= j < self.M:
+                redo_u.add(j)
+                redo_e.add(j)
+                if j + 1 < self.M:
+                    redo_e.add(j + 1)
+        for j in redo_u:
+            s = (self.start + j) % self.cap
+            self.D[s] = self.prior if j == 0 else 0.0
+            for f in self.unary[j]:
+                self._add_info(self.D[s], f, theta, self.base + j)
+        for j in redo_e:
+            s = (self.start + j) % self.cap
+            self.E[s] = 0.0
+            for f in self.edge[j]:
+                self._add_info(self.E[s], f, theta, self.base + j - 1)
+
+    def marginalise_oldest(self) -> None:
+        """Eliminate the oldest state (Schur complement onto the next): what ``marginalizeLeaves`` keeps."""
+        if self.M > 1:
+            # the edge's information now lives in the prior (D of the new oldest = its unary + prior)
+            s1 = (self.start + 1) % self.cap
+            if not _eliminate_oldest(self.D, self.E, self.start, s1, self.prior):
+                self.valid = False
+            self.edge[1] = []
+        for key in self.keys[0]:
+            self.slot_of.pop(key, None)
+        self.keys.pop(0)
+        self.unary.pop(0)
+        self.edge.pop(0)
+        self.start = (self.start + 1) % self.cap
+        self.base += 1
+        self.M -= 1
+
+    def oldest_covariance(self) -> np.ndarray | None:
+        """(6, 6) marginal covariance of the oldest state's pose (``[ω, v]``), None if not available."""
+        if not self.valid or self.M == 0:
+            return None
+        if not _oldest_marginal(self.D, self.E, self.start, self.M, self.cap, self._out):
+            return None
+        return self._out.copy()
+
+
+class ChainWindow:
+    """Sliding window of ``(pose, velocity)`` states in ``gtsam.ISAM2``, ordered by time.
+
+    Parameters
+    ----------
+    lag_s : float
+        States whose timestamp is older than the newest timestamp minus ``lag_s`` are marginalised
+        after each update (the rule of ``IncrementalFixedLagSmoother``).
+    params : gtsam.ISAM2Params
+    """
+
+    def __init__(
+        self,
+        lag_s: float,
+        params: gtsam.ISAM2Params,
+        relinearize_threshold: float = 0.1,
+        relinearize_threshold_velocity: float = 0.1,
+        relinearize_skip: int = 1,
+        track_information: bool = False,
+    ) -> None:
+        self.lag_s = float(lag_s)
+        self.isam = gtsam.ISAM2(params)
+        self._states: deque[tuple[float, tuple[int, ...]]] = deque()  # (timestamp, keys), oldest first
+        # as set in params (ISAM2Params does not read it back): poses, velocities
+        self._thr = (float(relinearize_threshold), float(relinearize_threshold_velocity))
+        self._rows = np.empty(256, np.int64)
+        self._skip = max(1, int(relinearize_skip))
+        self._updates = 0
+        # the same linear system in information form, for a cheap lagged covariance (module docstring)
+        self.chain = InformationChain() if track_information else None
+
+    # ----------------------------------------------------------------------------- IFLS interface
+    def update(
+        self,
+        graph: gtsam.NonlinearFactorGraph | None = None,
+        values: gtsam.Values | None = None,
+        timestamps: dict[int, float] | None = None,
+    ) -> None:
+        """Add factors and new states (``timestamps``: key → time, s), update, marginalise the old states."""
+        chain = self.chain if self.chain is not None and self.chain.valid else None
+        relin: set[int] = set()
+        self._updates += 1
+        if chain is not None and self._updates % self._skip == 0:
+            # the states ISAM2 will re-linearise in this update: |δ|∞ ≥ threshold now (ISAM2's own test)
+            relin = self._relinearized_slots(chain)
+        if graph is None:
+            self.isam.update()
+            if chain is not None:
+                chain.relinearize(set(range(chain.base, chain.base + chain.M)), self.isam.getLinearizationPoint())
+            return
+        self.isam.update(graph, values)
+        if chain is not None:
+            new = [key for key in (timestamps or {}) if key not in chain.slot_of]
+            if len(new) == 2:
+                xk, vk = sorted(new, key=lambda key: gtsam.Symbol(key).chr() != ord("x"))
+                chain.add_state(xk, vk)
+            elif new:
+                chain.valid = False
+            theta = self.isam.getLinearizationPoint()
+            if relin:
+                chain.relinearize(relin, theta)
+            if chain.valid:
+                chain.add_factors(graph, theta)
+        if timestamps:
+            t = max(timestamps.values())
+            if self._states and self._states[-1][0] == t:  # more keys of the newest state
+                t0, keys = self._states.pop()
+                self._states.append((t0, keys + tuple(timestamps)))
+            else:
+                self._states.append((t, tuple(timestamps)))
+            self._marginalise_before(t - self.lag_s)
+
+    def _marginalise_before(self, t_min: float) -> None:
+        old: list[int] = []
+        while len(self._states) > 1 and self._states[0][0] < t_min:
+            old.extend(self._states.popleft()[1])
+        if not old:
+            return
+        leaves = gtsam.KeyList()
+        for key in old:
+            leaves.push_back(key)
+        try:
+            self.isam.marginalizeLeaves(leaves)
+        except RuntimeError:
+            # a batch step (many variables re-linearised at once) may have reordered the tree: force a
+            # re-elimination in time order, then the old states are leaves again
+            self._reorder_by_time(old)
+            self.isam.marginalizeLeaves(leaves)
+        chain = self.chain
+        if chain is not None and chain.valid:
+            for _ in range(len(old) // 2):
+                chain.marginalise_oldest()
+
+    def _relinearized_slots(self, chain: InformationChain) -> set[int]:
+        """Slots with a state whose ``|δ|∞`` reaches the threshold (keys sorted: all V, then all X)."""
+        if chain.M == 0:
+            return set()
+        d = self.isam.getDelta().vector()
+        if d.shape[0] != 12 * chain.M:
+            chain.valid = False
+            return set()
+        if self._rows.shape[0] < 2 * chain.M:
+            self._rows = np.empty(2 * chain.M, np.int64)
+        n = _relinearized_rows(d, chain.M, self._thr[0], self._thr[1], self._rows)
+        return {chain.base + int(r) for r in self._rows[:n]}
+
+    def _reorder_by_time(self, old: list[int]) -> None:
+        groups = gtsam.KeyGroupMap()
+        keys = gtsam.KeyList()
+        for key in old:
+            groups.insert2(key, 0)
+            keys.push_back(key)
+        for i, (_, ks) in enumerate(self._states):
+            for key in ks:
+                groups.insert2(key, i + 1)
+                keys.push_back(key)
+        params = gtsam.ISAM2UpdateParams()
+        params.constrainedKeys = groups
+        params.extraReelimKeys = keys
+        self.isam.update(gtsam.NonlinearFactorGraph(), gtsam.Values(), params)
+
+    def calculateEstimate(self) -> gtsam.Values:  # noqa: N802 - GTSAM's name
+        return self.isam.calculateEstimate()
+
+    def calculateEstimatePose3(self, key: int) -> gtsam.Pose3:  # noqa: N802
+        return self.isam.calculateEstimatePose3(key)
+
+    def calculateEstimateVector(self, key: int) -> np.ndarray:  # noqa: N802
+        return self.isam.calculateEstimateVector(key)
+
+    def marginalCovariance(self, key: int) -> np.ndarray:  # noqa: N802
+        """Marginal covariance of ``key``; the oldest pose from :class:`InformationChain` when it is kept."""
+        chain = self.chain
+        if chain is not None and chain.valid and chain.M and key == chain.keys[0][0]:
+            cov = chain.oldest_covariance()
+            if cov is not None:
+                return cov
+        return self.isam.marginalCovariance(key)
+
+    def getFactors(self) -> gtsam.NonlinearFactorGraph:  # noqa: N802
+        return self.isam.getFactorsUnsafe()
+
+    def getLinearizationPoint(self) -> gtsam.Values:  # noqa: N802
+        return self.isam.getLinearizationPoint()
+
+    def getISAM2Result(self):  # noqa: N802 - not kept; the window never needs it
+        raise NotImplementedError("ChainWindow does not keep the ISAM2Result")
+
+    @property
+    def window_keys(self) -> list[int]:
+        """Keys of the states in the window, oldest first."""
+        return [key for _, ks in self._states for key in ks]
