@@ -1,10 +1,15 @@
-"""Side-by-side speed of the three methods in one run (same machine state, same kind of take).
+"""Side-by-side speed of the methods in one run, the engine's old and new path next to each other.
 
-    python benchmarks/bench_methods.py [--cameras 12 40] [--markers 6] [--json]
+    python benchmarks/bench_methods.py [--cameras 12 40] [--markers 6] [--bodies 8] [--json]
 
-For each camera count: baseline (frames/s, ratio to the document's 10,000 frames/s), fixed-lag
-(per-frame update latency mean/p50/p99, with and without the lagged marginal covariance), batch
-(seconds for 10,000 frames), and the ratios between them. Uses ``graphmocap.tools.bench.run_bench``.
+For each camera count: baseline (frames/s, ratio to the document's 10,000 frames/s); fixed-lag old and
+new (per-frame update mean/p50/p99/max ms, body-frames/s wall-clock and CPU time, the time split in
+Newton start / factor building / GTSAM update / lagged covariance), without and with the lagged
+covariance; batch old and new (seconds for 10,000 frames, split init/graph/solve/marginals); and
+``--bodies`` bodies tracked in one process by the new engine. "old" = ``compressed_factors`` and
+``chain_window`` off: every frame one stacked ``CustomFactor`` under ``IncrementalFixedLagSmoother``
+and the Python Gauss–Newton batch — the engine before this change, in the same process and machine
+state. Uses ``graphmocap.tools.bench.run_bench``.
 """
 
 from __future__ import annotations
@@ -15,6 +20,25 @@ import json
 from graphmocap.tools.bench import run_bench
 
 
+def _fl_line(name: str, r: dict) -> str:
+    sp = r["split_ms"]
+    return (
+        f"  {name:<16} mean {r['latency_ms_mean']:.3f} p50 {r['latency_ms_p50']:.3f} p99 {r['latency_ms_p99']:.3f} "
+        f"max {r['latency_ms_max']:.2f} ms | {r['body_frames_per_second']:>6,.0f} body-frames/s "
+        f"(CPU {r['cpu_body_frames_per_second']:>6,.0f}) | split newton {sp['newton']:.3f} factors {sp['factors']:.3f} "
+        f"gtsam {sp['gtsam_update']:.3f} cov {sp['covariance']:.3f} | RMSE {r['rmse_translation_mm']:.4f} mm"
+    )
+
+
+def _bt_line(name: str, r: dict) -> str:
+    sp = r["split_s"]
+    return (
+        f"  {name:<16} {r['seconds']:6.2f} s for {r['frames']} frames ({r['solver']}) | init {sp['init']:.2f} "
+        f"graph {sp['graph']:.2f} solve {sp['solve']:.2f} marginals {sp['marginals']:.2f} output {sp['output']:.2f} s"
+        f" | RMSE {r['rmse_translation_mm']:.4f} mm"
+    )
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--cameras", type=int, nargs="+", default=[12, 40])
@@ -22,36 +46,53 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baseline-frames", type=int, default=20000)
     p.add_argument("--fixed-lag-frames", type=int, default=3000)
     p.add_argument("--batch-frames", type=int, default=10000)
+    p.add_argument("--bodies", type=int, default=8, help="bodies in one process for the many-bodies run (0: skip)")
+    p.add_argument("--bodies-frames", type=int, default=1500)
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     rows = []
     run_bench("baseline", cameras=6, markers=4, frames=200)  # load the compiled kernels once
+    run_bench("fixed-lag", cameras=6, markers=4, frames=60, covariance=True)
     for cams in args.cameras:
-        base = run_bench("baseline", cameras=cams, markers=args.markers, frames=args.baseline_frames)
-        fl = run_bench("fixed-lag", cameras=cams, markers=args.markers, frames=args.fixed_lag_frames)
-        flc = run_bench("fixed-lag", cameras=cams, markers=args.markers, frames=args.fixed_lag_frames, covariance=True)
-        bt = run_bench("batch", cameras=cams, markers=args.markers, frames=args.batch_frames)
-        rows.append({"cameras": cams, "baseline": base, "fixed-lag": fl, "fixed-lag+cov": flc, "batch": bt})
+        kw = {"cameras": cams, "markers": args.markers}
+        row: dict = {"cameras": cams, "baseline": run_bench("baseline", frames=args.baseline_frames, **kw)}
+        for variant in ("old", "new"):
+            for cov in (False, True):
+                row[f"fixed-lag {variant}{' +cov' if cov else ''}"] = run_bench(
+                    "fixed-lag", frames=args.fixed_lag_frames, covariance=cov, variant=variant, **kw
+                )
+        for variant in ("old", "new"):
+            for cov in (False, True):
+                row[f"batch {variant}{' +cov' if cov else ''}"] = run_bench(
+                    "batch", frames=args.batch_frames, covariance=cov, variant=variant, **kw
+                )
+        if args.bodies:
+            for cov in (False, True):
+                row[f"{args.bodies} bodies{' +cov' if cov else ''}"] = run_bench(
+                    "fixed-lag", frames=args.bodies_frames, covariance=cov, bodies=args.bodies, **kw
+                )
+        rows.append(row)
+        base = row["baseline"]
         print(f"\n{cams} cameras x {args.markers} markers ({base['planes_per_frame']:.0f} planes/frame)")
         print(
-            f"  baseline   {base['frames_per_second']:>10,.0f} frames/s  ({base['ratio_to_10k']:.1f}x the document's "
-            f"10,000)  RMSE {base['rmse_translation_mm']:.4f} mm"
+            f"  baseline         {base['frames_per_second']:>10,.0f} frames/s  ({base['ratio_to_10k']:.1f}x the "
+            f"document's 10,000)  RMSE {base['rmse_translation_mm']:.4f} mm"
         )
-        for name, r in (("fixed-lag", fl), ("+ cov", flc)):
+        for name, r in row.items():
+            if name.startswith("fixed-lag") or "bodies" in name:
+                print(_fl_line(name, r))
+        for name, r in row.items():
+            if name.startswith("batch"):
+                print(_bt_line(name, r))
+        for cov in ("", " +cov"):
+            o, n = row[f"fixed-lag old{cov}"], row[f"fixed-lag new{cov}"]
             print(
-                f"  {name:<10} {r['frames_per_second']:>10,.0f} frames/s  update mean {r['latency_ms_mean']:.3f} ms, "
-                f"p50 {r['latency_ms_p50']:.3f}, p99 {r['latency_ms_p99']:.3f}  RMSE {r['rmse_translation_mm']:.4f} mm"
+                f"  ratios new/old fixed-lag{cov}: mean {n['latency_ms_mean'] / o['latency_ms_mean']:.2f}, "
+                f"p50 {n['latency_ms_p50'] / o['latency_ms_p50']:.2f}, p99 {n['latency_ms_p99'] / o['latency_ms_p99']:.2f}, "
+                f"CPU body-frames/s {n['cpu_body_frames_per_second'] / o['cpu_body_frames_per_second']:.2f}x"
             )
-        print(
-            f"  batch      {bt['frames_per_second']:>10,.0f} frames/s  ({bt['seconds']:.2f} s for {bt['frames']} frames)"
-            f"  RMSE {bt['rmse_translation_mm']:.4f} mm"
-        )
-        print(
-            f"  ratios: baseline/fixed-lag speed {base['frames_per_second'] / fl['frames_per_second']:.0f}x, "
-            f"baseline/batch {base['frames_per_second'] / bt['frames_per_second']:.0f}x; "
-            f"RMSE fixed-lag/baseline {fl['rmse_translation_mm'] / base['rmse_translation_mm']:.3f}, "
-            f"batch/baseline {bt['rmse_translation_mm'] / base['rmse_translation_mm']:.3f}"
-        )
+            ob, nb = row[f"batch old{cov}"], row[f"batch new{cov}"]
+            print(f"  ratio new/old batch{cov}: {nb['seconds'] / ob['seconds']:.2f}")
     if args.json:
         print(json.dumps(rows))
     return 0

@@ -99,22 +99,44 @@ def _add_bench(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--lag", type=float, default=0.1, help="fixed-lag window (s)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--bodies", type=int, default=1, help="fixed-lag: independent bodies tracked in one process")
+    p.add_argument("--covariance", action="store_true", help="smoothers: compute the marginal covariances too")
+    p.add_argument(
+        "--variant", default="new", choices=["new", "old"], help="old: compressed factors and the chain window off"
+    )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_bench)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    from graphmocap.cli.main import CliError
     from graphmocap.tools.bench import run_bench
 
+    if args.bodies < 1:
+        raise CliError(f"--bodies must be at least 1, got {args.bodies}")
     rep = run_bench(
-        args.method, cameras=args.cameras, markers=args.markers, frames=args.frames, lag_s=args.lag, seed=args.seed
+        args.method,
+        cameras=args.cameras,
+        markers=args.markers,
+        frames=args.frames,
+        lag_s=args.lag,
+        seed=args.seed,
+        covariance=args.covariance,
+        bodies=args.bodies,
+        variant=args.variant,
     )
     line = (
         f"{rep['method']}: {rep['frames']} frames, {rep['planes_per_frame']:.1f} planes/frame: "
         f"{rep['frames_per_second']:,.0f} frames/s ({rep['frames_per_second'] / 10000:.2f}x the document's 10,000 frames/s)"
     )
     if "latency_ms_p50" in rep:
-        line += f"; update latency p50 {rep['latency_ms_p50']:.3f} ms, p99 {rep['latency_ms_p99']:.3f} ms"
+        line = (
+            f"{rep['method']} ({rep['variant']}): {rep['bodies']} bodies x {rep['frames']} frames, "
+            f"{rep['planes_per_frame']:.1f} planes/frame: {rep['body_frames_per_second']:,.0f} body-frames/s "
+            f"(CPU time: {rep['cpu_body_frames_per_second']:,.0f}); update ms mean {rep['latency_ms_mean']:.3f}, "
+            f"p50 {rep['latency_ms_p50']:.3f}, p99 {rep['latency_ms_p99']:.3f}, max {rep['latency_ms_max']:.3f}; "
+            "split ms " + ", ".join(f"{k} {v:.3f}" for k, v in rep["split_ms"].items())
+        )
     print(line)
     if args.json:
         print(json.dumps(rep))

@@ -219,6 +219,7 @@ class FixedLagTracker:
         status = "solved" if init.ok else "predicted"
         t_update = _time.perf_counter()
         self.split[1] += t_update - t_built
+        info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
@@ -226,7 +227,9 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
-        self.split[2] += _time.perf_counter() - t_update
+        mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
+        self.split[2] += _time.perf_counter() - t_update - mirror
+        self.split[3] += mirror
         return self._after_update(k, t, pose, vel, status, init.iterations)
 
     def _start(

@@ -29,6 +29,7 @@ compiled (≈ 30 Cholesky steps of 12×12). A test checks it against ``gtsam.Mar
 from __future__ import annotations
 
 import math
+import time
 from collections import deque
 
 import gtsam
@@ -421,6 +422,8 @@ class ChainWindow:
         self._rows = np.empty(256, np.int64)
         self._skip = max(1, int(relinearize_skip))
         self._updates = 0
+        self.last_result: gtsam.ISAM2Result | None = None  # of the last update (variables re-eliminated, ...)
+        self.information_seconds = 0.0  # time spent keeping the information-form mirror (benchmarks)
         # the same linear system in information form, for a cheap lagged covariance (module docstring)
         self.chain = InformationChain() if track_information else None
 
@@ -435,15 +438,18 @@ class ChainWindow:
         chain = self.chain if self.chain is not None and self.chain.valid else None
         relin: set[int] = set()
         self._updates += 1
+        t0 = time.perf_counter()
         if chain is not None and self._updates % self._skip == 0:
-            # the states ISAM2 will re-linearise in this update: |δ|∞ ≥ threshold now (ISAM2's own test)
+            # the states ISAM2 will re-linearise in this update: |δ| > threshold now (ISAM2's own test)
             relin = self._relinearized_slots(chain)
+        self.information_seconds += time.perf_counter() - t0
         if graph is None:
-            self.isam.update()
+            self.last_result = self.isam.update()
             if chain is not None:
                 chain.relinearize(set(range(chain.base, chain.base + chain.M)), self.isam.getLinearizationPoint())
             return
-        self.isam.update(graph, values)
+        self.last_result = self.isam.update(graph, values)
+        t0 = time.perf_counter()
         if chain is not None:
             new = [key for key in (timestamps or {}) if key not in chain.slot_of]
             if len(new) == 2:
@@ -456,6 +462,7 @@ class ChainWindow:
                 chain.relinearize(relin, theta)
             if chain.valid:
                 chain.add_factors(graph, theta)
+        self.information_seconds += time.perf_counter() - t0
         if timestamps:
             t = max(timestamps.values())
             if self._states and self._states[-1][0] == t:  # more keys of the newest state
@@ -483,8 +490,10 @@ class ChainWindow:
             self.isam.marginalizeLeaves(leaves)
         chain = self.chain
         if chain is not None and chain.valid:
+            t0 = time.perf_counter()
             for _ in range(len(old) // 2):
                 chain.marginalise_oldest()
+            self.information_seconds += time.perf_counter() - t0
 
     def _relinearized_slots(self, chain: InformationChain) -> set[int]:
         """Slots with a state whose ``|δ|∞`` reaches the threshold (keys sorted: all V, then all X)."""

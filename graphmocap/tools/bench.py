@@ -66,6 +66,10 @@ def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
         recorders.append(FixedLagRecorder(body.name, cfg_b, rate_hz, capacity=take.n_frames))
         frame_sets.append([frames[k] for k in range(take.n_frames)])
     n = takes[0].n_frames
+    # warm up (the compiled kernels load from numba's cache on first call): a throwaway tracker, untimed
+    warm = FixedLagRecorder("warm-up", recorders[0].cfg, rate_hz, capacity=64)
+    for fp in frame_sets[0][: min(40, n)]:
+        warm.push(fp)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for k in range(n):
         for rec, fr in zip(recorders, frame_sets, strict=True):

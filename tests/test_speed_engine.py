@@ -1,0 +1,118 @@
+"""The fast engine paths: compiled robust start, ISAM2 chain window, lagged and batch covariances, switches."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from graphmocap.baseline.bench import ring_take
+from graphmocap.engine.batch import _marginals, build_batch_problem, gtsam_optimize, track_batch
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.fixed_lag import FixedLagTracker
+from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.graph import V, X
+from graphmocap.factors.compressed import frame_information, robust_frame_optimum
+from graphmocap.perframe.robust import FrameStart
+
+Q = {"q_rotation": 0.5, "q_translation": 0.05}
+
+
+@pytest.fixture(scope="module")
+def ring():
+    return ring_take(12, 6, 160, np.random.default_rng(4), rate_hz=300.0)
+
+
+def _frames_with_gap(take, gap=range(70, 82)):
+    """The take's frames, with the planes of ``gap`` removed (the motion prior carries those)."""
+    frames = BodyFrames(take, take.bodies[0])
+    out = []
+    for k in range(take.n_frames):
+        fp = frames[k]
+        out.append(fp.subset(np.zeros(fp.n, bool)) if k in gap else fp)
+    return out
+
+
+@pytest.mark.parametrize("kernel", ["cauchy", "huber", "tukey", "geman_mcclure", "none"])
+def test_compiled_refine_matches_numpy_reference(kernel):
+    rng = np.random.default_rng(2)
+    pose = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+    pts = rng.normal(size=(6, 3))[np.arange(90) % 6] * 0.06
+    n = rng.normal(size=(90, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    s = np.full(90, 1e-4)
+    M = pose.matrix()
+    d = np.einsum("ij,ij->i", n, pts @ M[:3, :3].T + M[:3, 3]) + s * rng.normal(size=90)
+    d[:5] += 40 * s[:5]  # wrong IDs
+    start = pose.compose(gtsam.Pose3.Expmap(rng.normal(size=6) * 2e-5))
+    fs = FrameStart(kernel, 3.0)
+    S = start.matrix()
+    conv, n_in, cond = fs.refine(n, d, pts, s, S[:3, :3].copy(), S[:3, 3].copy())
+    ref, _, ref_conv = robust_frame_optimum(start, n, d, pts, s, kernel, 3.0, tolerance=1e-13)
+    assert conv and ref_conv
+    assert np.abs(fs.t - ref.translation()).max() < 1e-9
+    assert np.abs(fs.R - ref.rotation().matrix()).max() < 1e-9
+    H = frame_information(ref, n, d, pts, s, kernel, 3.0)
+    np.testing.assert_allclose(fs.H, H, rtol=1e-6, atol=1e-6 * np.abs(H).max())
+    assert cond == pytest.approx(np.linalg.cond(H), rel=1e-6)
+    assert n_in == 85 or kernel == "none"
+
+
+def test_lagged_covariance_matches_gtsam_marginals(ring):
+    """The information-form mirror gives ISAM2's own marginal of the lagged pose, also across a gap."""
+    tracker = FixedLagTracker(SmootherConfig(covariance=True, **Q), rate_hz=300.0)
+    checked = 0
+    for fp in _frames_with_gap(ring):
+        est = tracker.push(fp)
+        if est.lagged_frame is None or est.lagged_frame % 7:
+            continue
+        key = X(est.lagged_frame)
+        window = tracker.smoother
+        ref = gtsam.Marginals(window.getFactors(), window.getLinearizationPoint()).marginalCovariance(key)
+        assert window.chain.valid
+        np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+        checked += 1
+    assert checked >= 15
+
+
+def test_chain_window_reeliminates_only_the_top(ring):
+    """The time-ordered chain re-eliminates a handful of variables per update; IFLS grows to the whole window."""
+    frames = BodyFrames(ring, ring.bodies[0])
+    counts = {}
+    for chain in (True, False):
+        tracker = FixedLagTracker(SmootherConfig(covariance=False, chain_window=chain, **Q), rate_hz=300.0)
+        counts[chain] = []
+        for k in range(ring.n_frames):
+            tracker.push(frames[k])
+            result = tracker.smoother.last_result if chain else tracker.smoother.getISAM2Result()
+            if k > 40:
+                counts[chain].append(result.getVariablesReeliminated())
+    window_variables = 2 * (tracker.lag_frames + 1)
+    assert max(counts[True]) <= 12 and np.mean(counts[True]) < 9
+    assert max(counts[False]) >= 0.65 * window_variables  # ISAM2's batch step: every factor re-linearised
+
+
+def test_batch_chain_marginals_match_gtsam(ring):
+    for compressed in (True, False):
+        cfg = SmootherConfig(compressed_factors=compressed, **Q)
+        problem = build_batch_problem(BodyFrames(ring, ring.bodies[0]), cfg)
+        values, _, _ = gtsam_optimize(problem.graph, problem.initial)
+        cov = _marginals(problem, values, ring.n_frames)
+        m = gtsam.Marginals(problem.graph, values)
+        for k in (0, 1, 57, ring.n_frames - 1):
+            ref = m.marginalCovariance(X(k))
+            np.testing.assert_allclose(cov[k], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
+def test_compression_switch(ring):
+    frames = BodyFrames(ring, ring.bodies[0])
+    on = build_batch_problem(frames, SmootherConfig(**Q))
+    off = build_batch_problem(frames, SmootherConfig(compressed_factors=False, **Q))
+    assert on.custom_factors == 0  # every frame of this take is well determined: all built-in factors
+    assert off.custom_factors == ring.n_frames  # the old path: a stacked CustomFactor per frame
+    res_on = track_batch(ring, SmootherConfig(covariance=False, **Q))
+    res_off = track_batch(ring, SmootherConfig(covariance=False, compressed_factors=False, **Q))
+    assert res_on.info["solver"]["body"] == "gtsam-lm" and res_off.info["solver"]["body"] == "python-gn"
+    gap = np.abs(res_on.tracks["body"].position - res_off.tracks["body"].position).max()
+    assert gap < 2e-6  # first-order equal: far below the 15 µm error of either
+    _ = V  # (keys of the velocity states are part of the chain above)
