@@ -6,7 +6,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphmocap.baseline.bench import ring_take
+from graphmocap.sim.ring import ring_take
 from graphmocap.engine.batch import _marginals, build_batch_problem, gtsam_optimize, track_batch
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.fixed_lag import FixedLagTracker

@@ -43,7 +43,8 @@ class FastStart:
 
     Attributes
     ----------
-    pose : the least-squares Newton solution (what :func:`~graphmocap.engine.init.newton_init` returns)
+    pose : the frame's start: its robust optimum when compressed, else the least-squares Newton solution
+        (what :func:`~graphmocap.engine.init.newton_init` returns)
     iterations : Newton iterations
     inliers : fraction of the planes within 5 σ of ``pose``
     rotation_from_prediction, translation_from_prediction : rad, m (the jump test)
@@ -97,9 +98,10 @@ def fast_start(key: int, fs: FrameStart, fp: FramePlanes, pred: gtsam.Pose3, cfg
     if code != OK:
         return None
     f = fs.f
-    ls_pose = pose3(fs.R_ls, fs.t_ls)
     comp = _compressed(key, fs, fp, cfg, int(f[F_ROBUST_INLIERS]), float(f[F_COND]))
-    return FastStart(ls_pose, iters, float(f[F_INLIERS_SOL]), float(f[F_ROT]), float(f[F_TRANS]), comp)
+    # the frame's start pose: its robust optimum when compressed (as good a start, one Pose3 less), else LS
+    pose = comp.pose if comp is not None else pose3(fs.R_ls, fs.t_ls)
+    return FastStart(pose, iters, float(f[F_INLIERS_SOL]), float(f[F_ROT]), float(f[F_TRANS]), comp)
 
 
 def compress_from(key: int, fs: FrameStart | None, fp: FramePlanes, pose0: gtsam.Pose3, cfg: SmootherConfig):
