@@ -6,7 +6,6 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphmocap.sim.ring import ring_take
 from graphmocap.engine.batch import _marginals, build_batch_problem, gtsam_optimize, track_batch
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.fixed_lag import FixedLagTracker
@@ -14,6 +13,7 @@ from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import V, X
 from graphmocap.factors.compressed import frame_information, robust_frame_optimum
 from graphmocap.perframe.robust import FrameStart
+from graphmocap.sim.ring import ring_take
 
 Q = {"q_rotation": 0.5, "q_translation": 0.05}
 
