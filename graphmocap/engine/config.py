@@ -47,7 +47,8 @@ class SmootherConfig:
         iSAM2 relinearisation threshold.
     relinearize_threshold_velocity : float
         Fixed-lag with ``chain_window``: iSAM2 relinearisation threshold of the velocity states (m/s,
-        rad/s); ``relinearize_threshold`` then applies to the poses only.
+        rad/s); ``relinearize_threshold`` then applies to the poses only. Raising it to 0.1 saves a few
+        re-linearisations per frame but cost +2.5 % rotation RMSE on the default scenario.
     relinearize_skip : int
         iSAM2 relinearisation interval (updates).
     covariance : bool
@@ -97,7 +98,7 @@ class SmootherConfig:
     newton_init: bool = True
     init_reject_k: float = 3.0
     relinearize_threshold: float = 0.01
-    relinearize_threshold_velocity: float = 0.1
+    relinearize_threshold_velocity: float = 0.01
     relinearize_skip: int = 1
     covariance: bool = True
     realtime_covariance: bool = False

@@ -110,8 +110,10 @@ class FixedLagTracker:
         # buffers of the compiled per-frame start (None: compression off, the general path only)
         self._fs = frame_start_for(self.cfg)
         #: seconds spent so far in the per-frame start (Newton), building factors, the GTSAM update
-        #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only)
+        #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only);
+        #: ``last_split``: the same for the last frame pushed
         self.split = np.zeros(4)
+        self.last_split = np.zeros(4)
 
     def _new_smoother(self) -> None:
         params = gtsam.ISAM2Params()
@@ -123,12 +125,17 @@ class FixedLagTracker:
         # lag_frames frames even when lag_s is shorter than one frame interval (lag_frames >= 1)
         lag = max(self.cfg.lag_s, self.lag_frames / self.rate_hz)
         if self.cfg.chain_window:
-            # per-variable thresholds: a velocity moves by acceleration × Δt each frame (0.03–0.08 m/s,
-            # rad/s measured), and WNOA is linear in it to ~|ξ|; re-linearising for that buys nothing
+            # per-variable thresholds (poses, velocities). A velocity moves by acceleration × Δt each frame
+            # (0.03–0.08 m/s, rad/s measured); 0.1 for them was measured +2.5 % rotation RMSE on the default
+            # scenario, so the default keeps 0.01 for both, as before
             thresholds = gtsam.ISAM2ThresholdMap()
             thresholds.insert(("x", np.full(6, self.cfg.relinearize_threshold)))
             thresholds.insert(("v", np.full(6, self.cfg.relinearize_threshold_velocity)))
             params.setRelinearizeThreshold(thresholds)
+            # full back-substitution every update (wildfire threshold 0): nothing re-eliminates the old
+            # states of the chain, so with GTSAM's default 1e-3 their δ went stale by up to 1e-3 (rad, m)
+            # and the lagged output with it (measured on noise_free: 0.0011° rotation RMSE, 0.00026° now)
+            params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(0.0))
             self.smoother = ChainWindow(
                 lag + 0.5 / self.rate_hz,
                 params,
@@ -145,6 +152,7 @@ class FixedLagTracker:
         """Insert one frame and update; never raises on a GTSAM failure (the frame is marked ``reset``)."""
         k, t = fp.frame, fp.time
         t_in = _time.perf_counter()  # time split (self.split): start, factors, update, covariance
+        self.last_split[:] = 0.0
         if self._last_in is not None and (k <= self._last_in[0] or t <= self._last_in[1]):
             raise ValueError(f"frames must arrive in order: got frame {k} at {t} s after frame {self._last_in[0]}")
         self._last_in = (k, t)
@@ -196,7 +204,7 @@ class FixedLagTracker:
             return FixedLagEstimate(k, "failed", iterations=init.iterations, reset=True)
         pose0 = init.pose if init.ok else pred
         t_built = _time.perf_counter()
-        self.split[0] += t_built - t_in
+        self.last_split[0] = t_built - t_in
         graph = gtsam.NonlinearFactorGraph()
         carried = self._carry
         now = self._split(fp)
@@ -218,7 +226,7 @@ class FixedLagTracker:
         values.insert(V(k), self.vel_last)
         status = "solved" if init.ok else "predicted"
         t_update = _time.perf_counter()
-        self.split[1] += t_update - t_built
+        self.last_split[1] = t_update - t_built
         info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
@@ -228,9 +236,11 @@ class FixedLagTracker:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
-        self.split[2] += _time.perf_counter() - t_update - mirror
-        self.split[3] += mirror
-        return self._after_update(k, t, pose, vel, status, init.iterations)
+        self.last_split[2] = _time.perf_counter() - t_update - mirror
+        self.last_split[3] = mirror
+        est = self._after_update(k, t, pose, vel, status, init.iterations)
+        self.split += self.last_split
+        return est
 
     def _start(
         self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray, solved: bool = False
@@ -317,7 +327,7 @@ class FixedLagTracker:
             if self.cfg.covariance:
                 t_cov = _time.perf_counter()
                 est.lagged_covariance = self._covariance(X(kl))
-                self.split[3] += _time.perf_counter() - t_cov
+                self.last_split[3] += _time.perf_counter() - t_cov
         return est
 
     def _covariance(self, key: int) -> np.ndarray | None:

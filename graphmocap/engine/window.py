@@ -253,7 +253,10 @@ def _eliminate_oldest(D, E, s0, s1, prior):
 
 @njit(cache=True)
 def _relinearized_rows(d, M, thr_x, thr_v, out):
-    """Slots (0..M−1) with ``|δ| > threshold`` in some component; ``d`` = ISAM2's δ, keys sorted (all V, then all X)."""
+    """Rows (r < M: V of slot r, else X of slot r − M) with ``|δ| > threshold`` in some component.
+
+    ``d`` = ISAM2's δ vector, keys sorted (all V, then all X).
+    """
     n = 0
     for r in range(2 * M):
         thr = thr_v if r < M else thr_x
@@ -262,7 +265,7 @@ def _relinearized_rows(d, M, thr_x, thr_v, out):
             if abs(d[6 * r + i]) > thr:
                 big = True
         if big:
-            out[n] = r % M
+            out[n] = r  # r < M: V of slot r, else X of slot r − M
             n += 1
     return n
 
@@ -347,13 +350,20 @@ class InformationChain:
                 self.edge[j].append(f)
                 self._add_info(self.E[s], f, theta, lo)
 
-    def relinearize(self, slots: set[int], theta: gtsam.Values) -> None:
-        """Re-linearise every factor touching the given (absolute) slots at ISAM2's new θ."""
+    def relinearize(self, slots: set[int], theta: gtsam.Values, poses: set[int] | None = None) -> None:
+        """Re-linearise the factors touching the given (absolute) slots at ISAM2's new θ.
+
+        ``poses``: the slots whose *pose* moved (their unary factors too); ``None``: all of ``slots``.
+        A slot whose velocity alone moved only needs its edges (no unary factor depends on a velocity
+        but the first-state prior, which is linear).
+        """
+        poses = slots if poses is None else poses
         redo_u, redo_e = set(), set()
         for a in slots:
             j = a - self.base
             if 0 <= j < self.M:
-                redo_u.add(j)
+                if a in poses:
+                    redo_u.add(j)
                 redo_e.add(j)
                 if j + 1 < self.M:
                     redo_e.add(j + 1)
@@ -363,6 +373,8 @@ class InformationChain:
             for f in self.unary[j]:
                 self._add_info(self.D[s], f, theta, self.base + j)
         for j in redo_e:
+            if j == 0:
+                continue  # (the oldest slot has no edge: its past is in the prior)
             s = (self.start + j) % self.cap
             self.E[s] = 0.0
             for f in self.edge[j]:
@@ -437,11 +449,12 @@ class ChainWindow:
         """Add factors and new states (``timestamps``: key → time, s), update, marginalise the old states."""
         chain = self.chain if self.chain is not None and self.chain.valid else None
         relin: set[int] = set()
+        relin_poses: set[int] = set()
         self._updates += 1
         t0 = time.perf_counter()
         if chain is not None and self._updates % self._skip == 0:
             # the states ISAM2 will re-linearise in this update: |δ| > threshold now (ISAM2's own test)
-            relin = self._relinearized_slots(chain)
+            relin, relin_poses = self._relinearized_slots(chain)
         self.information_seconds += time.perf_counter() - t0
         if graph is None:
             self.last_result = self.isam.update()
@@ -459,7 +472,7 @@ class ChainWindow:
                 chain.valid = False
             theta = self.isam.getLinearizationPoint()
             if relin:
-                chain.relinearize(relin, theta)
+                chain.relinearize(relin, theta, relin_poses)
             if chain.valid:
                 chain.add_factors(graph, theta)
         self.information_seconds += time.perf_counter() - t0
@@ -495,18 +508,24 @@ class ChainWindow:
                 chain.marginalise_oldest()
             self.information_seconds += time.perf_counter() - t0
 
-    def _relinearized_slots(self, chain: InformationChain) -> set[int]:
-        """Slots with a state whose ``|δ|∞`` reaches the threshold (keys sorted: all V, then all X)."""
+    def _relinearized_slots(self, chain: InformationChain) -> tuple[set[int], set[int]]:
+        """Slots with a state whose ``|δ|`` passes the threshold, and those among them whose pose does.
+
+        ISAM2's δ vector has the keys sorted: all V, then all X (symbol characters 'v' < 'x').
+        """
         if chain.M == 0:
-            return set()
+            return set(), set()
         d = self.isam.getDelta().vector()
         if d.shape[0] != 12 * chain.M:
             chain.valid = False
-            return set()
+            return set(), set()
         if self._rows.shape[0] < 2 * chain.M:
             self._rows = np.empty(2 * chain.M, np.int64)
         n = _relinearized_rows(d, chain.M, self._thr[0], self._thr[1], self._rows)
-        return {chain.base + int(r) for r in self._rows[:n]}
+        rows = self._rows[:n]
+        slots = {chain.base + int(r % chain.M) for r in rows}
+        poses = {chain.base + int(r - chain.M) for r in rows if r >= chain.M}
+        return slots, poses
 
     def _reorder_by_time(self, old: list[int]) -> None:
         groups = gtsam.KeyGroupMap()

@@ -71,15 +71,20 @@ def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
     warm = FixedLagRecorder("warm-up", recorders[0].cfg, rate_hz, capacity=64)
     for fp in frame_sets[0][: min(40, n)]:
         warm.push(fp)
+    splits = np.zeros((n * len(takes), 4))
+    i = 0
     wall0, cpu0 = time.perf_counter(), time.process_time()
     for k in range(n):
         for rec, fr in zip(recorders, frame_sets, strict=True):
             rec.push(fr[k])
+            splits[i] = rec.tracker.last_split
+            i += 1
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     tracks = [rec.finish() for rec in recorders]
     body_frames = n * len(takes)
     lat = np.concatenate([t.extra["latency_s"] for t in tracks])
-    split = np.sum([rec.tracker.split for rec in recorders], axis=0) / body_frames * 1e3
+    split = splits.mean(axis=0) * 1e3
+    split_p50 = np.median(splits, axis=0) * 1e3  # (robust to the spikes a loaded machine adds)
     rmse = [summarize(t, take.truth["body"])["rmse_translation_mm"] for t, take in zip(tracks, takes, strict=True)]
     rep = {
         "seconds": wall,
@@ -88,6 +93,7 @@ def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
         "cpu_body_frames_per_second": body_frames / cpu,
         "frames_per_second": body_frames / wall,
         "split_ms": {name: float(v) for name, v in zip(SPLIT_NAMES, split, strict=True)},
+        "split_ms_p50": {name: float(v) for name, v in zip(SPLIT_NAMES, split_p50, strict=True)},
         "rmse_translation_mm": float(np.mean(rmse)),
         "resets": int(sum(rec.tracker.resets for rec in recorders)),
     }
@@ -113,8 +119,9 @@ def run_bench(
     -------
     dict with ``method``, ``variant``, ``planes_per_frame``, ``frames``, ``frames_per_second``, ``seconds``,
     ``ratio_to_10k``, ``rmse_translation_mm``; fixed-lag adds ``bodies``, ``body_frames_per_second`` (and
-    its CPU-time twin), ``latency_ms_mean/p50/p99/max`` (per body-frame update) and ``split_ms`` (mean ms
-    per body-frame in the Newton start, factor building, the GTSAM update, the lagged covariance);
+    its CPU-time twin), ``latency_ms_mean/p50/p99/max`` (per body-frame update) and ``split_ms`` /
+    ``split_ms_p50`` (mean / median ms per body-frame in the Newton start, factor building, the GTSAM
+    update, the lagged covariance);
     batch adds ``split_s`` (init, graph, solve, marginals, s).
     """
     n = int(frames or DEFAULT_FRAMES.get(method, 3000))
