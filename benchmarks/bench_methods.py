@@ -21,11 +21,11 @@ from graphmocap.tools.bench import run_bench
 
 
 def _fl_line(name: str, r: dict) -> str:
-    sp = r["split_ms"]
+    sp = r["split_ms_p50"]
     return (
         f"  {name:<16} mean {r['latency_ms_mean']:.3f} p50 {r['latency_ms_p50']:.3f} p99 {r['latency_ms_p99']:.3f} "
         f"max {r['latency_ms_max']:.2f} ms | {r['body_frames_per_second']:>6,.0f} body-frames/s "
-        f"(CPU {r['cpu_body_frames_per_second']:>6,.0f}) | split newton {sp['newton']:.3f} factors {sp['factors']:.3f} "
+        f"(CPU {r['cpu_body_frames_per_second']:>6,.0f}) | split p50 newton {sp['newton']:.3f} factors {sp['factors']:.3f} "
         f"gtsam {sp['gtsam_update']:.3f} cov {sp['covariance']:.3f} | RMSE {r['rmse_translation_mm']:.4f} mm"
     )
 

@@ -98,7 +98,7 @@ def test_batch_chain_marginals_match_gtsam(ring):
     for compressed in (True, False):
         cfg = SmootherConfig(compressed_factors=compressed, **Q)
         problem = build_batch_problem(BodyFrames(ring, ring.bodies[0]), cfg)
-        values, _, _ = gtsam_optimize(problem.graph, problem.initial)
+        values, _, _, _ = gtsam_optimize(problem.graph, problem.initial)
         cov = _marginals(problem, values, ring.n_frames)
         m = gtsam.Marginals(problem.graph, values)
         for k in (0, 1, 57, ring.n_frames - 1):

@@ -19,7 +19,9 @@ from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.compress import compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
+from graphmocap.engine.gaps import GapExtrapolator
 from graphmocap.engine.graph import (
+    REACQUIRE_FRAMES,
     V,
     X,
     first_state_priors,
@@ -29,6 +31,7 @@ from graphmocap.engine.graph import (
     plane_factor,
     pose_to_row,
     predict,
+    reacquired_plane_factors,
     record_frame,
     strobe_split,
 )
@@ -106,6 +109,9 @@ class FixedLagTracker:
         self._last_in: tuple[int, float] | None = None
         self._carry: FramePlanes | None = None  # strobed planes measured after the newest state
         self._t_last_fix = -np.inf  # time of the last frame fixed by its own planes
+        self._t_last_unfixed = -np.inf  # time of the last frame its own planes did not fix (a gap)
+        # zero-latency output of frames without planes: constant acceleration from the latest fixes
+        self._gap_output = GapExtrapolator()
         self.resets = 0
         # buffers of the compiled per-frame start (None: compression off, the general path only)
         self._fs = frame_start_for(self.cfg)
@@ -208,11 +214,16 @@ class FixedLagTracker:
         graph = gtsam.NonlinearFactorGraph()
         carried = self._carry
         now = self._split(fp)
+        reacquiring = bool(now.n and init.ok and t - self._t_last_unfixed <= REACQUIRE_FRAMES / self.rate_hz + 1e-9)
         # a well-determined frame enters as ONE compressed factor (engine/compress.py), else stacked
         comp = None
-        if init.ok and now.n == fp.n:
+        if init.ok and now.n == fp.n and not reacquiring:
             comp = fast.compressed if fast is not None else compress_from(X(k), self._fs, fp, init.pose, self.cfg)
-        if comp is not None:
+        if reacquiring:
+            # re-acquisition after a gap: the frame's own solve decides its inliers, the prior enters after
+            for f in reacquired_plane_factors(X(k), now, init.pose, self.cfg):
+                graph.add(f)
+        elif comp is not None:
             graph.add(comp.factor)
             pose0 = comp.pose  # the robust optimum: the graph starts where the frame's cost is least
         elif now.n:
@@ -240,7 +251,18 @@ class FixedLagTracker:
         self.last_split[3] = mirror
         est = self._after_update(k, t, pose, vel, status, init.iterations)
         self.split += self.last_split
+        if fp.n == 0:
+            self._extrapolate_output(est, t)
         return est
+
+    def _extrapolate_output(self, est: FixedLagEstimate, t: float) -> None:
+        """Zero-latency pose of a frame without planes: the world-frame constant-acceleration extrapolation
+        from the latest fixes (:class:`~graphmocap.engine.gaps.GapExtrapolator`), not the motion prior's
+        constant body twist, which curls a fast-spinning body's travel onto a circle (the graph and the
+        lagged output are unchanged)."""
+        pose = self._gap_output.predict(t)
+        if pose is not None:
+            est.pose = pose
 
     def _start(
         self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray, solved: bool = False
@@ -264,6 +286,7 @@ class FixedLagTracker:
         values.insert(X(k), pose0)
         values.insert(V(k), vel0)
         self._window.clear()
+        self._gap_output.clear()
         try:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
@@ -311,6 +334,9 @@ class FixedLagTracker:
         self.k_last, self.t_last, self.pose_last, self.vel_last = k, t, pose, np.asarray(vel, float)
         if status == "solved":
             self._t_last_fix = t
+            self._gap_output.add_fix(t, pose, self.vel_last)
+        else:
+            self._t_last_unfixed = t
         self._window.append((k, t))
         est = FixedLagEstimate(k, status, pose=pose, velocity=self.vel_last, iterations=iterations)
         if self.cfg.realtime_covariance:
@@ -356,12 +382,6 @@ class FixedLagTracker:
                 continue
             out.append((kl, pose, self._covariance(X(kl)) if self.cfg.covariance else None))
         return out
-
-    def drop_window(self) -> list[int]:
-        """Frames in the window (used after a reset: their last estimates stand)."""
-        ks = [k for k, _ in self._window]
-        self._window.clear()
-        return ks
 
 
 def _fast_jump(fast, cfg: SmootherConfig) -> bool:

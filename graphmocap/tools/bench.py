@@ -1,15 +1,17 @@
-"""Speed benchmarks on a simulated take held in memory (``graphmocap bench``).
+"""Speed benchmarks on a simulated take held in memory (``graphmocap bench``, ``benchmarks/``).
 
-Every method runs on the same kind of take (:func:`graphmocap.sim.ring.ring_take`: a ring of
-``cameras`` linear cameras, one body of ``markers`` markers, every camera sees every marker, so about
-``cameras × markers`` planes per frame). The figures are wall-clock (and process CPU time, which a
-loaded machine inflates less), one process, one thread.
+Every method runs on the same kind of take (:func:`graphmocap.sim.ring.ring_take`: a ring of ``cameras``
+linear cameras, one body of ``markers`` markers, every camera sees every marker, so about
+``cameras × markers`` planes per frame); the baseline and the batch smoother through
+:func:`graphmocap.tools.track.run_method`, as ``graphmocap track`` runs them. The figures are wall-clock
+(and, for fixed-lag, process CPU time too, which a loaded machine inflates less), one process, one thread.
 
-``bodies`` > 1 (fixed-lag): that many independent bodies (each its own simulated take: other marker
+Fixed-lag runs :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder` (what ``track`` and ``live`` push
+frames through); ``bodies`` > 1: that many independent bodies (each its own simulated take: other marker
 layout, other noise) tracked in ONE process, frame by frame in turn — what one core does for a lab that
 tracks several bodies live. ``variant='old'`` runs the engine with ``compressed_factors`` and
-``chain_window`` off (every frame a stacked ``CustomFactor`` under ``IncrementalFixedLagSmoother``,
-the path before the compressed factors), so old and new can be timed side by side in one run.
+``chain_window`` off (every frame a stacked ``CustomFactor``, ``IncrementalFixedLagSmoother``, the Python
+Gauss–Newton batch: the path before the compressed factors), so old and new time side by side in one run.
 """
 
 from __future__ import annotations
@@ -18,12 +20,15 @@ import time
 
 import numpy as np
 
-from graphmocap.baseline.bench import bench_baseline
+from graphmocap.core.metrics import summarize
 from graphmocap.sim.ring import ring_take
+from graphmocap.tools.track import run_method
 
-__all__ = ["run_bench", "DEFAULT_FRAMES", "VARIANTS", "bench_config"]
+__all__ = ["run_bench", "DEFAULT_FRAMES", "BASELINE_RATE_HZ", "VARIANTS", "bench_config"]
 
 DEFAULT_FRAMES = {"baseline": 20000, "fixed-lag": 3000, "batch": 10000}
+#: Frame rate of the baseline's benchmark take (its published frames/s figures were measured at 250 Hz).
+BASELINE_RATE_HZ = 250.0
 #: engine settings of each variant ("new": the defaults)
 VARIANTS = {"new": {}, "old": {"compressed_factors": False, "chain_window": False}}
 SPLIT_NAMES = ("newton", "factors", "gtsam_update", "covariance")
@@ -50,7 +55,6 @@ def _latency_stats(lat_s: np.ndarray) -> dict:
 
 def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
     """B bodies (one per take) through :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder`, frame by frame."""
-    from graphmocap.core.metrics import summarize
     from graphmocap.engine.fixed_lag import FixedLagRecorder
     from graphmocap.engine.frames import BodyFrames
     from graphmocap.engine.init import init_pass
@@ -113,26 +117,51 @@ def run_bench(
     bodies: int = 1,
     variant: str = "new",
 ) -> dict:
-    """Time one method.
+    """Time one method on a ring take of ``frames`` frames drawn with ``numpy.random.default_rng(seed)``.
+
+    Parameters
+    ----------
+    method : ``baseline``, ``fixed-lag`` or ``batch``
+    cameras, markers, frames : the take (``frames`` default: :data:`DEFAULT_FRAMES`)
+    lag_s, covariance : smoother settings (fixed-lag window in s; marginal covariances on/off)
+    seed : random seed of the take (fixed-lag body ``b``: ``seed + b``)
+    rate_hz : frame rate of the smoothers' take (the baseline's is :data:`BASELINE_RATE_HZ`)
+    bodies : fixed-lag: independent bodies tracked in one process
+    variant : ``new`` (the defaults) or ``old`` (:data:`VARIANTS`)
 
     Returns
     -------
-    dict with ``method``, ``variant``, ``planes_per_frame``, ``frames``, ``frames_per_second``, ``seconds``,
-    ``ratio_to_10k``, ``rmse_translation_mm``; fixed-lag adds ``bodies``, ``body_frames_per_second`` (and
-    its CPU-time twin), ``latency_ms_mean/p50/p99/max`` (per body-frame update) and ``split_ms`` /
-    ``split_ms_p50`` (mean / median ms per body-frame in the Newton start, factor building, the GTSAM
-    update, the lagged covariance);
-    batch adds ``split_s`` (init, graph, solve, marginals, s).
+    dict with ``method``, ``planes_per_frame``, ``frames``, ``frames_per_second``, ``seconds``,
+    ``ratio_to_10k`` (frames/s ÷ 10,000, the document's figure) and ``rmse_translation_mm`` (against the
+    simulated truth); the baseline adds ``backend`` (``numba`` or ``numpy``), ``mean_iterations``
+    (Newton iterations of the first solve) and ``solved_fraction``; the smoothers add ``covariance`` and
+    ``variant``; fixed-lag also ``bodies``, ``body_frames_per_second`` (and ``cpu_body_frames_per_second``),
+    ``latency_ms_mean/p50/p99/max`` (per body-frame update), ``split_ms`` / ``split_ms_p50`` (mean / median
+    ms per body-frame in the Newton start, factor building, the GTSAM update, the lagged covariance) and
+    ``lag_s``; batch ``split_s`` (init, graph, solve, marginals, output; s) and ``solver``.
     """
     n = int(frames or DEFAULT_FRAMES.get(method, 3000))
     rng = np.random.default_rng(seed)
     if method == "baseline":
-        rep = bench_baseline(cameras, markers, n, rng)
-        rep["backend"] = rep.pop("method")
-        rep["method"] = "baseline"
-        return rep
-    from graphmocap.core.metrics import summarize
-
+        take = ring_take(cameras, markers, n, rng, rate_hz=BASELINE_RATE_HZ)
+        # load (or compile) the numba kernels on a small take first: the timing must not include them
+        run_method(ring_take(cameras, markers, 50, np.random.default_rng(1)), method)
+        res = run_method(take, method)
+        track = res.tracks["body"]
+        return {
+            "method": method,
+            "planes_per_frame": len(take.observations) / n,
+            "frames": n,
+            "frames_per_second": n / res.seconds,
+            "seconds": res.seconds,
+            "ratio_to_10k": n / res.seconds / 10000.0,
+            "rmse_translation_mm": float(summarize(track, take.truth["body"])["rmse_translation_mm"]),
+            "backend": res.info["backend"],
+            "mean_iterations": float(np.mean(track.extra["iterations_first_solve"])),
+            "solved_fraction": float(np.mean(track.status == "solved")),
+        }
+    if method not in ("fixed-lag", "batch"):
+        raise ValueError(f"unknown method {method!r}")
     cfg = bench_config(lag_s, covariance, variant)
     base = {"method": method, "variant": variant, "frames": n, "covariance": covariance}
     if method == "fixed-lag":
@@ -143,12 +172,8 @@ def run_bench(
         rep.update(base, bodies=int(bodies), lag_s=lag_s, planes_per_frame=len(takes[0].observations) / n)
         rep["ratio_to_10k"] = rep["frames_per_second"] / 10000.0
         return rep
-    if method != "batch":
-        raise ValueError(f"unknown method {method!r}")
-    from graphmocap.engine.batch import track_batch
-
     take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
-    res = track_batch(take, cfg)
+    res = run_method(take, method, {"smoother": cfg.to_dict()})
     track = res.tracks["body"]
     return {
         **base,
@@ -156,7 +181,7 @@ def run_bench(
         "frames_per_second": n / res.seconds,
         "seconds": res.seconds,
         "ratio_to_10k": n / res.seconds / 10000.0,
-        "rmse_translation_mm": summarize(track, take.truth["body"])["rmse_translation_mm"],
+        "rmse_translation_mm": float(summarize(track, take.truth["body"])["rmse_translation_mm"]),
         "split_s": res.info.get("seconds", {}),
         "solver": res.info.get("solver", {}).get("body"),
     }
