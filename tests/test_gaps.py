@@ -171,3 +171,21 @@ def test_prior_conflicts_flags_a_frame_its_own_planes_contradict(spin_take):
     k = int(np.flatnonzero(problem.status == "solved")[50])
     values.update(X(k), values.atPose3(X(k)).compose(gtsam.Pose3.Expmap(np.r_[0, 0, 0, 2e-3, 0, 0])))  # 2 mm off
     assert np.flatnonzero(prior_conflicts(frames, values, problem, cfg, ip)).tolist() == [k]
+
+
+def test_strobe_compensated_points_put_each_marker_at_the_frame_time():
+    from graphmocap.engine.graph import strobe_compensated
+
+    rng = np.random.default_rng(4)
+    twist = np.array([0.5, -2.0, 6.0, 0.3, 0.1, -0.4])  # body twist [ω, v]
+    pose = _pose(0.1)
+    fp = _frame(rng, pose, n=12, sigma=1e-9)
+    times = np.repeat([0.0, 1e-3, 2e-3], 4)  # three strobe slots
+    # the planes were measured at pose·Exp(τ ξ): rebuild their offsets at those poses
+    later = [pose.compose(gtsam.Pose3.Expmap(twist * tau)) for tau in times]
+    d = np.array([n @ p.transformFrom(x) for n, p, x in zip(fp.normals, later, fp.points, strict=True)])
+    strobed = FramePlanes(0, 0.0, fp.normals, d, fp.points, fp.sigmas, fp.cameras, fp.markers, times)
+    comp = strobe_compensated(strobed, twist)
+    r = np.einsum("ij,ij->i", comp.normals, np.array([pose.transformFrom(x) for x in comp.points])) - comp.offsets
+    assert np.max(np.abs(r)) < 1e-12  # every plane is a plane of the pose at the frame time
+    np.testing.assert_array_equal(comp.points[:4], strobed.points[:4])

@@ -32,6 +32,7 @@ from graphmocap.engine.graph import (
     predict,
     reacquired_plane_factors,
     record_frame,
+    strobe_compensated,
     strobe_split,
 )
 from graphmocap.engine.init import better_start, init_pass, is_jump, newton_init
@@ -134,7 +135,10 @@ class FixedLagTracker:
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
         else:
             pred = self._pending[1] if self._pending is not None else None
-        init = newton_init(fp, pred, self.cfg)
+        fp_init = fp
+        if self.started and self.cfg.strobe_interpolation:
+            fp_init = strobe_compensated(fp, self.vel_last)  # strobed planes moved to the frame time
+        init = newton_init(fp_init, pred, self.cfg)
         if not self.started:
             if self._pending is None:
                 if not init.ok:
@@ -154,11 +158,11 @@ class FixedLagTracker:
                 return FixedLagEstimate(k, "failed", iterations=init.iterations)
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
 
-        init = better_start(pred, init, fp)
+        init = better_start(pred, init, fp_init)
         # a jump is only told apart from drift when the previous frame was fixed: after a gap the
         # prediction is expected to be off, and the Newton start plus the graph absorb that
         recent_fix = t - self._t_last_fix <= 2.5 / self.rate_hz
-        if init.ok and recent_fix and is_jump(pred, init, fp, self.cfg):
+        if init.ok and recent_fix and is_jump(pred, init, fp_init, self.cfg):
             # the body jumped (teleport, or lost and found elsewhere): restart the window at the new
             # pose rather than let the motion prior drag the frames on both sides of the jump
             self.resets += 1

@@ -30,6 +30,7 @@ __all__ = [
     "first_state_priors",
     "frame_covariance",
     "strobe_split",
+    "strobe_compensated",
     "interpolated_plane_factor",
     "STROBE_TOL_S",
     "REACQUIRE_FRAMES",
@@ -99,6 +100,28 @@ def strobe_split(fp: FramePlanes) -> tuple[np.ndarray, np.ndarray]:
     """Masks of the planes measured at the frame time and of those measured later (strobed)."""
     later = fp.times > fp.time + STROBE_TOL_S
     return ~later, later
+
+
+def strobe_compensated(fp: FramePlanes, twist: np.ndarray) -> FramePlanes:
+    """The frame's planes with every strobed marker moved to the frame time, for the per-frame start.
+
+    A plane measured ``δ = τ − t`` after the frame time sees the marker at ``T(t)·Exp(δ ξ)·X`` (constant
+    body twist ``ξ`` over the strobe interval), so with the point ``X' = Exp(δ ξ)·X`` it is a plane of the
+    pose at the frame time. The per-frame Newton solve then starts the fixed-lag window's state at the
+    strobe-corrected optimum instead of the compromise between the markers' poses (which iSAM2, relinearising
+    only beyond its threshold, keeps as the linearisation point and against which the kernel judges).
+    """
+    dts = fp.times - fp.time
+    later = dts > STROBE_TOL_S
+    if not later.any():
+        return fp
+    pts = fp.points.copy()
+    xi = np.asarray(twist, float)
+    for dt in np.unique(dts[later]):
+        m = dts == dt
+        M = gtsam.Pose3.Expmap(xi * dt).matrix()
+        pts[m] = pts[m] @ M[:3, :3].T + M[:3, 3]  # X' = Exp(δ ξ)·X
+    return FramePlanes(fp.frame, fp.time, fp.normals, fp.offsets, pts, fp.sigmas, fp.cameras, fp.markers, fp.times)
 
 
 def interpolated_plane_factor(
