@@ -15,7 +15,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 PURE = {"factors", "core", "perframe", "baseline", "engine", "sim"}
-#: graphmocap packages each package may import (besides itself)
+#: graphmocap packages each package may import (besides itself); ``configs`` is the shipped data
 ALLOWED = {
     "factors": set(),
     "core": set(),
@@ -23,12 +23,12 @@ ALLOWED = {
     "sim": {"core"},
     "baseline": {"core", "perframe"},
     "engine": {"core", "perframe", "factors"},
-    "io": PURE,
-    "plots": PURE | {"io"},
-    "tools": PURE | {"io", "plots"},
-    "live": PURE | {"io", "tools"},
-    "study": PURE | {"io", "plots", "tools", "live"},
-    "cli": PURE | {"io", "plots", "tools", "live", "study"},
+    "io": PURE | {"configs"},
+    "plots": PURE | {"io", "configs"},
+    "tools": PURE | {"io", "plots", "configs"},
+    "live": PURE | {"io", "tools", "configs"},
+    "study": PURE | {"io", "plots", "tools", "live", "configs"},
+    "cli": PURE | {"io", "plots", "tools", "live", "study", "configs"},
 }
 #: modules the pure layers must not import: file I/O, command lines, drawing, networking
 PURE_FORBIDDEN = {
@@ -132,3 +132,14 @@ def test_the_checker_catches_what_it_forbids() -> None:
     assert not violations("engine", "from graphmocap.factors import StackedPlaneFactor\nimport gtsam\n")
     assert not violations("cli", "import argparse\nfrom graphmocap.io.take_io import read_take\n")
     assert not violations("io", "from graphmocap.sim.scenario import synthetic_take\nimport yaml\n")
+
+
+def test_one_cli_module_per_subcommand() -> None:
+    """Every ``graphmocap/cli/<name>.py`` (besides main, common, progress) is one subcommand in SUBCOMMANDS."""
+    from graphmocap.cli.main import SUBCOMMANDS, build_parser
+
+    modules = {p.stem for p in (ROOT / "graphmocap" / "cli").glob("*.py")} - {"__init__", "main", "common", "progress"}
+    assert {m.__name__.rsplit(".", 1)[1] for m in SUBCOMMANDS} == modules
+    assert all(callable(getattr(m, "register", None)) for m in SUBCOMMANDS)
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    assert set(sub.choices) == modules  # each module registers the subcommand of its own name
