@@ -33,6 +33,7 @@ from graphmocap.engine.graph import (
     predict,
     reacquired_plane_factors,
     record_frame,
+    strobe_compensated,
     strobe_split,
 )
 from graphmocap.engine.init import FrameInit, better_start, init_pass, is_jump, newton_init
@@ -166,12 +167,16 @@ class FixedLagTracker:
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
         else:
             pred = self._pending[1] if self._pending is not None else None
-        # compiled start of an ordinary frame (one numba call; None: the general path below decides)
+        # compiled start of an ordinary frame (one numba call; None: the general path below decides —
+        # always for strobed frames, whose start moves each strobed marker to the frame time first)
         fast = fast_start(X(k), self._fs, fp, pred, self.cfg) if self.started else None
+        fp_init = fp
         if fast is not None:
             init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))
         else:
-            init = newton_init(fp, pred, self.cfg)
+            if self.started and self.cfg.strobe_interpolation:
+                fp_init = strobe_compensated(fp, self.vel_last)  # strobed planes moved to the frame time
+            init = newton_init(fp_init, pred, self.cfg)
         if not self.started:
             if self._pending is None:
                 if not init.ok:
@@ -192,11 +197,11 @@ class FixedLagTracker:
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
 
         if fast is None:
-            init = better_start(pred, init, fp)  # (the compiled start applied this test itself)
+            init = better_start(pred, init, fp_init)  # (the compiled start applied this test itself)
         # a jump is only told apart from drift when the previous frame was fixed: after a gap the
         # prediction is expected to be off, and the Newton start plus the graph absorb that
         recent_fix = t - self._t_last_fix <= 2.5 / self.rate_hz
-        if init.ok and recent_fix and (_fast_jump(fast, self.cfg) if fast else is_jump(pred, init, fp, self.cfg)):
+        if init.ok and recent_fix and (_fast_jump(fast, self.cfg) if fast else is_jump(pred, init, fp_init, self.cfg)):
             # the body jumped (teleport, or lost and found elsewhere): restart the window at the new
             # pose rather than let the motion prior drag the frames on both sides of the jump
             self.resets += 1
