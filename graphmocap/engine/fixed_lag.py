@@ -16,6 +16,7 @@ import numpy as np
 
 from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.engine.compress import compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator
@@ -32,10 +33,12 @@ from graphmocap.engine.graph import (
     predict,
     reacquired_plane_factors,
     record_frame,
+    strobe_compensated,
     strobe_split,
 )
-from graphmocap.engine.init import better_start, init_pass, is_jump, newton_init
+from graphmocap.engine.init import FrameInit, better_start, init_pass, is_jump, newton_init
 from graphmocap.engine.qestimate import resolve_q
+from graphmocap.engine.window import ChainWindow
 
 __all__ = ["FixedLagEstimate", "FixedLagRecorder", "FixedLagTracker", "track_fixed_lag"]
 
@@ -111,6 +114,13 @@ class FixedLagTracker:
         # zero-latency output of frames without planes: constant acceleration from the latest fixes
         self._gap_output = GapExtrapolator()
         self.resets = 0
+        # buffers of the compiled per-frame start (None: compression off, the general path only)
+        self._fs = frame_start_for(self.cfg)
+        #: seconds spent so far in the per-frame start (Newton), building factors, the GTSAM update
+        #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only);
+        #: ``last_split``: the same for the last frame pushed
+        self.split = np.zeros(4)
+        self.last_split = np.zeros(4)
 
     def _new_smoother(self) -> None:
         params = gtsam.ISAM2Params()
@@ -121,12 +131,35 @@ class FixedLagTracker:
         # the window is (lag + a margin); GTSAM marginalises keys older than this. It must hold the
         # lag_frames frames even when lag_s is shorter than one frame interval (lag_frames >= 1)
         lag = max(self.cfg.lag_s, self.lag_frames / self.rate_hz)
-        self.smoother = gtsam.IncrementalFixedLagSmoother(lag + 0.5 / self.rate_hz, params)
+        if self.cfg.chain_window:
+            # per-variable thresholds (poses, velocities). A velocity moves by acceleration × Δt each frame
+            # (0.03–0.08 m/s, rad/s measured); 0.1 for them was measured +2.5 % rotation RMSE on the default
+            # scenario, so the default keeps 0.01 for both, as before
+            thresholds = gtsam.ISAM2ThresholdMap()
+            thresholds.insert(("x", np.full(6, self.cfg.relinearize_threshold)))
+            thresholds.insert(("v", np.full(6, self.cfg.relinearize_threshold_velocity)))
+            params.setRelinearizeThreshold(thresholds)
+            # full back-substitution every update (wildfire threshold 0): nothing re-eliminates the old
+            # states of the chain, so with GTSAM's default 1e-3 their δ went stale by up to 1e-3 (rad, m)
+            # and the lagged output with it (measured on noise_free: 0.0011° rotation RMSE, 0.00026° now)
+            params.setOptimizationParams(gtsam.ISAM2GaussNewtonParams(0.0))
+            self.smoother = ChainWindow(
+                lag + 0.5 / self.rate_hz,
+                params,
+                self.cfg.relinearize_threshold,
+                self.cfg.relinearize_threshold_velocity,
+                self.cfg.relinearize_skip,
+                track_information=self.cfg.covariance,  # the lagged covariance without ISAM2's marginal
+            )
+        else:
+            self.smoother = gtsam.IncrementalFixedLagSmoother(lag + 0.5 / self.rate_hz, params)
 
     # ------------------------------------------------------------------ per frame
     def push(self, fp: FramePlanes) -> FixedLagEstimate:
         """Insert one frame and update; never raises on a GTSAM failure (the frame is marked ``reset``)."""
         k, t = fp.frame, fp.time
+        t_in = _time.perf_counter()  # time split (self.split): start, factors, update, covariance
+        self.last_split[:] = 0.0
         if self._last_in is not None and (k <= self._last_in[0] or t <= self._last_in[1]):
             raise ValueError(f"frames must arrive in order: got frame {k} at {t} s after frame {self._last_in[0]}")
         self._last_in = (k, t)
@@ -134,7 +167,16 @@ class FixedLagTracker:
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
         else:
             pred = self._pending[1] if self._pending is not None else None
-        init = newton_init(fp, pred, self.cfg)
+        # compiled start of an ordinary frame (one numba call; None: the general path below decides —
+        # always for strobed frames, whose start moves each strobed marker to the frame time first)
+        fast = fast_start(X(k), self._fs, fp, pred, self.cfg) if self.started else None
+        fp_init = fp
+        if fast is not None:
+            init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))
+        else:
+            if self.started and self.cfg.strobe_interpolation:
+                fp_init = strobe_compensated(fp, self.vel_last)  # strobed planes moved to the frame time
+            init = newton_init(fp_init, pred, self.cfg)
         if not self.started:
             if self._pending is None:
                 if not init.ok:
@@ -149,21 +191,22 @@ class FixedLagTracker:
             v0 = np.zeros(6)
             if init.ok:
                 v0 = gtsam.Pose3.Logmap(pose_first.between(init.pose)) / (t - fp0.time)  # ξ ≈ Log(T0⁻¹T1)/Δt
-            self._start(fp0, pose_first, it0, v0)
+            self._start(fp0, pose_first, it0, v0, solved=True)
             if not self.started:
                 return FixedLagEstimate(k, "failed", iterations=init.iterations)
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
 
-        init = better_start(pred, init, fp)
+        if fast is None:
+            init = better_start(pred, init, fp_init)  # (the compiled start applied this test itself)
         # a jump is only told apart from drift when the previous frame was fixed: after a gap the
         # prediction is expected to be off, and the Newton start plus the graph absorb that
         recent_fix = t - self._t_last_fix <= 2.5 / self.rate_hz
-        if init.ok and recent_fix and is_jump(pred, init, fp, self.cfg):
+        if init.ok and recent_fix and (_fast_jump(fast, self.cfg) if fast else is_jump(pred, init, fp_init, self.cfg)):
             # the body jumped (teleport, or lost and found elsewhere): restart the window at the new
             # pose rather than let the motion prior drag the frames on both sides of the jump
             self.resets += 1
             self._new_smoother()
-            est = self._start(fp, init.pose, init.iterations, np.zeros(6))
+            est = self._start(fp, init.pose, init.iterations, np.zeros(6), solved=True)
             est.reset = True
             return est
         if not init.ok and t - self._t_last_fix > self.cfg.max_predicted_s:
@@ -171,13 +214,23 @@ class FixedLagTracker:
             self._lose()
             return FixedLagEstimate(k, "failed", iterations=init.iterations, reset=True)
         pose0 = init.pose if init.ok else pred
+        t_built = _time.perf_counter()
+        self.last_split[0] = t_built - t_in
         graph = gtsam.NonlinearFactorGraph()
         carried = self._carry
         now = self._split(fp)
-        if now.n and init.ok and t - self._t_last_unfixed <= REACQUIRE_FRAMES / self.rate_hz + 1e-9:
+        reacquiring = bool(now.n and init.ok and t - self._t_last_unfixed <= REACQUIRE_FRAMES / self.rate_hz + 1e-9)
+        # a well-determined frame enters as ONE compressed factor (engine/compress.py), else stacked
+        comp = None
+        if init.ok and now.n == fp.n and not reacquiring:
+            comp = fast.compressed if fast is not None else compress_from(X(k), self._fs, fp, init.pose, self.cfg)
+        if reacquiring:
             # re-acquisition after a gap: the frame's own solve decides its inliers, the prior enters after
             for f in reacquired_plane_factors(X(k), now, init.pose, self.cfg):
                 graph.add(f)
+        elif comp is not None:
+            graph.add(comp.factor)
+            pose0 = comp.pose  # the robust optimum: the graph starts where the frame's cost is least
         elif now.n:
             graph.add(plane_factor(X(k), now, self.cfg))
         if carried is not None:
@@ -188,6 +241,9 @@ class FixedLagTracker:
         values.insert(X(k), pose0)
         values.insert(V(k), self.vel_last)
         status = "solved" if init.ok else "predicted"
+        t_update = _time.perf_counter()
+        self.last_split[1] = t_update - t_built
+        info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
@@ -195,7 +251,11 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
+        mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
+        self.last_split[2] = _time.perf_counter() - t_update - mirror
+        self.last_split[3] = mirror
         est = self._after_update(k, t, pose, vel, status, init.iterations)
+        self.split += self.last_split
         if fp.n == 0:
             self._extrapolate_output(est, t)
         return est
@@ -209,14 +269,23 @@ class FixedLagTracker:
         if pose is not None:
             est.pose = pose
 
-    def _start(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray) -> FixedLagEstimate:
-        """(Re)start the window at frame ``fp`` with weak priors at ``pose0``/``vel0``."""
+    def _start(
+        self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray, solved: bool = False
+    ) -> FixedLagEstimate:
+        """(Re)start the window at frame ``fp`` with weak priors at ``pose0``/``vel0``.
+
+        ``solved``: ``pose0`` is the frame's own solution, so the frame may enter compressed.
+        """
         k, t = fp.frame, fp.time
         graph = gtsam.NonlinearFactorGraph()
         for f in first_state_priors(k, pose0, vel0, self.cfg):
             graph.add(f)
         now = self._split(fp)
-        if now.n:
+        comp = compress_from(X(k), self._fs, fp, pose0, self.cfg) if solved and now.n == fp.n else None
+        if comp is not None:
+            graph.add(comp.factor)
+            pose0 = comp.pose
+        elif now.n:
             graph.add(plane_factor(X(k), now, self.cfg))
         values = gtsam.Values()
         values.insert(X(k), pose0)
@@ -258,7 +327,7 @@ class FixedLagTracker:
     def _reset(self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, status: str) -> FixedLagEstimate:
         self.resets += 1
         self._new_smoother()
-        est = self._start(fp, pose0, iterations, self.vel_last)
+        est = self._start(fp, pose0, iterations, self.vel_last, solved=status == "solved")
         est.reset = True
         if est.status != "failed":
             est.status = status
@@ -287,7 +356,9 @@ class FixedLagTracker:
                 return est
             est.lagged_frame = kl
             if self.cfg.covariance:
+                t_cov = _time.perf_counter()
                 est.lagged_covariance = self._covariance(X(kl))
+                self.last_split[3] += _time.perf_counter() - t_cov
         return est
 
     def _covariance(self, key: int) -> np.ndarray | None:
@@ -316,6 +387,11 @@ class FixedLagTracker:
                 continue
             out.append((kl, pose, self._covariance(X(kl)) if self.cfg.covariance else None))
         return out
+
+
+def _fast_jump(fast, cfg: SmootherConfig) -> bool:
+    """:func:`~graphmocap.engine.init.is_jump` from the compiled start's figures (its inliers are ≥ 95 %)."""
+    return fast.translation_from_prediction > cfg.jump_m or fast.rotation_from_prediction > cfg.jump_rad
 
 
 def _std_from_cov(cov: np.ndarray | None) -> np.ndarray:

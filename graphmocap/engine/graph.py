@@ -30,6 +30,7 @@ __all__ = [
     "first_state_priors",
     "frame_covariance",
     "strobe_split",
+    "strobe_compensated",
     "interpolated_plane_factor",
     "STROBE_TOL_S",
     "REACQUIRE_FRAMES",
@@ -101,6 +102,28 @@ def strobe_split(fp: FramePlanes) -> tuple[np.ndarray, np.ndarray]:
     return ~later, later
 
 
+def strobe_compensated(fp: FramePlanes, twist: np.ndarray) -> FramePlanes:
+    """The frame's planes with every strobed marker moved to the frame time, for the per-frame start.
+
+    A plane measured ``δ = τ − t`` after the frame time sees the marker at ``T(t)·Exp(δ ξ)·X`` (constant
+    body twist ``ξ`` over the strobe interval), so with the point ``X' = Exp(δ ξ)·X`` it is a plane of the
+    pose at the frame time. The per-frame Newton solve then starts the fixed-lag window's state at the
+    strobe-corrected optimum instead of the compromise between the markers' poses (which iSAM2, relinearising
+    only beyond its threshold, keeps as the linearisation point and against which the kernel judges).
+    """
+    dts = fp.times - fp.time
+    later = dts > STROBE_TOL_S
+    if not later.any():
+        return fp
+    pts = fp.points.copy()
+    xi = np.asarray(twist, float)
+    for dt in np.unique(dts[later]):
+        m = dts == dt
+        M = gtsam.Pose3.Expmap(xi * dt).matrix()
+        pts[m] = pts[m] @ M[:3, :3].T + M[:3, 3]  # X' = Exp(δ ξ)·X
+    return FramePlanes(fp.frame, fp.time, fp.normals, fp.offsets, pts, fp.sigmas, fp.cameras, fp.markers, fp.times)
+
+
 def interpolated_plane_factor(
     k0: int, t0: float, k1: int, t1: float, fp: FramePlanes, cfg: SmootherConfig
 ) -> gtsam.NonlinearFactor:
@@ -157,7 +180,8 @@ def frame_diagnostics(
     r = np.empty(fp.n)
     dts = fp.times - fp.time
     if twist is None or np.all(np.abs(dts) <= STROBE_TOL_S):
-        r[:] = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
+        M = pose.matrix()  # (the frame's arrays are validated already: no plane_residuals re-check)
+        r[:] = np.einsum("ij,ij->i", fp.normals, fp.points @ M[:3, :3].T + M[:3, 3]) - fp.offsets  # n·(RX+t) − d
     else:
         for dt in np.unique(dts):
             m = dts == dt
