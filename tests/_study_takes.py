@@ -4,14 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from graphmocap.core.model import Take
-from graphmocap.core.readings import readings_from_planes
 from graphmocap.io.scenario import load_scenario, simulate_scenario
 from graphmocap.io.take_io import write_take
 
-__all__ = ["simulated_take", "readings_of", "write_study"]
+__all__ = ["simulated_take", "write_study"]
 
 
 def simulated_take(frames: int, seed: int, bodies=("bodies/plate_6.yaml",), rig="rigs/ring_12.yaml", **over) -> Take:
@@ -19,11 +16,6 @@ def simulated_take(frames: int, seed: int, bodies=("bodies/plate_6.yaml",), rig=
     sc = load_scenario("scenarios/default.yaml")
     sc.update(rig=rig, bodies=list(bodies), duration_s=frames / sc["rate_hz"], **over)
     return simulate_scenario(sc, seed=seed)
-
-
-def readings_of(take: Take) -> np.ndarray:
-    """(N,) raw readings (px) of the take's planes."""
-    return readings_from_planes(take.rig, take.observations.camera, take.observations.normal)
 
 
 def write_study(root: Path, frames: int = 200) -> dict[str, str]:
@@ -36,12 +28,12 @@ def write_study(root: Path, frames: int = 200) -> dict[str, str]:
     write_take(simulated_take(frames, 1, bodies=two), root / "lab_a" / "s01" / "walk")
     kinds["lab_a/s01/walk"] = "planes, two bodies"
     t = simulated_take(frames, 2)
-    write_take(t, root / "lab_a" / "s02" / "raw", readings=readings_of(t))
+    write_take(t, root / "lab_a" / "s02" / "raw", readings=t.observations.reading)  # as the simulator recorded them
     kinds["lab_a/s02/raw"] = "readings, one body"
     write_take(simulated_take(frames, 3, wrong_id_rate=0.02), root / "lab_b" / "deep" / "er" / "ids")
     kinds["lab_b/deep/er/ids"] = "planes, wrong IDs"
     t = simulated_take(frames, 4, bodies=two)
-    write_take(t, root / "lab_b" / "raw2", readings=readings_of(t))
+    write_take(t, root / "lab_b" / "raw2", readings=t.observations.reading)  # the readings the simulator recorded
     kinds["lab_b/raw2"] = "readings, two bodies"
     bad = root / "lab_b" / "corrupt"
     write_take(simulated_take(frames, 5), bad)
