@@ -312,22 +312,26 @@ def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_
     iters = it[0]
     if not (ok[0] and conv[0]):
         return BAIL, iters
-    # the deviation filter (drop > max(k × mean, 6) whitened deviations): any candidate → general path
+    # the deviation filter's candidates (> max(k × mean, 6) whitened deviations): a few wrong IDs. The
+    # general path would drop them and re-solve; here the robust refinement below settles the frame
+    # (the kernel discounts them), and the frame is accepted only if that optimum explains ≥ 95 % of
+    # the planes — else the general path decides
     mean = 0.0
     for i in range(N):
         mean += abs(res[0, i]) / sig[i]
     mean /= N
     lim = max(reject_k * mean, 6.0)
     n_in = 0
+    filtered = False
     for i in range(N):
         dev = abs(res[0, i]) / sig[i]
         if dev > lim:
-            return BAIL, iters
+            filtered = True
         if dev < INLIER_SIGMAS:
             n_in += 1
     out_f[F_INLIERS_SOL] = n_in / N
     out_f[F_INLIERS_PRED] = _fraction_within(nrm, off, X, sig, R_pred, t_pred)
-    if out_f[F_INLIERS_SOL] < 0.95:
+    if out_f[F_INLIERS_SOL] < (0.8 if filtered else 0.95):
         return BAIL, iters
     # distance from the prediction: angle of R_predᵀR and |R_predᵀ(t − t_pred)| = |t − t_pred|
     tr = 0.0
@@ -340,9 +344,24 @@ def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_
     t_ls[:] = t1[0]
     R_out[:, :] = R1[0]
     t_out[:] = t1[0]
-    _, _, n_rob, cH = robust_refine(nrm, off, X, sig, R_out, t_out, kid, k, 30, 1e-9, H)
+    _, conv2, n_rob, cH = robust_refine(nrm, off, X, sig, R_out, t_out, kid, k, 30, 1e-9, H)
     out_f[F_COND] = cH
     out_f[F_ROBUST_INLIERS] = n_rob
+    if filtered:
+        if not conv2 or n_rob < 0.95 * N:
+            return BAIL, iters
+        # the frame's start is its robust optimum (what the general path's filter + re-solve approximates)
+        R_ls[:, :] = R_out
+        t_ls[:] = t_out
+        tr = 0.0
+        for a in range(3):
+            for b in range(3):
+                tr += R_pred[b, a] * R_out[b, a]
+        out_f[F_ROT] = math.acos(min(1.0, max(-1.0, 0.5 * (tr - 1.0))))
+        out_f[F_TRANS] = math.sqrt(
+            (t_out[0] - t_pred[0]) ** 2 + (t_out[1] - t_pred[1]) ** 2 + (t_out[2] - t_pred[2]) ** 2
+        )
+        out_f[F_INLIERS_SOL] = n_rob / N
     return OK, iters
 
 
