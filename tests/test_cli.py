@@ -129,6 +129,17 @@ def test_bench_json_last_line(capsys):
     assert rep["method"] == "baseline" and rep["frames"] == 300
 
 
+def test_bench_fixed_lag_bodies_json(capsys):
+    args = ["bench", "--method", "fixed-lag", "--cameras", "6", "--markers", "4", "--frames", "80", "--bodies", "2"]
+    assert main([*args, "--covariance", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert rep["bodies"] == 2 and rep["variant"] == "new" and rep["covariance"]
+    assert {"latency_ms_mean", "latency_ms_p50", "latency_ms_p99", "latency_ms_max"} <= set(rep)
+    assert set(rep["split_ms"]) == {"newton", "factors", "gtsam_update", "covariance"}
+    assert rep["body_frames_per_second"] > 0 and rep["rmse_translation_mm"] < 1.0
+    assert main([*args[:-1], "0"]) == 2  # --bodies 0: a one-line error
+
+
 def test_errors_are_one_line_and_exit_2(tmp_path, capsys):
     assert main(["info", str(tmp_path / "missing")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
