@@ -21,6 +21,8 @@ from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import (
+    CONFLICT_Q_FACTOR,
+    CONFLICT_ROUNDS,
     REACQUIRE_FRAMES,
     V,
     X,
@@ -28,13 +30,13 @@ from graphmocap.engine.graph import (
     interpolated_plane_factor,
     motion_factor,
     plane_factor,
+    prior_conflict,
     reacquired_plane_factors,
     record_frame,
     strobe_split,
 )
 from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.qestimate import resolve_q
-from graphmocap.factors import plane_residuals
 
 __all__ = ["solve_graduated", "gauss_newton_run", "BatchProblem", "build_batch_problem", "gauss_newton", "track_batch"]
 
@@ -226,12 +228,8 @@ def solve_graduated(
     return values, iters + it, err, converged and conv
 
 
-#: A frame fixed by its own planes whose smoothed pose costs its planes this much more than their own
-#: optimum (Δχ² = Σ u² − Σ u²_own over its inliers; a χ²₆ variable if the prior were right, 25 = a 5σ offset
-#: along the frame's weakest direction) contradicts the motion prior there.
-CONFLICT_DELTA_CHI2 = 25.0
-#: Frames on each side of a conflicting frame whose motion factors are loosened, and by how much per round.
-CONFLICT_SPAN, CONFLICT_Q_FACTOR, CONFLICT_ROUNDS = 3, 10.0, 2
+#: Frames on each side of a conflicting frame whose motion factors are loosened.
+CONFLICT_SPAN = 3
 
 
 def prior_conflicts(
@@ -241,7 +239,7 @@ def prior_conflicts(
 
     The test compares the planes' whitened squared residuals ``u = r/σ`` at the smoothed pose with those at
     the frame's own per-frame optimum (``init``), over the planes measured at the frame time that are
-    inliers of the own optimum (``|u| < 5``; wrong IDs stay out): ``Σ u² − Σ u²_own > CONFLICT_DELTA_CHI2``.
+    inliers of the own optimum (:func:`graphmocap.engine.graph.prior_conflict`).
     The motion prior is then too stiff there for the real motion (a single PSD over a take whose motion
     has bursts), not the planes.
     """
@@ -251,11 +249,7 @@ def prior_conflicts(
         at, _ = strobe_split(fp)
         if at.sum() < cfg.min_planes or init.inits[k] is None:
             continue
-        sub = fp.subset(at)
-        u_own = plane_residuals(init.inits[k], sub.normals, sub.offsets, sub.points) / sub.sigmas
-        u = plane_residuals(values.atPose3(X(int(k))), sub.normals, sub.offsets, sub.points) / sub.sigmas
-        inl = np.abs(u_own) < 5.0
-        out[k] = float(np.sum(u[inl] ** 2) - np.sum(u_own[inl] ** 2)) > CONFLICT_DELTA_CHI2
+        out[k] = prior_conflict(values.atPose3(X(int(k))), fp.subset(at), init.inits[k])
     return out
 
 

@@ -59,9 +59,10 @@ class SmootherConfig:
         Batch: stop when the relative decrease of the error is below this (1e-7: the poses then move
         by far less than a micrometre per iteration).
     adaptive_prior : bool
-        Batch: where a frame's own planes contradict the smoothed pose (the single PSD is too stiff for a
-        burst of real motion), loosen the motion prior around it and re-solve
-        (:func:`graphmocap.engine.batch.loosen_where_the_prior_conflicts`).
+        Where a frame's own planes contradict the smoothed pose (the single PSD is too stiff for a burst of
+        real motion), loosen the motion prior there and re-solve (batch:
+        :func:`graphmocap.engine.batch.loosen_where_the_prior_conflicts`; fixed-lag: the motion factor into
+        the newest frame).
     graduated : bool
         Batch: graduated non-convexity — optimise with the convex Huber loss first, then with ``kernel``
         (robust convergence from a poor start; see :func:`graphmocap.engine.batch.solve_graduated`).

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time as _time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -20,6 +20,8 @@ from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator
 from graphmocap.engine.graph import (
+    CONFLICT_Q_FACTOR,
+    CONFLICT_ROUNDS,
     REACQUIRE_FRAMES,
     V,
     X,
@@ -30,6 +32,7 @@ from graphmocap.engine.graph import (
     plane_factor,
     pose_to_row,
     predict,
+    prior_conflict,
     reacquired_plane_factors,
     record_frame,
     strobe_compensated,
@@ -199,10 +202,37 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
+        if init.ok and self.cfg.adaptive_prior and prior_conflict(pose, fp_init, init.pose):
+            pose, vel = self._loosen_newest_motion(graph.size() - 1, k, t, pose, vel, fp_init, init.pose)
         est = self._after_update(k, t, pose, vel, status, init.iterations)
         if fp.n == 0:
             self._extrapolate_output(est, t)
         return est
+
+    def _loosen_newest_motion(
+        self, position: int, k: int, t: float, pose: gtsam.Pose3, vel: np.ndarray, fp: FramePlanes, own: gtsam.Pose3
+    ) -> tuple[gtsam.Pose3, np.ndarray]:
+        """The newest frame's own planes contradict the motion prior (a burst of real motion the single
+        PSD is too stiff for): replace the motion factor into it (``position`` in the update's graph) by one
+        with a ``CONFLICT_Q_FACTOR``× larger PSD, up to ``CONFLICT_ROUNDS`` times, while the conflict lasts.
+        Runs only on such frames (none on most takes)."""
+        q = 1.0
+        for _ in range(CONFLICT_ROUNDS):
+            old = self.smoother.getISAM2Result().getNewFactorsIndices()[position]
+            q *= CONFLICT_Q_FACTOR
+            loose = replace(self.cfg, q_rotation=self.cfg.q_rotation * q, q_translation=self.cfg.q_translation * q)
+            graph = gtsam.NonlinearFactorGraph()
+            graph.add(motion_factor(self.k_last, self.t_last, k, t, loose))
+            try:
+                self.smoother.update(graph, gtsam.Values(), {}, [int(old)])
+                pose = self.smoother.calculateEstimatePose3(X(k))
+                vel = self.smoother.calculateEstimateVector(V(k))
+            except RuntimeError:
+                break
+            position = 0
+            if not prior_conflict(pose, fp, own):
+                break
+        return pose, vel
 
     def _extrapolate_output(self, est: FixedLagEstimate, t: float) -> None:
         """Zero-latency pose of a frame without planes: the world-frame constant-acceleration extrapolation

@@ -33,6 +33,10 @@ __all__ = [
     "strobe_compensated",
     "interpolated_plane_factor",
     "STROBE_TOL_S",
+    "CONFLICT_DELTA_CHI2",
+    "CONFLICT_Q_FACTOR",
+    "CONFLICT_ROUNDS",
+    "prior_conflict",
     "REACQUIRE_FRAMES",
     "REACQUIRE_INLIER_SIGMAS",
     "reacquired_plane_factors",
@@ -90,6 +94,24 @@ def reacquired_plane_factors(key: int, fp: FramePlanes, pose: gtsam.Pose3, cfg: 
     if not inlier.all():
         out.append(plane_factor(key, fp.subset(~inlier), cfg))
     return out
+
+
+#: A frame fixed by its own planes whose estimate costs its planes this much more than their own optimum
+#: (Δχ² = Σ u² − Σ u²_own over the own optimum's inliers, ``u = r/σ``; a χ²₆ variable if the motion prior
+#: were right, 25 = a 5σ offset along the frame's weakest direction) contradicts the motion prior there.
+CONFLICT_DELTA_CHI2 = 25.0
+#: Each loosening round multiplies the motion prior's PSD by this; at most this many rounds.
+CONFLICT_Q_FACTOR, CONFLICT_ROUNDS = 10.0, 2
+
+
+def prior_conflict(pose: gtsam.Pose3, fp: FramePlanes, own: gtsam.Pose3) -> bool:
+    """The frame's planes ``fp`` (measured at the frame time) are farther from ``pose`` than the noise
+    allows, compared with their own optimum ``own`` (:data:`CONFLICT_DELTA_CHI2`; the own optimum's
+    outliers, ``|u| ≥ 5``, wrong IDs among them, are left out)."""
+    u_own = plane_residuals(own, fp.normals, fp.offsets, fp.points) / fp.sigmas
+    u = plane_residuals(pose, fp.normals, fp.offsets, fp.points) / fp.sigmas
+    inl = np.abs(u_own) < 5.0
+    return float(np.sum(u[inl] ** 2) - np.sum(u_own[inl] ** 2)) > CONFLICT_DELTA_CHI2
 
 
 #: Plane times closer than this to their frame time (s) count as measured at the frame time.
