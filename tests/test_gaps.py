@@ -17,6 +17,7 @@ from graphmocap.engine.frames import FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator, bridge_gap, fix_rates
 from graphmocap.engine.graph import reacquired_plane_factors
 from graphmocap.io.scenario import load_scenario, simulate_scenario
+from graphmocap.sim import SampledMotion, ring_rig, simulate, tool_4
 from graphmocap.tools.compare import realtime_track
 from graphmocap.tools.track import convergence_warnings, run_method
 
@@ -189,3 +190,25 @@ def test_strobe_compensated_points_put_each_marker_at_the_frame_time():
     r = np.einsum("ij,ij->i", comp.normals, np.array([pose.transformFrom(x) for x in comp.points])) - comp.offsets
     assert np.max(np.abs(r)) < 1e-12  # every plane is a plane of the pose at the frame time
     np.testing.assert_array_equal(comp.points[:4], strobed.points[:4])
+
+
+def test_fixed_lag_loosens_the_prior_where_the_newest_frame_contradicts_it():
+    """A body that stops dead (a step in velocity the motion prior finds implausible): with the adaptive
+    prior the frames right after the stop stay near their own bound; without it they are dragged."""
+    rng = np.random.default_rng(8)
+    take_frames, rate = 120, 120.0
+    rig = ring_rig(6)
+    t = np.arange(take_frames) / rate
+    moving = t < 0.5
+    pos = np.array([0.0, 0.0, 1.0]) + np.where(moving, t - 0.5, 0.0)[:, None] * np.array([1.5, 0.0, 0.0])
+    R = np.array([gtsam.Rot3.Expmap(np.r_[0, 0, 12.0] * min(x, 0.5)).matrix() for x in t])
+    take = simulate(
+        {"rate_hz": rate, "frames": take_frames}, rng, rig=rig, bodies=[tool_4()], motion=SampledMotion(t, pos, R)
+    )
+    bound = frame_bounds(take, "tool")["translation_m"]
+    out = {}
+    for adaptive in (False, True):
+        cfg = SmootherConfig(q_rotation=1.0, q_translation=0.05, adaptive_prior=adaptive, covariance=False)
+        tr = track_fixed_lag(take, cfg).tracks["tool"]
+        out[adaptive] = np.nanmax(crlb_ratios(tr, take.truth["tool"], bound))
+    assert out[True] <= 5.0 < out[False]
