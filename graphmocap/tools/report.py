@@ -85,6 +85,10 @@ _EVALUATE = (
     Column("rmse_rotation_deg", "RMSE deg", 10, ".5f"),
     Column("failed_frames", "failed", 8, "d"),
     Column("frames", "frames", 8, "d"),
+    Column("crlb_ratio_median", "med xCRLB", 10, ".2f"),
+    Column("crlb_ratio_max", "max xCRLB", 10, ".1f"),
+    Column("frames_over_5x", "> 5x", 7, "d"),
+    Column("frames_over_20x", "> 20x", 7, "d"),
 )
 
 
