@@ -21,6 +21,7 @@ from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator
 from graphmocap.engine.graph import (
+    CONFLICT_DELTA_CHI2,
     CONFLICT_Q_FACTOR,
     CONFLICT_ROUNDS,
     REACQUIRE_FRAMES,
@@ -254,7 +255,7 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
-        if init.ok and self.cfg.adaptive_prior and prior_conflict(pose, fp_init, init.pose):
+        if init.ok and self.cfg.adaptive_prior and self._conflicts(k, comp, pose, fp_init, init.pose):
             pose, vel = self._loosen_newest_motion(graph.size() - 1, k, t, pose, vel, fp_init, init.pose)
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
         self.last_split[2] = _time.perf_counter() - t_update - mirror
@@ -264,6 +265,16 @@ class FixedLagTracker:
         if fp.n == 0:
             self._extrapolate_output(est, t)
         return est
+
+    @staticmethod
+    def _conflicts(k: int, comp, pose: gtsam.Pose3, fp: FramePlanes, own: gtsam.Pose3) -> bool:
+        """:func:`~graphmocap.engine.graph.prior_conflict` of the newest frame; for a compressed frame from its
+        factor (Δχ² = 2·error = ξᵀHξ about its robust optimum: a few µs instead of the planes' residuals)."""
+        if comp is not None:
+            values = gtsam.Values()
+            values.insert(X(k), pose)
+            return 2.0 * comp.factor.error(values) > CONFLICT_DELTA_CHI2
+        return prior_conflict(pose, fp, own)
 
     def _loosen_newest_motion(
         self, position: int, k: int, t: float, pose: gtsam.Pose3, vel: np.ndarray, fp: FramePlanes, own: gtsam.Pose3
