@@ -255,7 +255,9 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
-        if init.ok and self.cfg.adaptive_prior and self._conflicts(k, comp, pose, fp_init, init.pose):
+        # (not for strobed frames, fp_init is not fp: their own optimum rests on the previous twist, and the
+        # test fired on most of them — measured 0.053 -> 0.073 mm lagged RMSE on optotrak_strobed)
+        if init.ok and self.cfg.adaptive_prior and fp_init is fp and self._conflicts(k, comp, pose, fp, init.pose):
             pose, vel = self._loosen_newest_motion(graph.size() - 1, k, t, pose, vel, fp_init, init.pose)
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
         self.last_split[2] = _time.perf_counter() - t_update - mirror
