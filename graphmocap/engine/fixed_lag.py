@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time as _time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gtsam
 import numpy as np
@@ -21,6 +21,9 @@ from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator
 from graphmocap.engine.graph import (
+    CONFLICT_DELTA_CHI2,
+    CONFLICT_Q_FACTOR,
+    CONFLICT_ROUNDS,
     REACQUIRE_FRAMES,
     V,
     X,
@@ -31,6 +34,7 @@ from graphmocap.engine.graph import (
     plane_factor,
     pose_to_row,
     predict,
+    prior_conflict,
     reacquired_plane_factors,
     record_frame,
     strobe_compensated,
@@ -251,6 +255,10 @@ class FixedLagTracker:
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
+        # (not for strobed frames, fp_init is not fp: their own optimum rests on the previous twist, and the
+        # test fired on most of them — measured 0.053 -> 0.073 mm lagged RMSE on optotrak_strobed)
+        if init.ok and self.cfg.adaptive_prior and fp_init is fp and self._conflicts(k, comp, pose, fp, init.pose):
+            pose, vel = self._loosen_newest_motion(graph.size() - 1, k, t, pose, vel, fp_init, init.pose)
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
         self.last_split[2] = _time.perf_counter() - t_update - mirror
         self.last_split[3] = mirror
@@ -259,6 +267,44 @@ class FixedLagTracker:
         if fp.n == 0:
             self._extrapolate_output(est, t)
         return est
+
+    @staticmethod
+    def _conflicts(k: int, comp, pose: gtsam.Pose3, fp: FramePlanes, own: gtsam.Pose3) -> bool:
+        """:func:`~graphmocap.engine.graph.prior_conflict` of the newest frame; for a compressed frame from its
+        factor (Δχ² = 2·error = ξᵀHξ about its robust optimum: a few µs instead of the planes' residuals)."""
+        if comp is not None:
+            values = gtsam.Values()
+            values.insert(X(k), pose)
+            return 2.0 * comp.factor.error(values) > CONFLICT_DELTA_CHI2
+        return prior_conflict(pose, fp, own)
+
+    def _loosen_newest_motion(
+        self, position: int, k: int, t: float, pose: gtsam.Pose3, vel: np.ndarray, fp: FramePlanes, own: gtsam.Pose3
+    ) -> tuple[gtsam.Pose3, np.ndarray]:
+        """The newest frame's own planes contradict the motion prior (a burst of real motion the single
+        PSD is too stiff for): replace the motion factor into it (``position`` in the update's graph) by one
+        with a ``CONFLICT_Q_FACTOR``× larger PSD, up to ``CONFLICT_ROUNDS`` times, while the conflict lasts.
+        Runs only on such frames (none on most takes)."""
+        q = 1.0
+        for _ in range(CONFLICT_ROUNDS):
+            res = (
+                self.smoother.last_result if isinstance(self.smoother, ChainWindow) else self.smoother.getISAM2Result()
+            )
+            old = res.getNewFactorsIndices()[position]
+            q *= CONFLICT_Q_FACTOR
+            loose = replace(self.cfg, q_rotation=self.cfg.q_rotation * q, q_translation=self.cfg.q_translation * q)
+            graph = gtsam.NonlinearFactorGraph()
+            graph.add(motion_factor(self.k_last, self.t_last, k, t, loose))
+            try:
+                self.smoother.update(graph, gtsam.Values(), {}, [int(old)])
+                pose = self.smoother.calculateEstimatePose3(X(k))
+                vel = self.smoother.calculateEstimateVector(V(k))
+            except RuntimeError:
+                break
+            position = 0
+            if not prior_conflict(pose, fp, own):
+                break
+        return pose, vel
 
     def _extrapolate_output(self, est: FixedLagEstimate, t: float) -> None:
         """Zero-latency pose of a frame without planes: the world-frame constant-acceleration extrapolation

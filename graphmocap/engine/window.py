@@ -445,8 +445,16 @@ class ChainWindow:
         graph: gtsam.NonlinearFactorGraph | None = None,
         values: gtsam.Values | None = None,
         timestamps: dict[int, float] | None = None,
+        factors_to_remove: list[int] | None = None,
     ) -> None:
-        """Add factors and new states (``timestamps``: key → time, s), update, marginalise the old states."""
+        """Add factors and new states (``timestamps``: key → time, s), update, marginalise the old states.
+
+        ``factors_to_remove``: ISAM2 indices of factors to drop in this update (a motion factor swapped for a
+        looser one); the information-form mirror cannot drop a factor, so it is switched off (the lagged
+        covariance then comes from ISAM2) until the window restarts.
+        """
+        if factors_to_remove and self.chain is not None:
+            self.chain.valid = False
         chain = self.chain if self.chain is not None and self.chain.valid else None
         relin: set[int] = set()
         relin_poses: set[int] = set()
@@ -461,7 +469,7 @@ class ChainWindow:
             if chain is not None:
                 chain.relinearize(set(range(chain.base, chain.base + chain.M)), self.isam.getLinearizationPoint())
             return
-        self.last_result = self.isam.update(graph, values)
+        self.last_result = self.isam.update(graph, values, list(factors_to_remove or []))
         t0 = time.perf_counter()
         if chain is not None:
             new = [key for key in (timestamps or {}) if key not in chain.slot_of]
