@@ -23,6 +23,9 @@ WORKER_ENV = {
 }
 #: A task whose worker died is rerun once; a second death marks it failed (``KilledWorker``).
 ALLOWED_FAILURES = 1
+#: How long the embedded cluster waits for a dead worker's nanny to bring it back before giving up on
+#: that worker (Dask's default, 15 s, is shorter than a restart on a busy machine).
+LOST_WORKER_TIMEOUT = "300s"
 _TIMEOUT_S = 60.0
 
 
@@ -92,7 +95,8 @@ def study_client(
 
     Everything started here is shut down on exit.
     """
-    from distributed import Client, LocalCluster
+    import dask
+    from distributed import Client
 
     if scheduler is not None:
         client = Client(scheduler, timeout=timeout_s)
@@ -109,6 +113,13 @@ def study_client(
     n = int(workers or default_workers())
     if n < 1:
         raise ValueError(f"--workers must be at least 1, got {n}")
+    with dask.config.set({"distributed.deploy.lost-worker-timeout": LOST_WORKER_TIMEOUT}):  # read while running
+        yield from _local(n, dashboard, timeout_s)
+
+
+def _local(n: int, dashboard: str | None, timeout_s: float) -> Iterator:
+    from distributed import Client, LocalCluster
+
     cluster = LocalCluster(
         n_workers=n,
         threads_per_worker=1,
