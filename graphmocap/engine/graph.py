@@ -30,8 +30,13 @@ __all__ = [
     "first_state_priors",
     "frame_covariance",
     "strobe_split",
+    "strobe_compensated",
     "interpolated_plane_factor",
     "STROBE_TOL_S",
+    "CONFLICT_DELTA_CHI2",
+    "CONFLICT_Q_FACTOR",
+    "CONFLICT_ROUNDS",
+    "prior_conflict",
     "REACQUIRE_FRAMES",
     "REACQUIRE_INLIER_SIGMAS",
     "reacquired_plane_factors",
@@ -91,6 +96,24 @@ def reacquired_plane_factors(key: int, fp: FramePlanes, pose: gtsam.Pose3, cfg: 
     return out
 
 
+#: A frame fixed by its own planes whose estimate costs its planes this much more than their own optimum
+#: (Δχ² = Σ u² − Σ u²_own over the own optimum's inliers, ``u = r/σ``; a χ²₆ variable if the motion prior
+#: were right, 25 = a 5σ offset along the frame's weakest direction) contradicts the motion prior there.
+CONFLICT_DELTA_CHI2 = 25.0
+#: Each loosening round multiplies the motion prior's PSD by this; at most this many rounds.
+CONFLICT_Q_FACTOR, CONFLICT_ROUNDS = 10.0, 2
+
+
+def prior_conflict(pose: gtsam.Pose3, fp: FramePlanes, own: gtsam.Pose3) -> bool:
+    """The frame's planes ``fp`` (measured at the frame time) are farther from ``pose`` than the noise
+    allows, compared with their own optimum ``own`` (:data:`CONFLICT_DELTA_CHI2`; the own optimum's
+    outliers, ``|u| ≥ 5``, wrong IDs among them, are left out)."""
+    u_own = plane_residuals(own, fp.normals, fp.offsets, fp.points) / fp.sigmas
+    u = plane_residuals(pose, fp.normals, fp.offsets, fp.points) / fp.sigmas
+    inl = np.abs(u_own) < 5.0
+    return float(np.sum(u[inl] ** 2) - np.sum(u_own[inl] ** 2)) > CONFLICT_DELTA_CHI2
+
+
 #: Plane times closer than this to their frame time (s) count as measured at the frame time.
 STROBE_TOL_S = 1e-9
 
@@ -99,6 +122,28 @@ def strobe_split(fp: FramePlanes) -> tuple[np.ndarray, np.ndarray]:
     """Masks of the planes measured at the frame time and of those measured later (strobed)."""
     later = fp.times > fp.time + STROBE_TOL_S
     return ~later, later
+
+
+def strobe_compensated(fp: FramePlanes, twist: np.ndarray) -> FramePlanes:
+    """The frame's planes with every strobed marker moved to the frame time, for the per-frame start.
+
+    A plane measured ``δ = τ − t`` after the frame time sees the marker at ``T(t)·Exp(δ ξ)·X`` (constant
+    body twist ``ξ`` over the strobe interval), so with the point ``X' = Exp(δ ξ)·X`` it is a plane of the
+    pose at the frame time. The per-frame Newton solve then starts the fixed-lag window's state at the
+    strobe-corrected optimum instead of the compromise between the markers' poses (which iSAM2, relinearising
+    only beyond its threshold, keeps as the linearisation point and against which the kernel judges).
+    """
+    dts = fp.times - fp.time
+    later = dts > STROBE_TOL_S
+    if not later.any():
+        return fp
+    pts = fp.points.copy()
+    xi = np.asarray(twist, float)
+    for dt in np.unique(dts[later]):
+        m = dts == dt
+        M = gtsam.Pose3.Expmap(xi * dt).matrix()
+        pts[m] = pts[m] @ M[:3, :3].T + M[:3, 3]  # X' = Exp(δ ξ)·X
+    return FramePlanes(fp.frame, fp.time, fp.normals, fp.offsets, pts, fp.sigmas, fp.cameras, fp.markers, fp.times)
 
 
 def interpolated_plane_factor(
@@ -157,7 +202,8 @@ def frame_diagnostics(
     r = np.empty(fp.n)
     dts = fp.times - fp.time
     if twist is None or np.all(np.abs(dts) <= STROBE_TOL_S):
-        r[:] = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
+        M = pose.matrix()  # (the frame's arrays are validated already: no plane_residuals re-check)
+        r[:] = np.einsum("ij,ij->i", fp.normals, fp.points @ M[:3, :3].T + M[:3, 3]) - fp.offsets  # n·(RX+t) − d
     else:
         for dt in np.unique(dts):
             m = dts == dt

@@ -2,11 +2,21 @@
 
 Every method runs on the same kind of take (:func:`graphmocap.sim.ring.ring_take`: a ring of ``cameras``
 linear cameras, one body of ``markers`` markers, every camera sees every marker, so about
-``cameras × markers`` planes per frame) through :func:`graphmocap.tools.track.run_method`, as
-``graphmocap track`` runs it. The figures are wall-clock, one process, one thread.
+``cameras × markers`` planes per frame); the baseline and the batch smoother through
+:func:`graphmocap.tools.track.run_method`, as ``graphmocap track`` runs them. The figures are wall-clock
+(and, for fixed-lag, process CPU time too, which a loaded machine inflates less), one process, one thread.
+
+Fixed-lag runs :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder` (what ``track`` and ``live`` push
+frames through); ``bodies`` > 1: that many independent bodies (each its own simulated take: other marker
+layout, other noise) tracked in ONE process, frame by frame in turn — what one core does for a lab that
+tracks several bodies live. ``variant='old'`` runs the engine with ``compressed_factors`` and
+``chain_window`` off (every frame a stacked ``CustomFactor``, ``IncrementalFixedLagSmoother``, the Python
+Gauss–Newton batch: the path before the compressed factors), so old and new time side by side in one run.
 """
 
 from __future__ import annotations
+
+import time
 
 import numpy as np
 
@@ -14,11 +24,85 @@ from graphmocap.core.metrics import summarize
 from graphmocap.sim.ring import ring_take
 from graphmocap.tools.track import run_method
 
-__all__ = ["run_bench", "DEFAULT_FRAMES", "BASELINE_RATE_HZ"]
+__all__ = ["run_bench", "DEFAULT_FRAMES", "BASELINE_RATE_HZ", "VARIANTS", "bench_config"]
 
 DEFAULT_FRAMES = {"baseline": 20000, "fixed-lag": 3000, "batch": 10000}
 #: Frame rate of the baseline's benchmark take (its published frames/s figures were measured at 250 Hz).
 BASELINE_RATE_HZ = 250.0
+#: engine settings of each variant ("new": the defaults)
+VARIANTS = {"new": {}, "old": {"compressed_factors": False, "chain_window": False}}
+SPLIT_NAMES = ("newton", "factors", "gtsam_update", "covariance")
+
+
+def bench_config(lag_s: float = 0.1, covariance: bool = False, variant: str = "new"):
+    """The :class:`~graphmocap.engine.config.SmootherConfig` a benchmark variant runs with."""
+    from graphmocap.engine.config import SmootherConfig
+
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose one of {', '.join(VARIANTS)}")
+    return SmootherConfig(lag_s=lag_s, covariance=covariance, **VARIANTS[variant])
+
+
+def _latency_stats(lat_s: np.ndarray) -> dict:
+    lat = lat_s * 1e3
+    return {
+        "latency_ms_mean": float(lat.mean()),
+        "latency_ms_p50": float(np.percentile(lat, 50)),
+        "latency_ms_p99": float(np.percentile(lat, 99)),
+        "latency_ms_max": float(lat.max()),
+    }
+
+
+def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
+    """B bodies (one per take) through :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder`, frame by frame."""
+    from graphmocap.engine.fixed_lag import FixedLagRecorder
+    from graphmocap.engine.frames import BodyFrames
+    from graphmocap.engine.init import init_pass
+    from graphmocap.engine.qestimate import resolve_q
+
+    recorders, frame_sets = [], []
+    for take in takes:
+        body = take.bodies[0]
+        frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
+        cfg_b = cfg
+        if cfg.q_is_auto:  # as track_fixed_lag: q from the take's per-frame track (not timed)
+            ip = init_pass(frames, cfg)
+            cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
+        recorders.append(FixedLagRecorder(body.name, cfg_b, rate_hz, capacity=take.n_frames))
+        frame_sets.append([frames[k] for k in range(take.n_frames)])
+    n = takes[0].n_frames
+    # warm up (the compiled kernels load from numba's cache on first call): a throwaway tracker, untimed
+    warm = FixedLagRecorder("warm-up", recorders[0].cfg, rate_hz, capacity=64)
+    for fp in frame_sets[0][: min(40, n)]:
+        warm.push(fp)
+    splits = np.zeros((n * len(takes), 4))
+    i = 0
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    for k in range(n):
+        for rec, fr in zip(recorders, frame_sets, strict=True):
+            rec.push(fr[k])
+            splits[i] = rec.tracker.last_split
+            i += 1
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+    tracks = [rec.finish() for rec in recorders]
+    body_frames = n * len(takes)
+    lat = np.concatenate([t.extra["latency_s"] for t in tracks])
+    split = splits.mean(axis=0) * 1e3
+    split_p50 = np.median(splits, axis=0) * 1e3  # (robust to the spikes a loaded machine adds)
+    rmse = [summarize(t, take.truth["body"])["rmse_translation_mm"] for t, take in zip(tracks, takes, strict=True)]
+    rep = {
+        "seconds": wall,
+        "cpu_seconds": cpu,
+        "body_frames_per_second": body_frames / wall,
+        "cpu_body_frames_per_second": body_frames / cpu,
+        "frames_per_second": body_frames / wall,
+        "split_ms": {name: float(v) for name, v in zip(SPLIT_NAMES, split, strict=True)},
+        "split_ms_p50": {name: float(v) for name, v in zip(SPLIT_NAMES, split_p50, strict=True)},
+        "rmse_translation_mm": float(np.mean(rmse)),
+        "resets": int(sum(rec.tracker.resets for rec in recorders)),
+    }
+    rep.update(_latency_stats(lat))
+    return rep
 
 
 def run_bench(
@@ -30,6 +114,8 @@ def run_bench(
     seed: int = 0,
     rate_hz: float = 300.0,
     covariance: bool = False,
+    bodies: int = 1,
+    variant: str = "new",
 ) -> dict:
     """Time one method on a ring take of ``frames`` frames drawn with ``numpy.random.default_rng(seed)``.
 
@@ -38,56 +124,64 @@ def run_bench(
     method : ``baseline``, ``fixed-lag`` or ``batch``
     cameras, markers, frames : the take (``frames`` default: :data:`DEFAULT_FRAMES`)
     lag_s, covariance : smoother settings (fixed-lag window in s; marginal covariances on/off)
-    seed : random seed of the take
+    seed : random seed of the take (fixed-lag body ``b``: ``seed + b``)
     rate_hz : frame rate of the smoothers' take (the baseline's is :data:`BASELINE_RATE_HZ`)
+    bodies : fixed-lag: independent bodies tracked in one process
+    variant : ``new`` (the defaults) or ``old`` (:data:`VARIANTS`)
 
     Returns
     -------
     dict with ``method``, ``planes_per_frame``, ``frames``, ``frames_per_second``, ``seconds``,
     ``ratio_to_10k`` (frames/s ÷ 10,000, the document's figure) and ``rmse_translation_mm`` (against the
     simulated truth); the baseline adds ``backend`` (``numba`` or ``numpy``), ``mean_iterations``
-    (Newton iterations of the first solve) and ``solved_fraction``; the smoothers add ``covariance``,
-    fixed-lag also ``latency_ms_p50``, ``latency_ms_p99``, ``latency_ms_mean``, ``latency_ms_max``
-    (per-frame update time) and ``lag_s``.
+    (Newton iterations of the first solve) and ``solved_fraction``; the smoothers add ``covariance`` and
+    ``variant``; fixed-lag also ``bodies``, ``body_frames_per_second`` (and ``cpu_body_frames_per_second``),
+    ``latency_ms_mean/p50/p99/max`` (per body-frame update), ``split_ms`` / ``split_ms_p50`` (mean / median
+    ms per body-frame in the Newton start, factor building, the GTSAM update, the lagged covariance) and
+    ``lag_s``; batch ``split_s`` (init, graph, solve, marginals, output; s) and ``solver``.
     """
     n = int(frames or DEFAULT_FRAMES.get(method, 3000))
     rng = np.random.default_rng(seed)
-    settings = {"smoother": {"lag_s": lag_s, "covariance": covariance}}
     if method == "baseline":
         take = ring_take(cameras, markers, n, rng, rate_hz=BASELINE_RATE_HZ)
         # load (or compile) the numba kernels on a small take first: the timing must not include them
         run_method(ring_take(cameras, markers, 50, np.random.default_rng(1)), method)
         res = run_method(take, method)
-    elif method in ("fixed-lag", "batch"):
-        take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
-        res = run_method(take, method, settings)
-    else:
+        track = res.tracks["body"]
+        return {
+            "method": method,
+            "planes_per_frame": len(take.observations) / n,
+            "frames": n,
+            "frames_per_second": n / res.seconds,
+            "seconds": res.seconds,
+            "ratio_to_10k": n / res.seconds / 10000.0,
+            "rmse_translation_mm": float(summarize(track, take.truth["body"])["rmse_translation_mm"]),
+            "backend": res.info["backend"],
+            "mean_iterations": float(np.mean(track.extra["iterations_first_solve"])),
+            "solved_fraction": float(np.mean(track.status == "solved")),
+        }
+    if method not in ("fixed-lag", "batch"):
         raise ValueError(f"unknown method {method!r}")
+    cfg = bench_config(lag_s, covariance, variant)
+    base = {"method": method, "variant": variant, "frames": n, "covariance": covariance}
+    if method == "fixed-lag":
+        takes = [
+            ring_take(cameras, markers, n, np.random.default_rng(seed + b), rate_hz=rate_hz) for b in range(bodies)
+        ]
+        rep = _bench_fixed_lag(takes, cfg, rate_hz)
+        rep.update(base, bodies=int(bodies), lag_s=lag_s, planes_per_frame=len(takes[0].observations) / n)
+        rep["ratio_to_10k"] = rep["frames_per_second"] / 10000.0
+        return rep
+    take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
+    res = run_method(take, method, {"smoother": cfg.to_dict()})
     track = res.tracks["body"]
-    rep = {
-        "method": method,
+    return {
+        **base,
         "planes_per_frame": len(take.observations) / n,
-        "frames": n,
         "frames_per_second": n / res.seconds,
         "seconds": res.seconds,
         "ratio_to_10k": n / res.seconds / 10000.0,
         "rmse_translation_mm": float(summarize(track, take.truth["body"])["rmse_translation_mm"]),
+        "split_s": res.info.get("seconds", {}),
+        "solver": res.info.get("solver", {}).get("body"),
     }
-    if method == "baseline":
-        rep.update(
-            backend=res.info["backend"],
-            mean_iterations=float(np.mean(track.extra["iterations_first_solve"])),
-            solved_fraction=float(np.mean(track.status == "solved")),
-        )
-        return rep
-    rep["covariance"] = covariance
-    if method == "fixed-lag":
-        lat = track.extra["latency_s"] * 1e3
-        rep.update(
-            latency_ms_p50=float(np.percentile(lat, 50)),
-            latency_ms_p99=float(np.percentile(lat, 99)),
-            latency_ms_mean=float(lat.mean()),
-            latency_ms_max=float(lat.max()),
-            lag_s=lag_s,
-        )
-    return rep
