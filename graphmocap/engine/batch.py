@@ -362,7 +362,9 @@ def _marginals(problem: BatchProblem, values: gtsam.Values, n_frames: int) -> np
     return cov
 
 
-def track_batch(take: Take, config: SmootherConfig | None = None, progress=None) -> TrackResult:
+def track_batch(
+    take: Take, config: SmootherConfig | None = None, progress=None, timings: dict | None = None
+) -> TrackResult:
     """Smooth every body of ``take`` over the whole take (offline, highest accuracy).
 
     Returns
@@ -374,8 +376,11 @@ def track_batch(take: Take, config: SmootherConfig | None = None, progress=None)
     t_start = _time.perf_counter()
     tracks: dict[str, BodyTrack] = {}
     info: dict = {"iterations": {}, "converged": {}, "final_error": {}, "config": cfg.to_dict(), "solver": {}}
-    # seconds in each stage, summed over bodies (benchmarks' time split)
-    secs = info["seconds"] = {"init": 0.0, "graph": 0.0, "solve": 0.0, "marginals": 0.0, "output": 0.0}
+    # seconds in each stage, summed over bodies, into ``timings`` (benchmarks' time split; not in ``info``,
+    # which is written to result.json and must not change from run to run)
+    secs = timings if timings is not None else {}
+    for stage in ("init", "graph", "solve", "marginals", "output"):
+        secs[stage] = 0.0
     for body in take.bodies:
         t0 = _time.perf_counter()
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)

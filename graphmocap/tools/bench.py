@@ -2,8 +2,8 @@
 
 Every method runs on the same kind of take (:func:`graphmocap.sim.ring.ring_take`: a ring of ``cameras``
 linear cameras, one body of ``markers`` markers, every camera sees every marker, so about
-``cameras × markers`` planes per frame); the baseline and the batch smoother through
-:func:`graphmocap.tools.track.run_method`, as ``graphmocap track`` runs them. The figures are wall-clock
+``cameras × markers`` planes per frame); the baseline through :func:`graphmocap.tools.track.run_method`,
+as ``graphmocap track`` runs it, the batch smoother through the function it calls, with the time split. The figures are wall-clock
 (and, for fixed-lag, process CPU time too, which a loaded machine inflates less), one process, one thread.
 
 Fixed-lag runs :class:`~graphmocap.engine.fixed_lag.FixedLagRecorder` (what ``track`` and ``live`` push
@@ -172,8 +172,11 @@ def run_bench(
         rep.update(base, bodies=int(bodies), lag_s=lag_s, planes_per_frame=len(takes[0].observations) / n)
         rep["ratio_to_10k"] = rep["frames_per_second"] / 10000.0
         return rep
+    from graphmocap.engine.batch import track_batch
+
     take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
-    res = run_method(take, method, {"smoother": cfg.to_dict()})
+    split: dict = {}
+    res = track_batch(take, cfg, timings=split)  # (what run_method runs, plus the time split)
     track = res.tracks["body"]
     return {
         **base,
@@ -182,6 +185,6 @@ def run_bench(
         "seconds": res.seconds,
         "ratio_to_10k": n / res.seconds / 10000.0,
         "rmse_translation_mm": float(summarize(track, take.truth["body"])["rmse_translation_mm"]),
-        "split_s": res.info.get("seconds", {}),
+        "split_s": split,
         "solver": res.info.get("solver", {}).get("body"),
     }
