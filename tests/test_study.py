@@ -22,7 +22,7 @@ from _study_takes import simulated_take, write_study
 from graphmocap.cli.main import main
 from graphmocap.io.take_io import write_take
 from graphmocap.study import run_study
-from graphmocap.study.assemble import LATENCY_KEYS
+from graphmocap.study.assemble import TIMING_KEYS
 from graphmocap.study.cluster import study_client
 from graphmocap.study.manifest import STATE_DIR, manifest_path
 from graphmocap.study.summary import COLUMNS
@@ -77,7 +77,7 @@ def assert_same_result(got: Path, want: Path) -> None:
             ja, jb = json.loads(a), json.loads(b)
             for j in (ja, jb):
                 j.pop("seconds")
-                for k in LATENCY_KEYS:
+                for k in TIMING_KEYS:
                     j["info"].pop(k, None)
             assert ja == jb, name
         elif a != b:
