@@ -99,10 +99,17 @@ def cases(tmp_path_factory):
     """The three scenarios run at once (most of a run is waiting: resolving, clock sync, start-up)."""
     root = tmp_path_factory.mktemp("live")
     runs = {sc: Case(root, sc, frames, form) for sc, frames, form in CASES}
-    for case in runs.values():
-        case.start()
-    for case in runs.values():
-        case.finish()
+    try:
+        for case in runs.values():
+            case.start()
+        for case in runs.values():
+            case.finish()
+    finally:
+        # one case failing must not leave the others' replay/live processes running
+        for case in runs.values():
+            for lst in case.listeners:
+                lst.stop()
+            case.procs.cleanup()
     return runs
 
 
