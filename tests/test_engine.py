@@ -12,8 +12,9 @@ from graphmocap.core.geometry import quat_to_rotmat, rotation_angle
 from graphmocap.core.model import Observations
 from graphmocap.engine.batch import build_batch_problem, gauss_newton, track_batch
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag import FixedLagTracker, track_fixed_lag
+from graphmocap.engine.fixed_lag import FixedLagTracker
 from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.recorder import track_fixed_lag
 from graphmocap.sim import document_rig, plate_6, simulate
 
 

@@ -12,10 +12,10 @@ from graphmocap.core.metrics import crlb_ratios, pose_errors
 from graphmocap.core.result import TrackResult
 from graphmocap.engine.batch import gauss_newton_run, track_batch
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag import track_fixed_lag
 from graphmocap.engine.frames import FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator, bridge_gap, fix_rates
 from graphmocap.engine.graph import reacquired_plane_factors
+from graphmocap.engine.recorder import track_fixed_lag
 from graphmocap.io.scenario import load_scenario, simulate_scenario
 from graphmocap.sim import SampledMotion, ring_rig, simulate, tool_4
 from graphmocap.tools.compare import realtime_track

@@ -3,7 +3,7 @@
 Per sample (one frame): decode the channels (:mod:`graphmocap.live.layout`), turn the readings into
 planes exactly as a take's are (:func:`~graphmocap.core.readings.planes_from_readings`,
 :class:`~graphmocap.engine.frames.BodyFrames` of a one-frame take), push each body's planes through its
-:class:`~graphmocap.engine.fixed_lag.FixedLagRecorder` (the code behind ``graphmocap track --method
+:class:`~graphmocap.engine.recorder.FixedLagRecorder` (the code behind ``graphmocap track --method
 fixed-lag``), publish the zero-latency poses, and append the rows that left the window to the result
 folder (and to the ``<name>-smoothed`` stream). Every sample is processed, in order; the numbers do not
 depend on timing.
@@ -40,9 +40,9 @@ import numpy as np
 from graphmocap.core.model import Observations, Rig, RigidBody, Take
 from graphmocap.core.readings import planes_from_readings
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag import FixedLagRecorder, fixed_lag_info
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.graph import pose_to_row
+from graphmocap.engine.recorder import FixedLagRecorder, fixed_lag_info
 from graphmocap.io.results import ResultAppender
 from graphmocap.live.layout import END_OF_TAKE, DecodedFrame, check_against
 from graphmocap.live.lsl import SOURCE_TYPE, import_pylsl, layout_of, read_rig_text, resolve, rig_yaml_of
@@ -105,7 +105,7 @@ def pose_channels(bodies: tuple[RigidBody, ...]) -> list[dict[str, str]]:
 
 def _warm_up(cfg: SmootherConfig) -> None:
     """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
-    from graphmocap.engine.fixed_lag import track_fixed_lag
+    from graphmocap.engine.recorder import track_fixed_lag
     from graphmocap.sim.ring import ring_take
 
     track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), dataclasses.replace(cfg, covariance=False))

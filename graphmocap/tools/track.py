@@ -49,7 +49,7 @@ def run_method(
             sm["lag_s"] = float(lag_s)
         cfg = SmootherConfig.from_dict(sm)
         if method == "fixed-lag":
-            from graphmocap.engine.fixed_lag import track_fixed_lag
+            from graphmocap.engine.recorder import track_fixed_lag
 
             return track_fixed_lag(take, cfg, progress=progress)
         from graphmocap.engine.batch import track_batch
