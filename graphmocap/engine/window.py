@@ -28,7 +28,6 @@ compiled (≈ 30 Cholesky steps of 12×12). A test checks it against ``gtsam.Mar
 
 from __future__ import annotations
 
-import math
 import time
 from collections import deque
 
@@ -36,28 +35,11 @@ import gtsam
 import numpy as np
 from numba import njit
 
+from graphmocap.perframe._kernels import cholesky_lower
+
 __all__ = ["ChainWindow", "InformationChain", "chain_marginal_covariances"]
 
 _S = 12  # state dimension: X (Pose3, 6) then V (Vector6, 6)
-
-
-@njit(cache=True)
-def _chol12(A, L):
-    """Cholesky ``A = L Lᵀ`` of a symmetric (12, 12) matrix into ``L``; False if not positive definite."""
-    for i in range(_S):
-        for j in range(i + 1):
-            s = A[i, j]
-            for m in range(j):
-                s -= L[i, m] * L[j, m]
-            if i == j:
-                if s <= 0.0:
-                    return False
-                L[i, i] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
-        for j in range(i + 1, _S):
-            L[i, j] = 0.0
-    return True
 
 
 @njit(cache=True)
@@ -78,7 +60,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
         Q += E[s][_S:, _S:]
     while j > 0:
         # Q_{j−1} = Λ_{j−1,j−1} − C Q_j⁻¹ Cᵀ with C = E_j[:12, 12:]; W = L⁻¹ Cᵀ, C Q⁻¹ Cᵀ = WᵀW
-        if not _chol12(Q, L):
+        if not cholesky_lower(Q, L):
             return False
         s = (start + j) % cap
         Ej = E[s]
@@ -105,7 +87,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
 @njit(cache=True)
 def _pose_block_of_inverse(A, L, out):
     """``out = [A⁻¹][:6, :6]`` of a symmetric positive definite (12, 12) ``A`` (Cholesky; False if not PD)."""
-    if not _chol12(A, L):
+    if not cholesky_lower(A, L):
         return False
     Linv = np.zeros((_S, _S))
     for c in range(_S):
@@ -126,7 +108,7 @@ def _pose_block_of_inverse(A, L, out):
 @njit(cache=True)
 def _schur_step(Pprev, C, transpose, base, L, W, out):
     """``out = base − Cᵀ Pprev⁻¹ C`` (``transpose``: ``base − C Pprev⁻¹ Cᵀ``); False if Pprev is not PD."""
-    if not _chol12(Pprev, L):
+    if not cholesky_lower(Pprev, L):
         return False
     for c in range(_S):  # W = L⁻¹ C (or L⁻¹ Cᵀ)
         for i in range(_S):
@@ -230,7 +212,7 @@ def _eliminate_oldest(D, E, s0, s1, prior):
     """Schur complement of the oldest state onto the next: ``prior = E₁₁ − C ᵀ (D₀ + E₀₀)⁻¹ C``; D[s1] += prior."""
     A = D[s0] + E[s1][:_S, :_S]
     L = np.empty((_S, _S))
-    if not _chol12(A, L):
+    if not cholesky_lower(A, L):
         return False
     W = np.empty((_S, _S))
     for c in range(_S):  # W = L⁻¹ C, C = E[s1][:12, 12:]

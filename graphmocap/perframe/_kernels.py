@@ -516,3 +516,23 @@ def solve_many(nrm, off, X, w, R_pred, t_pred, ip, fp, out_R, out_t, out_it, out
         out_conv[f] = conv
         out_ok[f] = ok
         out_cond[f] = cond
+
+
+@njit(cache=True)
+def cholesky_lower(A, L):
+    """Cholesky ``A = L Lᵀ`` of a symmetric (n, n) ``A`` into ``L`` (upper triangle zeroed); False if not PD."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(i + 1):
+            s = A[i, j]
+            for m in range(j):
+                s -= L[i, m] * L[j, m]
+            if i == j:
+                if s <= 0.0:
+                    return False
+                L[i, i] = math.sqrt(s)
+            else:
+                L[i, j] = s / L[j, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    return True

@@ -59,18 +59,9 @@ def _weight_curvature(u, kid, k):
 @njit(cache=True)
 def _chol_solve6(A, b, x):
     """Solve ``A x = b`` for a symmetric positive definite (6, 6) ``A`` (Cholesky); False if not PD."""
-    L = np.zeros((6, 6))
-    for i in range(6):
-        for j in range(i + 1):
-            s = A[i, j]
-            for m in range(j):
-                s -= L[i, m] * L[j, m]
-            if i == j:
-                if s <= 0.0:
-                    return False
-                L[i, i] = math.sqrt(s)
-            else:
-                L[i, j] = s / L[j, j]
+    L = np.empty((6, 6))
+    if not K.cholesky_lower(A, L):
+        return False
     y = np.empty(6)
     for i in range(6):
         s = b[i]
