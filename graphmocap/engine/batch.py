@@ -37,10 +37,10 @@ from graphmocap.engine.graph import (
     plane_factor,
     prior_conflict,
     reacquired_plane_factors,
-    record_frame,
     strobe_split,
 )
 from graphmocap.engine.init import InitPass, init_pass
+from graphmocap.engine.output import record_frames
 from graphmocap.engine.qestimate import resolve_q
 from graphmocap.engine.window import chain_marginal_covariances
 
@@ -412,11 +412,10 @@ def track_batch(
         cov = _marginals(problem, values, take.n_frames) if cfg.covariance else None
         t4 = _time.perf_counter()
         secs["marginals"] += t4 - t3
-        for k in range(problem.first, problem.last + 1):
-            pose = values.atPose3(X(k))
-            record_frame(track, k, pose, frames[k], cfg_b, values.atVector(V(k)))
-            if progress is not None:
-                progress(1)
+        # every frame's pose and plane diagnostics in one pass (= graph.record_frame frame by frame)
+        record_frames(track, frames, values, problem.first, problem.last, cfg_b)
+        if progress is not None:
+            progress(problem.last - problem.first + 1)
         if cov is not None:
             track.covariance = cov
             track.std = np.sqrt(np.clip(np.diagonal(cov, axis1=1, axis2=2), 0, None))

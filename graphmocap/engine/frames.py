@@ -93,6 +93,26 @@ class BodyFrames:
         self._times = obs.time[sel]
         self._bounds = np.searchsorted(obs.frame[sel], np.arange(take.n_frames + 1), side="left")
 
+    @property
+    def bounds(self) -> np.ndarray:
+        """(n_frames + 1,) row bounds: frame ``k``'s planes are rows ``bounds[k]:bounds[k + 1]`` of :meth:`all_planes`."""
+        return self._bounds
+
+    def all_planes(self) -> FramePlanes:
+        """Every plane of the body, frame after frame, in one :class:`FramePlanes` (``frame`` −1, ``time`` NaN;
+        the rows of frame ``k`` are ``bounds[k]:bounds[k + 1]``): the arrays the vectorised passes read."""
+        return FramePlanes(
+            -1,
+            float("nan"),
+            self._normals,
+            self._offsets,
+            self._points,
+            self._sigmas,
+            self._cameras,
+            self._markers,
+            self._times,
+        )
+
     def count(self, k: int) -> int:
         """Number of planes of frame ``k``."""
         return int(self._bounds[k + 1] - self._bounds[k])

@@ -14,12 +14,16 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
+from graphmocap.engine.compress import Compressed, compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.gaps import bridge_gap, fix_rates
-from graphmocap.engine.graph import X, pose3, pose_to_row, predict
+from graphmocap.engine.graph import STROBE_TOL_S, X, pose3, predict
+from graphmocap.engine.output import pose_rows
+from graphmocap.factors.compressed import MAX_INFORMATION_COND
 from graphmocap.factors.kernels import weight as robust_weight
 from graphmocap.perframe.solver import cube_rotations, solve_frame, solve_frames
+from graphmocap.perframe.start_run import RunState
 
 __all__ = [
     "FrameInit",
@@ -213,23 +217,30 @@ class InitPass:
     iterations: np.ndarray
     jumps: np.ndarray
     compressed: list | None = None  # per frame: engine.compress.Compressed or None (stacked factor)
+    compiled_frames: int = 0  # frames started by the compiled run (:func:`graphmocap.perframe.start_run.start_run`)
 
     def poses(self) -> np.ndarray:
         """(F, 7) rows of the initial poses (NaN where none)."""
         out = np.full((len(self.inits), 7), np.nan)
-        for k, p in enumerate(self.inits):
-            if p is not None:
-                out[k] = pose_to_row(p)
+        have = [k for k, p in enumerate(self.inits) if p is not None]
+        if have:
+            M = np.array([self.inits[k].matrix() for k in have])
+            out[have] = pose_rows(M[:, :3, :3], M[:, :3, 3])  # (= graph.pose_to_row of each)
         return out
 
 
-def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
+def init_pass(frames: BodyFrames, cfg: SmootherConfig, compiled_run: bool = True) -> InitPass:
     """Per-frame Newton solves from the constant-velocity prediction (the engine's initialisation).
 
     Frames that are not fixed by their own planes start between the fixes around them, bridged from
     both sides (:func:`graphmocap.engine.gaps.bridge_gap`: the forward and backward extrapolations with
     the rates at each fix, blended; after the last fix: held), never on an extrapolation that a few
     wrong planes could drag away.
+
+    ``compiled_run`` (with ``compressed_factors``): runs of consecutive ordinary frames go through ONE
+    compiled call (:func:`graphmocap.perframe.start_run.start_run`: the same per-frame compiled start, with
+    the prediction and the twist in compiled code); off: one compiled start per frame from Python (the
+    reference; equal to rounding, tested).
     """
     n = frames.n_frames
     times = frames.frame_times
@@ -238,15 +249,27 @@ def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
     ok = np.zeros(n, bool)
     jumps = np.zeros(n, bool)
     pose_prev, vel_prev, t_prev = None, np.zeros(6), None
-    from graphmocap.engine.compress import compress_from, fast_start, frame_start_for  # (compress imports init)
-
     fs = frame_start_for(cfg)  # compressed factors: the compiled start + each frame's compressed factor
     compressed: list = [None] * n
-    for k in range(n):
+    run = _start_run_for(frames, cfg, fs) if compiled_run and fs is not None else None
+    k = n_compiled = 0
+    while k < n:
+        if run is not None and pose_prev is not None:
+            # ordinary frames from here on: one compiled call until a frame needs the general path
+            M = pose_prev.matrix()
+            stop = run.run(k, M[:3, :3], M[:3, 3], vel_prev, t_prev, k > 0 and bool(ok[k - 1]))
+            if stop > k:
+                _take_run(run, k, stop, inits, ok, jumps, iterations, compressed)
+                n_compiled += stop - k
+                pose_prev, vel_prev, t_prev = inits[stop - 1], run.twist.copy(), times[stop - 1]
+                k = stop
+                if k == n:
+                    break
         fp = frames[k]
         pred = predict(pose_prev, vel_prev, times[k] - t_prev) if pose_prev is not None else None
-        # compiled start of an ordinary frame (None: the general path decides, as without compression)
-        fast = fast_start(X(k), fs, fp, pred, cfg) if pred is not None else None
+        # compiled start of an ordinary frame (None: the general path decides, as without compression;
+        # with the compiled run, frame k is one it stopped at: the compiled start would bail too)
+        fast = fast_start(X(k), fs, fp, pred, cfg) if pred is not None and run is None else None
         if fast is not None:
             init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))
             jump = bool(ok[k - 1]) and (
@@ -272,6 +295,7 @@ def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
             pose_prev, t_prev = init.pose, times[k]
         elif pose_prev is not None:
             pose_prev, t_prev = pred, times[k]
+        k += 1
     good = np.flatnonzero(ok)
     for a, b in zip(good[:-1], good[1:], strict=True):
         if b - a > 1 and not jumps[b]:
@@ -286,4 +310,39 @@ def init_pass(frames: BodyFrames, cfg: SmootherConfig) -> InitPass:
     if good.size:
         for k in range(good[-1] + 1, n):
             inits[k] = inits[good[-1]]
-    return InitPass(inits, ok, iterations, jumps, compressed if fs is not None else None)
+    return InitPass(inits, ok, iterations, jumps, compressed if fs is not None else None, n_compiled)
+
+
+def _start_run_for(frames: BodyFrames, cfg: SmootherConfig, fs) -> RunState | None:
+    """The compiled run's buffers over ``frames`` (None when the per-frame start is off)."""
+    if not cfg.newton_init:
+        return None
+    planes, bounds = frames.all_planes(), frames.bounds
+    counts = np.diff(bounds)
+    times = np.asarray(frames.frame_times, float)
+    # frames the compiled start takes (as fast_start: enough planes, none measured after the frame time)
+    eligible = counts >= cfg.min_planes
+    nonempty = np.flatnonzero(counts > 0)
+    if nonempty.size:
+        latest = np.maximum.reduceat(planes.times, bounds[nonempty])
+        eligible[nonempty] &= ~(latest > times[nonempty] + STROBE_TOL_S)
+    return RunState(
+        planes.normals, planes.offsets, planes.points, planes.sigmas, bounds, times, eligible, fs,
+        cfg.jump_m, cfg.jump_rad, cfg.compress_min_planes, cfg.compress_min_inliers, MAX_INFORMATION_COND,
+    )  # fmt: skip
+
+
+def _take_run(run: RunState, a: int, b: int, inits: list, ok, jumps, iterations, compressed: list) -> None:
+    """Frames ``a:b`` of a compiled run into the pass's lists and arrays (a Pose3, and the compressed factor)."""
+    ok[a:b] = True
+    jumps[a:b] = run.jump[a:b]
+    iterations[a:b] = run.iterations[a:b]
+    Rs, ts, Hs, comp = run.R, run.t, run.H, run.compressed
+    for j in range(a, b):
+        pose = gtsam.Pose3(gtsam.Rot3(Rs[j]), ts[j])
+        inits[j] = pose
+        if comp[j]:
+            # = factors.compressed.CompressedFrameFactor(X(j), pose, H), whose eigen-check the kernel's cond(H) did
+            compressed[j] = Compressed(
+                gtsam.PriorFactorPose3(X(j), pose, gtsam.noiseModel.Gaussian.Information(Hs[j])), pose
+            )

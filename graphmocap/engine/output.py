@@ -1,0 +1,143 @@
+"""A smoothed take into its :class:`~graphmocap.core.result.BodyTrack` in one pass (pure: gtsam + numpy + numba).
+
+The vectorised twin of calling :func:`graphmocap.engine.graph.record_frame` frame by frame (the
+reference, equal to rounding; tested): every pose is read from the optimised ``gtsam.Values`` at once
+(``gtsam.utilities.extractPose3``), the quaternions are computed the way GTSAM's ``Rot3.toQuaternion``
+does (Eigen's), and the plane diagnostics (residuals, robust weights, flagged planes, residual RMS) of all
+frames are computed over the stacked planes. Frames with strobed planes (evaluated at their own times on
+the body twist) keep the per-frame function.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from numba import njit
+
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.graph import STROBE_TOL_S, V, frame_diagnostics
+from graphmocap.factors.kernels import weight as robust_weight
+
+__all__ = ["rotation_quaternions", "pose_rows", "plane_residuals_by_frame", "record_frames"]
+
+
+def rotation_quaternions(R: np.ndarray) -> np.ndarray:
+    """(K, 4) ``[qx, qy, qz, qw]`` (``qw ≥ 0``) of (K, 3, 3) rotation matrices, as GTSAM's ``Rot3.toQuaternion``.
+
+    Eigen's conversion (the same branches and operations, so the same numbers as
+    :func:`graphmocap.engine.graph.pose_to_row`): for ``tr R > 0``, ``w = ½√(1 + tr R)``,
+    ``(x, y, z) = (R₂₁ − R₁₂, R₀₂ − R₂₀, R₁₀ − R₀₁)/(4w)``; else from the largest diagonal entry.
+    """
+    m = np.asarray(R, float).reshape(-1, 3, 3)
+    q = np.empty((m.shape[0], 4))
+    tr = m[:, 0, 0] + (m[:, 1, 1] + m[:, 2, 2])  # (Eigen's summation order)
+    pos = tr > 0
+    mp = m[pos]
+    s = np.sqrt(tr[pos] + 1.0)
+    q[pos, 3] = 0.5 * s
+    s = 0.5 / s
+    q[pos, 0] = (mp[:, 2, 1] - mp[:, 1, 2]) * s
+    q[pos, 1] = (mp[:, 0, 2] - mp[:, 2, 0]) * s
+    q[pos, 2] = (mp[:, 1, 0] - mp[:, 0, 1]) * s
+    neg = np.flatnonzero(~pos)
+    if neg.size:
+        mn = m[neg]
+        d = np.stack([mn[:, 0, 0], mn[:, 1, 1], mn[:, 2, 2]], axis=1)
+        i = np.where(d[:, 1] > d[:, 0], 1, 0)
+        i = np.where(d[:, 2] > d[np.arange(neg.size), i], 2, i)
+        j, k = (i + 1) % 3, (i + 2) % 3
+        r = np.arange(neg.size)
+        s = np.sqrt(mn[r, i, i] - mn[r, j, j] - mn[r, k, k] + 1.0)
+        c = np.empty((neg.size, 4))
+        c[r, i] = 0.5 * s
+        s = 0.5 / s
+        c[:, 3] = (mn[r, k, j] - mn[r, j, k]) * s
+        c[r, j] = (mn[r, j, i] + mn[r, i, j]) * s
+        c[r, k] = (mn[r, k, i] + mn[r, i, k]) * s
+        q[neg] = c
+    q[q[:, 3] < 0] *= -1.0  # canonical sign, as pose_to_row
+    return q
+
+
+def pose_rows(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """(K, 7) ``[tx, ty, tz, qx, qy, qz, qw]`` of (K, 3, 3) rotations and (K, 3) translations (m)."""
+    out = np.empty((len(t), 7))
+    out[:, :3] = t
+    out[:, 3:] = rotation_quaternions(R)
+    return out
+
+
+@njit(cache=True)
+def _residuals(nrm, off, X, bounds, R, t, out):
+    """``r = n·(R_f X + t_f) − d`` (m) of every plane, with the pose of its frame ``f``."""
+    for f in range(bounds.shape[0] - 1):
+        for p in range(bounds[f], bounds[f + 1]):
+            e = 0.0
+            for a in range(3):
+                e += nrm[p, a] * (R[f, a, 0] * X[p, 0] + R[f, a, 1] * X[p, 1] + R[f, a, 2] * X[p, 2] + t[f, a])
+            out[p] = e - off[p]
+
+
+def plane_residuals_by_frame(frames: BodyFrames, R: np.ndarray, t: np.ndarray, first: int, last: int) -> np.ndarray:
+    """Residuals (m) of the planes of frames ``first..last`` (rows ``bounds[first]:bounds[last + 1]``) at poses
+    ``R`` (K, 3, 3), ``t`` (K, 3), one per frame of the span."""
+    planes, bounds = frames.all_planes(), frames.bounds
+    a, b = bounds[first], bounds[last + 1]
+    out = np.empty(b - a)
+    c = np.ascontiguousarray
+    _residuals(
+        c(planes.normals[a:b], float), c(planes.offsets[a:b], float), c(planes.points[a:b], float),
+        c(bounds[first : last + 2] - a, np.int64), c(R, float), c(t, float), out,
+    )  # fmt: skip
+    return out
+
+
+def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, last: int, cfg: SmootherConfig) -> None:
+    """Write the poses of ``values`` (keys ``X(first..last)``, ``V(·)``) and the plane diagnostics into ``track``.
+
+    The same as :func:`graphmocap.engine.graph.record_frame` for every frame ``k`` of the span, in frame
+    order (poses, ``planes_used``/``planes_rejected``/``residual_rms_m``, ``solved`` → ``predicted`` where
+    the flagged planes outnumber the used ones, the ``flagged`` list).
+    """
+    M = gtsam.utilities.extractPose3(values)  # (K, 12): R row by row, then t; keys in order = frames
+    K = last - first + 1
+    if M.shape[0] != K:
+        raise ValueError(f"values hold {M.shape[0]} poses, the span {first}..{last} has {K} frames")
+    R = M[:, :9].reshape(K, 3, 3)
+    t = M[:, 9:]
+    span = slice(first, last + 1)
+    rows = pose_rows(R, t)
+    track.position[span] = rows[:, :3]
+    track.quat[span] = rows[:, 3:]
+    planes, bounds = frames.all_planes(), frames.bounds
+    a, b = bounds[first], bounds[last + 1]
+    counts = np.diff(bounds[first : last + 2])
+    frame_of = np.repeat(np.arange(first, last + 1), counts)  # frame of each plane of the span
+    r = plane_residuals_by_frame(frames, R, t, first, last)
+    sig = planes.sigmas[a:b]
+    flagged = robust_weight(r / sig, cfg.kernel, cfg.kernel_param) < cfg.flag_weight
+    used = ~flagged
+    n_flag = np.bincount(frame_of - first, weights=flagged, minlength=K).astype(np.int64)
+    n_used = counts - n_flag
+    ss = np.bincount(frame_of - first, weights=np.where(used, r * r, 0.0), minlength=K)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.where(n_used > 0, np.sqrt(ss / np.maximum(n_used, 1)), np.nan)  # RMS of the used planes
+    # strobed frames: their planes are evaluated at their own times on the twist (the per-frame function)
+    dts = np.abs(planes.times[a:b] - frames.frame_times[frame_of])
+    strobed = np.flatnonzero(np.bincount(frame_of - first, weights=dts > STROBE_TOL_S, minlength=K) > 0)
+    for i in strobed:
+        k = first + int(i)
+        fp = frames[k]
+        pose = gtsam.Pose3(gtsam.Rot3(R[i]), t[i])
+        n_used[i], n_flag[i], rms[i], fl = frame_diagnostics(pose, fp, cfg, values.atVector(V(k)))
+        flagged[bounds[k] - a : bounds[k + 1] - a] = fl
+    track.planes_used[span] = n_used
+    track.planes_rejected[span] = n_flag
+    track.residual_rms_m[span] = rms
+    st = track.status[span]
+    st[(st == "solved") & (n_flag > n_used)] = "predicted"
+    sel = np.flatnonzero(flagged)
+    if sel.size:
+        cams, marks = planes.cameras[a:b][sel], planes.markers[a:b][sel]
+        track.flagged.extend(zip(frame_of[sel].tolist(), cams.tolist(), marks.tolist(), strict=True))

@@ -1,0 +1,132 @@
+"""The batch smoother's whole-take passes equal their per-frame references: the compiled run of frame starts
+(:func:`graphmocap.engine.init.init_pass`) and the one-pass output (:func:`graphmocap.engine.output.record_frames`),
+on a take with thin frames, gaps, wrong IDs, strobed frames and a jump of the body."""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+import pytest
+
+from graphmocap.core.result import BodyTrack
+from graphmocap.engine.batch import build_batch_problem, solve_problem
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.graph import V, X, pose_to_row, record_frame
+from graphmocap.engine.init import init_pass
+from graphmocap.engine.output import record_frames, rotation_quaternions
+from graphmocap.perframe.start_run import se3_compose_exp, se3_log_between
+from graphmocap.sim.bodies import plate_6
+from graphmocap.sim.rigs import document_rig
+from graphmocap.sim.simulate import simulate
+
+Q = {"q_rotation": 0.5, "q_translation": 0.05}
+JUMP_AT = 150
+
+
+@pytest.fixture(scope="module")
+def hard_take():
+    """240 frames, 40 cameras: ~100 wrong IDs (a frame with one takes the general path), dropout bursts (thin frames and gaps), six strobed frames
+    (half their planes measured 1 ms late) and a 0.2 m jump of the body at frame 150."""
+    spec = {
+        "rate_hz": 300,
+        "frames": 240,
+        "seed": 3,
+        "wrong_id_rate": 0.002,
+        "dropouts": {"bursts": 3, "length_s": [0.02, 0.06], "max_planes": [0, 3, 5]},
+    }
+    take = simulate(spec, np.random.default_rng(3), rig=document_rig(), bodies=[plate_6()])
+    obs = take.observations
+    counts = np.bincount(obs.frame, minlength=take.n_frames)
+    strobed = [k for k in range(20, 140) if counts[k] >= 100][::8][:6]
+    for k in strobed:
+        rows = np.flatnonzero(obs.frame == k)
+        obs.time[rows[rows.size // 2 :]] += 1e-3
+    take.meta["strobed_frames"] = strobed
+    late = obs.frame >= JUMP_AT
+    obs.offset[late] += obs.normal[late] @ np.array([0.2, 0.0, 0.0])  # n·(p + Δ) = d + n·Δ
+    return take
+
+
+@pytest.fixture(scope="module")
+def frames(hard_take):
+    return BodyFrames(hard_take, hard_take.bodies[0])
+
+
+def test_take_has_every_kind_of_frame(hard_take, frames):
+    counts = frames.counts()
+    assert len(hard_take.meta["strobed_frames"]) == 6
+    assert (counts < 6).sum() >= 5 and (counts == 0).sum() >= 1  # thin frames and gaps
+    assert init_pass(frames, SmootherConfig(**Q)).jumps[JUMP_AT]
+
+
+@pytest.mark.parametrize("kernel", ["cauchy", "huber"])
+def test_compiled_run_equals_per_frame_starts(frames, kernel):
+    cfg = SmootherConfig(kernel=kernel, **Q)
+    ref = init_pass(frames, cfg, compiled_run=False)
+    new = init_pass(frames, cfg)
+    np.testing.assert_array_equal(new.ok, ref.ok)
+    np.testing.assert_array_equal(new.jumps, ref.jumps)
+    np.testing.assert_array_equal(new.iterations, ref.iterations)
+    assert not ref.ok.all() and ref.ok.sum() > 200
+    assert ref.compiled_frames == 0 and 100 < new.compiled_frames < ref.ok.sum() - 50  # (the run stops and resumes)
+    for p, q in zip(new.inits, ref.inits, strict=True):
+        np.testing.assert_allclose(p.matrix(), q.matrix(), rtol=0, atol=1e-12)
+    n_comp = 0
+    for c, d in zip(new.compressed, ref.compressed, strict=True):
+        assert (c is None) == (d is None)
+        if c is None:
+            continue
+        n_comp += 1
+        np.testing.assert_allclose(c.pose.matrix(), d.pose.matrix(), rtol=0, atol=1e-12)
+        Hc, Hd = c.factor.noiseModel().information(), d.factor.noiseModel().information()
+        np.testing.assert_allclose(Hc, Hd, rtol=0, atol=1e-9 * np.abs(Hd).max())
+    assert 150 < n_comp <= ref.ok.sum() - 6  # most frames compressed; not the strobed ones
+    np.testing.assert_allclose(new.poses(), ref.poses(), rtol=0, atol=1e-12)
+
+
+def test_one_pass_output_equals_record_frame(hard_take, frames):
+    cfg = SmootherConfig(**Q)
+    problem = build_batch_problem(frames, cfg)
+    values, _, _, _ = solve_problem(problem, problem.initial, cfg)
+    ref = BodyTrack.empty("plate", hard_take.frame_times)
+    new = BodyTrack.empty("plate", hard_take.frame_times)
+    ref.status, new.status = problem.status.copy(), problem.status.copy()
+    for k in range(problem.first, problem.last + 1):
+        record_frame(ref, k, values.atPose3(X(k)), frames[k], cfg, values.atVector(V(k)))
+    record_frames(new, frames, values, problem.first, problem.last, cfg)
+    np.testing.assert_array_equal(new.position, ref.position)
+    np.testing.assert_array_equal(new.quat, ref.quat)
+    np.testing.assert_array_equal(new.planes_used, ref.planes_used)
+    np.testing.assert_array_equal(new.planes_rejected, ref.planes_rejected)
+    np.testing.assert_array_equal(new.status, ref.status)
+    # (residuals of ~10 µm from offsets of ~1 m: equal to the rounding of the offsets, 1e-16 m)
+    np.testing.assert_allclose(new.residual_rms_m, ref.residual_rms_m, rtol=0, atol=1e-15)
+    assert len(ref.flagged) > 50 and new.flagged == ref.flagged  # the wrong IDs, in frame order
+
+
+def test_quaternions_are_gtsams_bit_for_bit():
+    rng = np.random.default_rng(5)
+    poses = [gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3) * s), np.zeros(3)) for s in (0.1, 1.0, 3.0) * 200]
+    poses += [gtsam.Pose3(gtsam.Rot3.Rx(np.pi), np.zeros(3)), gtsam.Pose3(gtsam.Rot3.Rz(np.pi - 1e-9), np.zeros(3))]
+    R = np.array([p.rotation().matrix() for p in poses])
+    ref = np.array([pose_to_row(p)[3:] for p in poses])
+    np.testing.assert_array_equal(rotation_quaternions(R), ref)
+    assert (np.trace(R, axis1=1, axis2=2) <= 0).sum() > 100  # both of Eigen's branches
+
+
+@pytest.mark.parametrize("scale", [1e-7, 1e-3, 0.3, 2.5])
+def test_se3_kernels_match_gtsam(scale):
+    rng = np.random.default_rng(6)
+    for _ in range(50):
+        T0 = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+        xi = rng.normal(size=6) * scale
+        M = T0.matrix()
+        R, t = np.empty((3, 3)), np.empty(3)
+        se3_compose_exp(M[:3, :3].copy(), M[:3, 3].copy(), xi, R, t)
+        ref = T0.compose(gtsam.Pose3.Expmap(xi)).matrix()
+        np.testing.assert_allclose(R, ref[:3, :3], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(t, ref[:3, 3], rtol=0, atol=1e-14)
+        out = np.empty(6)
+        se3_log_between(M[:3, :3].copy(), M[:3, 3].copy(), ref[:3, :3].copy(), ref[:3, 3].copy(), out)
+        np.testing.assert_allclose(out, gtsam.Pose3.Logmap(T0.between(gtsam.Pose3(ref))), rtol=0, atol=1e-13)
