@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from graphmocap.core.result import BodyTrack
-from graphmocap.engine.batch import build_batch_problem, solve_problem
+from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import V, X, pose_to_row, record_frame
+from graphmocap.engine.graph import V, X, pose_to_row, prior_conflict, record_frame, strobe_split
 from graphmocap.engine.init import init_pass
 from graphmocap.engine.output import record_frames, rotation_quaternions
 from graphmocap.perframe.start_run import se3_compose_exp, se3_log_between
@@ -130,3 +130,20 @@ def test_se3_kernels_match_gtsam(scale):
         out = np.empty(6)
         se3_log_between(M[:3, :3].copy(), M[:3, 3].copy(), ref[:3, :3].copy(), ref[:3, 3].copy(), out)
         np.testing.assert_allclose(out, gtsam.Pose3.Logmap(T0.between(gtsam.Pose3(ref))), rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("q", [Q, {"q_rotation": 1e-4, "q_translation": 1e-6}])
+def test_prior_conflicts_at_once_equal_per_frame(frames, q):
+    """batch.prior_conflicts (all frames at once) against graph.prior_conflict frame by frame."""
+    cfg = SmootherConfig(**q)
+    ip = init_pass(frames, cfg)
+    problem = build_batch_problem(frames, cfg, ip)
+    values, _, _, _ = solve_problem(problem, problem.initial, cfg)
+    ref = np.zeros(frames.n_frames, bool)
+    for k in np.flatnonzero(problem.status == "solved"):
+        fp = frames[k]
+        at, _ = strobe_split(fp)
+        if at.sum() >= cfg.min_planes and ip.inits[k] is not None:
+            ref[k] = prior_conflict(values.atPose3(X(int(k))), fp.subset(at), ip.inits[k])
+    np.testing.assert_array_equal(prior_conflicts(frames, values, problem, cfg, ip), ref)
+    assert ref.sum() > (20 if q is not Q else -1)  # the stiff prior: many frames contradict it

@@ -22,7 +22,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--bodies", type=int, default=1, help="fixed-lag: independent bodies tracked in one process")
     p.add_argument("--covariance", action="store_true", help="smoothers: compute the marginal covariances too")
     p.add_argument(
-        "--variant", default="new", choices=["new", "old"], help="old: compressed factors and the chain window off"
+        "--variant",
+        default="new",
+        choices=["new", "perframe", "old"],
+        help="old: compressed factors and the chain window off; perframe (batch): the initialisation and output "
+        "frame by frame from Python",
     )
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)

@@ -35,12 +35,12 @@ from graphmocap.engine.graph import (
     interpolated_plane_factor,
     motion_factor,
     plane_factor,
-    prior_conflict,
     reacquired_plane_factors,
+    record_frame,
     strobe_split,
 )
 from graphmocap.engine.init import InitPass, init_pass
-from graphmocap.engine.output import record_frames
+from graphmocap.engine.output import frame_conflicts, record_frames
 from graphmocap.engine.qestimate import resolve_q
 from graphmocap.engine.window import chain_marginal_covariances
 
@@ -295,14 +295,9 @@ def prior_conflicts(
     The motion prior is then too stiff there for the real motion (a single PSD over a take whose motion
     has bursts), not the planes.
     """
-    out = np.zeros(frames.n_frames, bool)
-    for k in np.flatnonzero(problem.status == "solved"):
-        fp = frames[k]
-        at, _ = strobe_split(fp)
-        if at.sum() < cfg.min_planes or init.inits[k] is None:
-            continue
-        out[k] = prior_conflict(values.atPose3(X(int(k))), fp.subset(at), init.inits[k])
-    return out
+    # every frame at once (= prior_conflict frame by frame over the solved frames with ≥ min_planes planes at
+    # the frame time and an own optimum; a test checks)
+    return frame_conflicts(frames, values, problem.first, problem.last, problem.status, init.inits, cfg.min_planes)
 
 
 def loosen_where_the_prior_conflicts(
@@ -357,9 +352,16 @@ def _marginals(problem: BatchProblem, values: gtsam.Values, n_frames: int) -> np
 
 
 def track_batch(
-    take: Take, config: SmootherConfig | None = None, progress=None, timings: dict | None = None
+    take: Take,
+    config: SmootherConfig | None = None,
+    progress=None,
+    timings: dict | None = None,
+    whole_take_passes: bool = True,
 ) -> TrackResult:
     """Smooth every body of ``take`` over the whole take (offline, highest accuracy).
+
+    ``whole_take_passes`` off: the initialisation and the output run frame by frame from Python (the
+    reference of the compiled run and the one-pass output, equal to rounding; benchmarks time both).
 
     Returns
     -------
@@ -379,7 +381,7 @@ def track_batch(
         t0 = _time.perf_counter()
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
-        ip = init_pass(frames, cfg)
+        ip = init_pass(frames, cfg, compiled_run=whole_take_passes)
         cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
         info.setdefault("q", {})[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
         t1 = _time.perf_counter()
@@ -412,8 +414,12 @@ def track_batch(
         cov = _marginals(problem, values, take.n_frames) if cfg.covariance else None
         t4 = _time.perf_counter()
         secs["marginals"] += t4 - t3
-        # every frame's pose and plane diagnostics in one pass (= graph.record_frame frame by frame)
-        record_frames(track, frames, values, problem.first, problem.last, cfg_b)
+        if whole_take_passes:
+            # every frame's pose and plane diagnostics in one pass (= graph.record_frame frame by frame)
+            record_frames(track, frames, values, problem.first, problem.last, cfg_b)
+        else:
+            for k in range(problem.first, problem.last + 1):
+                record_frame(track, k, values.atPose3(X(k)), frames[k], cfg_b, values.atVector(V(k)))
         if progress is not None:
             progress(problem.last - problem.first + 1)
         if cov is not None:

@@ -1,11 +1,12 @@
-"""A smoothed take into its :class:`~graphmocap.core.result.BodyTrack` in one pass (pure: gtsam + numpy + numba).
+"""Whole-take passes over a smoothed take's values (pure: gtsam + numpy + numba): output and prior conflicts.
 
-The vectorised twin of calling :func:`graphmocap.engine.graph.record_frame` frame by frame (the
-reference, equal to rounding; tested): every pose is read from the optimised ``gtsam.Values`` at once
-(``gtsam.utilities.extractPose3``), the quaternions are computed the way GTSAM's ``Rot3.toQuaternion``
-does (Eigen's), and the plane diagnostics (residuals, robust weights, flagged planes, residual RMS) of all
-frames are computed over the stacked planes. Frames with strobed planes (evaluated at their own times on
-the body twist) keep the per-frame function.
+:func:`record_frames` is the vectorised twin of calling :func:`graphmocap.engine.graph.record_frame` frame
+by frame, :func:`frame_conflicts` of calling :func:`graphmocap.engine.graph.prior_conflict` frame by frame
+(the references, equal to rounding; tested). Every pose is read from the optimised ``gtsam.Values`` at
+once (``gtsam.utilities.extractPose3``), the quaternions are computed the way GTSAM's ``Rot3.toQuaternion``
+does (Eigen's), and the plane residuals of all frames are computed over the stacked planes in one compiled
+loop. Frames with strobed planes (evaluated at their own times on the body twist) keep the per-frame function
+in the output.
 """
 
 from __future__ import annotations
@@ -16,10 +17,17 @@ from numba import njit
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import STROBE_TOL_S, V, frame_diagnostics
-from graphmocap.factors.kernels import weight as robust_weight
+from graphmocap.engine.graph import CONFLICT_DELTA_CHI2, STROBE_TOL_S, V, frame_diagnostics
+from graphmocap.factors.kernels import kernel_split
 
-__all__ = ["rotation_quaternions", "pose_rows", "plane_residuals_by_frame", "record_frames"]
+__all__ = [
+    "rotation_quaternions",
+    "pose_rows",
+    "plane_residuals_by_frame",
+    "span_poses",
+    "record_frames",
+    "frame_conflicts",
+]
 
 
 def rotation_quaternions(R: np.ndarray) -> np.ndarray:
@@ -93,6 +101,15 @@ def plane_residuals_by_frame(frames: BodyFrames, R: np.ndarray, t: np.ndarray, f
     return out
 
 
+def span_poses(values: gtsam.Values, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
+    """(K, 3, 3) rotations and (K, 3) translations (m) of the poses ``X(first..last)``, the only poses in ``values``."""
+    M = gtsam.utilities.extractPose3(values)  # (K, 12): R row by row, then t; keys in order = frames
+    K = last - first + 1
+    if M.shape[0] != K:
+        raise ValueError(f"values hold {M.shape[0]} poses, the span {first}..{last} has {K} frames")
+    return M[:, :9].reshape(K, 3, 3), M[:, 9:]
+
+
 def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, last: int, cfg: SmootherConfig) -> None:
     """Write the poses of ``values`` (keys ``X(first..last)``, ``V(·)``) and the plane diagnostics into ``track``.
 
@@ -100,12 +117,8 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     order (poses, ``planes_used``/``planes_rejected``/``residual_rms_m``, ``solved`` → ``predicted`` where
     the flagged planes outnumber the used ones, the ``flagged`` list).
     """
-    M = gtsam.utilities.extractPose3(values)  # (K, 12): R row by row, then t; keys in order = frames
+    R, t = span_poses(values, first, last)
     K = last - first + 1
-    if M.shape[0] != K:
-        raise ValueError(f"values hold {M.shape[0]} poses, the span {first}..{last} has {K} frames")
-    R = M[:, :9].reshape(K, 3, 3)
-    t = M[:, 9:]
     span = slice(first, last + 1)
     rows = pose_rows(R, t)
     track.position[span] = rows[:, :3]
@@ -116,7 +129,8 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     frame_of = np.repeat(np.arange(first, last + 1), counts)  # frame of each plane of the span
     r = plane_residuals_by_frame(frames, R, t, first, last)
     sig = planes.sigmas[a:b]
-    flagged = robust_weight(r / sig, cfg.kernel, cfg.kernel_param) < cfg.flag_weight
+    weight = kernel_split(cfg.kernel, cfg.kernel_param)[1]  # (the weight alone: no loss evaluated)
+    flagged = weight(r / sig) < cfg.flag_weight
     used = ~flagged
     n_flag = np.bincount(frame_of - first, weights=flagged, minlength=K).astype(np.int64)
     n_used = counts - n_flag
@@ -141,3 +155,38 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     if sel.size:
         cams, marks = planes.cameras[a:b][sel], planes.markers[a:b][sel]
         track.flagged.extend(zip(frame_of[sel].tolist(), cams.tolist(), marks.tolist(), strict=True))
+
+
+def frame_conflicts(
+    frames: BodyFrames, values: gtsam.Values, first: int, last: int, status: np.ndarray, own: list, min_planes: int
+) -> np.ndarray:
+    """(F,) bool: :func:`graphmocap.engine.graph.prior_conflict` of every ``solved`` frame of the span, at once.
+
+    Frame ``k`` is tested (as :func:`graphmocap.engine.batch.prior_conflicts` does) when it is ``solved``, has
+    an own optimum ``own[k]`` and at least ``min_planes`` planes measured at the frame time; over those planes
+    that are inliers of the own optimum (``|u_own| < 5``), ``Σ u² − Σ u_own² > CONFLICT_DELTA_CHI2`` with the
+    whitened residuals ``u = r/σ`` at the smoothed pose of ``values`` and at the own optimum.
+    """
+    out = np.zeros(frames.n_frames, bool)
+    R, t = span_poses(values, first, last)
+    K = last - first + 1
+    has_own = np.array([own[k] is not None for k in range(first, last + 1)])
+    M_own = np.tile(np.eye(4), (K, 1, 1))
+    if has_own.any():
+        M_own[has_own] = np.array([own[k].matrix() for k in range(first, last + 1) if own[k] is not None])
+    planes, bounds = frames.all_planes(), frames.bounds
+    a, b = bounds[first], bounds[last + 1]
+    counts = np.diff(bounds[first : last + 2])
+    f_of = np.repeat(np.arange(K), counts)  # frame of each plane, from the span's start
+    sig = planes.sigmas[a:b]
+    u = plane_residuals_by_frame(frames, R, t, first, last) / sig
+    u_own = plane_residuals_by_frame(frames, M_own[:, :3, :3], M_own[:, :3, 3], first, last) / sig
+    at = ~(planes.times[a:b] > frames.frame_times[first:][f_of] + STROBE_TOL_S)  # measured at the frame time
+    tested = (
+        (status[first : last + 1] == "solved") & has_own & (np.bincount(f_of, weights=at, minlength=K) >= min_planes)
+    )
+    inl = at & (np.abs(u_own) < 5.0)
+    chi2 = np.bincount(f_of, weights=np.where(inl, u * u, 0.0), minlength=K)  # Σ u² over the own inliers
+    chi2_own = np.bincount(f_of, weights=np.where(inl, u_own * u_own, 0.0), minlength=K)
+    out[first : last + 1] = tested & (chi2 - chi2_own > CONFLICT_DELTA_CHI2)
+    return out

@@ -29,8 +29,9 @@ __all__ = ["run_bench", "DEFAULT_FRAMES", "BASELINE_RATE_HZ", "VARIANTS", "bench
 DEFAULT_FRAMES = {"baseline": 20000, "fixed-lag": 3000, "batch": 10000}
 #: Frame rate of the baseline's benchmark take (its published frames/s figures were measured at 250 Hz).
 BASELINE_RATE_HZ = 250.0
-#: engine settings of each variant ("new": the defaults)
-VARIANTS = {"new": {}, "old": {"compressed_factors": False, "chain_window": False}}
+#: engine settings of each variant ("new": the defaults; "perframe": the defaults, with the batch smoother's
+#: initialisation and output run frame by frame from Python, as before the whole-take passes)
+VARIANTS = {"new": {}, "perframe": {}, "old": {"compressed_factors": False, "chain_window": False}}
 SPLIT_NAMES = ("newton", "factors", "gtsam_update", "covariance")
 
 
@@ -127,7 +128,7 @@ def run_bench(
     seed : random seed of the take (fixed-lag body ``b``: ``seed + b``)
     rate_hz : frame rate of the smoothers' take (the baseline's is :data:`BASELINE_RATE_HZ`)
     bodies : fixed-lag: independent bodies tracked in one process
-    variant : ``new`` (the defaults) or ``old`` (:data:`VARIANTS`)
+    variant : ``new`` (the defaults), ``perframe`` (batch: per-frame initialisation and output) or ``old`` (:data:`VARIANTS`)
 
     Returns
     -------
@@ -175,8 +176,11 @@ def run_bench(
     from graphmocap.engine.batch import track_batch
 
     take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
+    # load the compiled kernels (numba's disk cache) on a small take first: the timing must not include them
+    track_batch(ring_take(6, 4, 60, np.random.default_rng(1), rate_hz=rate_hz), cfg)
     split: dict = {}
-    res = track_batch(take, cfg, timings=split)  # (what run_method runs, plus the time split)
+    # (what run_method runs, plus the time split)
+    res = track_batch(take, cfg, timings=split, whole_take_passes=variant != "perframe")
     track = res.tracks["body"]
     return {
         **base,
