@@ -77,27 +77,76 @@ def pose_rows(R: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True)
+def _residual(nrm, off, X, p, R, t, f):
+    """``r = n·(R_f X + t_f) − d`` (m) of plane ``p`` at the pose of frame ``f``."""
+    e = 0.0
+    for a in range(3):
+        e += nrm[p, a] * (R[f, a, 0] * X[p, 0] + R[f, a, 1] * X[p, 1] + R[f, a, 2] * X[p, 2] + t[f, a])
+    return e - off[p]
+
+
+@njit(cache=True)
 def _residuals(nrm, off, X, bounds, R, t, out):
-    """``r = n·(R_f X + t_f) − d`` (m) of every plane, with the pose of its frame ``f``."""
+    """Residuals (m) of every plane, with the pose of its frame ``f`` (rows ``bounds[f]:bounds[f + 1]``)."""
     for f in range(bounds.shape[0] - 1):
         for p in range(bounds[f], bounds[f + 1]):
-            e = 0.0
-            for a in range(3):
-                e += nrm[p, a] * (R[f, a, 0] * X[p, 0] + R[f, a, 1] * X[p, 1] + R[f, a, 2] * X[p, 2] + t[f, a])
-            out[p] = e - off[p]
+            out[p] = _residual(nrm, off, X, p, R, t, f)
+
+
+@njit(cache=True)
+def _used_sums(r, flagged, bounds, n_flag, ss):
+    """Per frame: flagged planes, and ``Σ r²`` over the others."""
+    for f in range(bounds.shape[0] - 1):
+        nf = 0
+        acc = 0.0
+        for p in range(bounds[f], bounds[f + 1]):
+            if flagged[p]:
+                nf += 1
+            else:
+                acc += r[p] * r[p]
+        n_flag[f] = nf
+        ss[f] = acc
+
+
+@njit(cache=True)
+def _conflict_sums(nrm, off, X, sig, times, bounds, frame_times, tol, R, t, R_own, t_own, n_at, chi2, chi2_own):
+    """Per frame, over the planes measured at the frame time: their number, and ``Σ u²``, ``Σ u_own²`` over those
+    that are inliers of the own optimum (``|u_own| < 5``), ``u = r/σ`` at the pose and at the own optimum."""
+    for f in range(bounds.shape[0] - 1):
+        n = 0
+        c = 0.0
+        c_own = 0.0
+        for p in range(bounds[f], bounds[f + 1]):
+            if times[p] > frame_times[f] + tol:
+                continue  # strobed: measured after the frame time
+            n += 1
+            u_own = _residual(nrm, off, X, p, R_own, t_own, f) / sig[p]
+            if abs(u_own) < 5.0:
+                u = _residual(nrm, off, X, p, R, t, f) / sig[p]
+                c += u * u
+                c_own += u_own * u_own
+        n_at[f] = n
+        chi2[f] = c
+        chi2_own[f] = c_own
+
+
+def _span_arrays(frames: BodyFrames, first: int, last: int):
+    """The planes of frames ``first..last`` as contiguous arrays, and their row bounds from 0."""
+    planes, bounds = frames.all_planes(), frames.bounds
+    a, b = bounds[first], bounds[last + 1]
+    c = np.ascontiguousarray
+    return (
+        c(planes.normals[a:b], float), c(planes.offsets[a:b], float), c(planes.points[a:b], float),
+        c(planes.sigmas[a:b], float), c(planes.times[a:b], float), c(bounds[first : last + 2] - a, np.int64),
+    )  # fmt: skip
 
 
 def plane_residuals_by_frame(frames: BodyFrames, R: np.ndarray, t: np.ndarray, first: int, last: int) -> np.ndarray:
     """Residuals (m) of the planes of frames ``first..last`` (rows ``bounds[first]:bounds[last + 1]``) at poses
     ``R`` (K, 3, 3), ``t`` (K, 3), one per frame of the span."""
-    planes, bounds = frames.all_planes(), frames.bounds
-    a, b = bounds[first], bounds[last + 1]
-    out = np.empty(b - a)
-    c = np.ascontiguousarray
-    _residuals(
-        c(planes.normals[a:b], float), c(planes.offsets[a:b], float), c(planes.points[a:b], float),
-        c(bounds[first : last + 2] - a, np.int64), c(R, float), c(t, float), out,
-    )  # fmt: skip
+    nrm, off, X, _, _, bounds = _span_arrays(frames, first, last)
+    out = np.empty(off.shape[0])
+    _residuals(nrm, off, X, bounds, np.ascontiguousarray(R, float), np.ascontiguousarray(t, float), out)
     return out
 
 
@@ -126,20 +175,18 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     planes, bounds = frames.all_planes(), frames.bounds
     a, b = bounds[first], bounds[last + 1]
     counts = np.diff(bounds[first : last + 2])
-    frame_of = np.repeat(np.arange(first, last + 1), counts)  # frame of each plane of the span
     r = plane_residuals_by_frame(frames, R, t, first, last)
     sig = planes.sigmas[a:b]
     weight = kernel_split(cfg.kernel, cfg.kernel_param)[1]  # (the weight alone: no loss evaluated)
     flagged = weight(r / sig) < cfg.flag_weight
-    used = ~flagged
-    n_flag = np.bincount(frame_of - first, weights=flagged, minlength=K).astype(np.int64)
+    n_flag, ss = np.empty(K, np.int64), np.empty(K)
+    _used_sums(r, flagged, np.ascontiguousarray(bounds[first : last + 2] - a, np.int64), n_flag, ss)
     n_used = counts - n_flag
-    ss = np.bincount(frame_of - first, weights=np.where(used, r * r, 0.0), minlength=K)
     with np.errstate(invalid="ignore", divide="ignore"):
         rms = np.where(n_used > 0, np.sqrt(ss / np.maximum(n_used, 1)), np.nan)  # RMS of the used planes
     # strobed frames: their planes are evaluated at their own times on the twist (the per-frame function)
-    dts = np.abs(planes.times[a:b] - frames.frame_times[frame_of])
-    strobed = np.flatnonzero(np.bincount(frame_of - first, weights=dts > STROBE_TOL_S, minlength=K) > 0)
+    off_time = np.abs(planes.times[a:b] - np.repeat(frames.frame_times[span], counts)) > STROBE_TOL_S
+    strobed = np.unique(np.searchsorted(bounds[first : last + 2] - a, np.flatnonzero(off_time), side="right") - 1)
     for i in strobed:
         k = first + int(i)
         fp = frames[k]
@@ -153,8 +200,9 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     st[(st == "solved") & (n_flag > n_used)] = "predicted"
     sel = np.flatnonzero(flagged)
     if sel.size:
+        frame_of = first + np.searchsorted(bounds[first : last + 2] - a, sel, side="right") - 1  # frame of each
         cams, marks = planes.cameras[a:b][sel], planes.markers[a:b][sel]
-        track.flagged.extend(zip(frame_of[sel].tolist(), cams.tolist(), marks.tolist(), strict=True))
+        track.flagged.extend(zip(frame_of.tolist(), cams.tolist(), marks.tolist(), strict=True))
 
 
 def frame_conflicts(
@@ -174,19 +222,13 @@ def frame_conflicts(
     M_own = np.tile(np.eye(4), (K, 1, 1))
     if has_own.any():
         M_own[has_own] = np.array([own[k].matrix() for k in range(first, last + 1) if own[k] is not None])
-    planes, bounds = frames.all_planes(), frames.bounds
-    a, b = bounds[first], bounds[last + 1]
-    counts = np.diff(bounds[first : last + 2])
-    f_of = np.repeat(np.arange(K), counts)  # frame of each plane, from the span's start
-    sig = planes.sigmas[a:b]
-    u = plane_residuals_by_frame(frames, R, t, first, last) / sig
-    u_own = plane_residuals_by_frame(frames, M_own[:, :3, :3], M_own[:, :3, 3], first, last) / sig
-    at = ~(planes.times[a:b] > frames.frame_times[first:][f_of] + STROBE_TOL_S)  # measured at the frame time
-    tested = (
-        (status[first : last + 1] == "solved") & has_own & (np.bincount(f_of, weights=at, minlength=K) >= min_planes)
-    )
-    inl = at & (np.abs(u_own) < 5.0)
-    chi2 = np.bincount(f_of, weights=np.where(inl, u * u, 0.0), minlength=K)  # Σ u² over the own inliers
-    chi2_own = np.bincount(f_of, weights=np.where(inl, u_own * u_own, 0.0), minlength=K)
-    out[first : last + 1] = tested & (chi2 - chi2_own > CONFLICT_DELTA_CHI2)
+    nrm, off, X, sig, times, bounds = _span_arrays(frames, first, last)
+    n_at, chi2, chi2_own = np.empty(K, np.int64), np.empty(K), np.empty(K)
+    _conflict_sums(
+        nrm, off, X, sig, times, bounds, np.ascontiguousarray(frames.frame_times[first : last + 1], float),
+        STROBE_TOL_S, np.ascontiguousarray(R), np.ascontiguousarray(t), np.ascontiguousarray(M_own[:, :3, :3]),
+        np.ascontiguousarray(M_own[:, :3, 3]), n_at, chi2, chi2_own,
+    )  # fmt: skip
+    tested = (status[first : last + 1] == "solved") & has_own & (n_at >= min_planes)
+    out[first : last + 1] = tested & (chi2 - chi2_own > CONFLICT_DELTA_CHI2)  # Δχ² over the own inliers
     return out
