@@ -9,10 +9,19 @@ import numpy as np
 import pytest
 
 from graphmocap.core.result import BodyTrack
-from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem
+from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem, track_batch
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import V, X, pose_to_row, prior_conflict, record_frame, strobe_split
+from graphmocap.engine.graph import (
+    REACQUIRE_FRAMES,
+    V,
+    X,
+    pose_to_row,
+    prior_conflict,
+    reacquired_plane_factors,
+    record_frame,
+    strobe_split,
+)
 from graphmocap.engine.init import init_pass
 from graphmocap.engine.output import record_frames, rotation_quaternions
 from graphmocap.perframe.start_run import se3_compose_exp, se3_log_between
@@ -147,3 +156,40 @@ def test_prior_conflicts_at_once_equal_per_frame(frames, q):
             ref[k] = prior_conflict(values.atPose3(X(int(k))), fp.subset(at), ip.inits[k])
     np.testing.assert_array_equal(prior_conflicts(frames, values, problem, cfg, ip), ref)
     assert ref.sum() > (20 if q is not Q else -1)  # the stiff prior: many frames contradict it
+
+
+def test_batch_whole_take_passes_equal_per_frame_passes(hard_take):
+    """track_batch end to end: the compiled run + one-pass output against the per-frame init and output."""
+    cfg = SmootherConfig(**Q)
+    new = track_batch(hard_take, cfg).tracks["plate"]
+    ref = track_batch(hard_take, cfg, whole_take_passes=False).tracks["plate"]
+    np.testing.assert_array_equal(new.status, ref.status)
+    np.testing.assert_array_equal(new.iterations, ref.iterations)
+    np.testing.assert_allclose(new.position, ref.position, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(new.quat, ref.quat, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(new.covariance, ref.covariance, rtol=1e-6, atol=0)
+    assert new.flagged == ref.flagged
+
+
+def test_graph_keeps_stacked_factors_where_the_old_rule_did(frames):
+    """Re-acquired frames (fixed, after a frame not fixed among the 3 before) and uncompressed ones keep
+    their stacked CustomFactors (the strobed frames two: at the frame time and interpolated)."""
+    cfg = SmootherConfig(**Q)
+    ip = init_pass(frames, cfg)
+    ok, n = ip.ok, frames.n_frames
+    reacquired = [bool(ok[k]) and k > 0 and not ok[max(0, k - REACQUIRE_FRAMES) : k].all() for k in range(n)]
+    stacked = [k for k in range(n) if reacquired[k] or ip.compressed[k] is None]
+    assert sum(reacquired) >= 2
+    problem = build_batch_problem(frames, cfg, ip)
+    expected = 0
+    for k in stacked:
+        fp = frames[k]
+        at, later = strobe_split(fp)
+        if k == n - 1 or not later.any():
+            at, later = np.ones(fp.n, bool), np.zeros(fp.n, bool)
+        if at.any() and reacquired[k]:
+            expected += len(reacquired_plane_factors(X(k), fp.subset(at), ip.inits[k], cfg))
+        elif at.any():
+            expected += 1
+        expected += int(later.any())
+    assert problem.custom_factors == expected

@@ -33,7 +33,6 @@ from graphmocap.engine.graph import (
     X,
     first_state_priors,
     interpolated_plane_factor,
-    motion_factor,
     plane_factor,
     reacquired_plane_factors,
     record_frame,
@@ -114,14 +113,22 @@ def build_batch_problem(
         graph.add(f)
     compressed = init.compressed or [None] * n
     custom = 0  # Python CustomFactors added
+    # re-acquired: fixed by its own planes, with a frame not fixed among the REACQUIRE_FRAMES before it
+    fixed_before = np.ones(n, bool)
+    for lag in range(1, REACQUIRE_FRAMES + 1):
+        fixed_before[first + lag :] &= ok[first : n - lag]
+    reacquired_at = ok & ~fixed_before
+    reacquired_at[first] = False
+    psd = cfg.q_psd  # (the motion factors' PSD; × q_scale[k] where the prior is loosened)
+    states = [gtsam.StateData(X(k), V(k), times[k]) for k in range(first, last + 1)]
     for k in range(first, last + 1):
-        fp = frames[k]
-        reacquired = bool(ok[k]) and k > first and not ok[max(first, k - REACQUIRE_FRAMES) : k].all()
+        reacquired = bool(reacquired_at[k])
         comp = compressed[k] if not reacquired else None
         if comp is not None:
             # a well-determined frame: ONE built-in factor, its robust optimum and information
             graph.add(comp.factor)
         else:
+            fp = frames[k]
             at, later = strobe_split(fp)
             if not cfg.strobe_interpolation or k == last or not later.any():
                 at, later = np.ones(fp.n, bool), np.zeros(fp.n, bool)  # timing ignored (or nothing after)
@@ -138,12 +145,13 @@ def build_batch_problem(
                 graph.add(interpolated_plane_factor(k, times[k], k + 1, times[k + 1], fp.subset(later), cfg))
                 custom += 1
         if k > first and not jumps[k]:
-            cfg_k = cfg
+            psd_k = psd
             if q_scale is not None and q_scale[k] != 1.0:
-                cfg_k = replace(
+                psd_k = replace(
                     cfg, q_rotation=cfg.q_rotation * q_scale[k], q_translation=cfg.q_translation * q_scale[k]
-                )
-            graph.add(motion_factor(k - 1, times[k - 1], k, times[k], cfg_k))
+                ).q_psd
+            # = graph.motion_factor(k - 1, times[k - 1], k, times[k], cfg_k), on the states built once
+            graph.add(gtsam.WnoaMotionFactorPose3(states[k - 1 - first], states[k - first], psd_k))
         elif k > first:
             # the body jumped: a new segment with its own weak priors, no motion prior across the jump
             for f in first_state_priors(k, inits[k], np.zeros(6), cfg):
