@@ -58,6 +58,35 @@ def test_compiled_refine_matches_numpy_reference(kernel):
     assert n_in == 85 or kernel == "none"
 
 
+@pytest.mark.parametrize("kernel", ["none", "huber", "cauchy", "tukey", "geman_mcclure"])
+def test_compiled_plane_diagnostics_match_numpy(kernel):
+    """The recorder's per-frame diagnostics (used, flagged, residual RMS, mask) from the compiled pass equal
+    the numpy definition, with wrong IDs that every robust kernel flags (and ``none`` flags nothing)."""
+    from graphmocap.factors.kernels import weight
+    from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
+
+    rng = np.random.default_rng(5)
+    pose = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3)), rng.normal(size=3))
+    pts = rng.normal(size=(6, 3))[np.arange(72) % 6] * 0.06
+    n = rng.normal(size=(72, 3))
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    s = rng.uniform(0.5e-4, 2e-4, 72)
+    M = pose.matrix()
+    d = np.einsum("ij,ij->i", n, pts @ M[:3, :3].T + M[:3, 3]) + s * rng.normal(size=72)
+    d[:7] += 40 * s[:7]  # wrong IDs
+    r = np.einsum("ij,ij->i", n, pts @ M[:3, :3].T + M[:3, 3]) - d
+    flagged_ref = weight(r / s, kernel, 3.0) < 0.1
+    flagged = np.empty(72, np.bool_)
+    used, n_flagged, rms = plane_diagnostics(n, d, pts, s, M[:3, :3], M[:3, 3], KERNEL_IDS[kernel], 3.0, 0.1, flagged)
+    assert np.array_equal(flagged, flagged_ref)
+    assert (used, n_flagged) == (int((~flagged_ref).sum()), int(flagged_ref.sum()))
+    if kernel == "none":
+        assert n_flagged == 0
+    else:  # the wrong IDs are flagged (tukey at k = 3 also flags a few noisy planes beyond 3 σ)
+        assert flagged[:7].all() and n_flagged >= 7
+    assert rms == pytest.approx(np.sqrt(np.mean(r[~flagged_ref] ** 2)), rel=1e-12)
+
+
 def test_lagged_covariance_matches_gtsam_marginals(ring):
     """The information-form mirror gives ISAM2's own marginal of the lagged pose, also across a gap."""
     tracker = FixedLagTracker(SmootherConfig(covariance=True, **Q), rate_hz=300.0)

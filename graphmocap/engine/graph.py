@@ -18,6 +18,7 @@ from graphmocap.engine.frames import FramePlanes
 from graphmocap.factors import StackedPlaneFactor, plane_residuals
 from graphmocap.factors.interp import InterpolatedPlaneFactor
 from graphmocap.factors.kernels import weight as robust_weight
+from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
 __all__ = [
     "X",
@@ -199,16 +200,21 @@ def frame_diagnostics(
     """
     if fp.n == 0:
         return 0, 0, float("nan"), np.zeros(0, bool)
-    r = np.empty(fp.n)
     dts = fp.times - fp.time
-    if twist is None or np.all(np.abs(dts) <= STROBE_TOL_S):
+    if twist is None or not np.any(np.abs(dts) > STROBE_TOL_S):
+        # one compiled pass (residuals, weights, flags, RMS): this runs for every frame of every body
         M = pose.matrix()  # (the frame's arrays are validated already: no plane_residuals re-check)
-        r[:] = np.einsum("ij,ij->i", fp.normals, fp.points @ M[:3, :3].T + M[:3, 3]) - fp.offsets  # n·(RX+t) − d
-    else:
-        for dt in np.unique(dts):
-            m = dts == dt
-            p = pose.compose(gtsam.Pose3.Expmap(np.asarray(twist, float) * dt)) if dt != 0 else pose
-            r[m] = plane_residuals(p, fp.normals[m], fp.offsets[m], fp.points[m])
+        flagged = np.empty(fp.n, np.bool_)
+        used, n_flagged, rms = plane_diagnostics(
+            fp.normals, fp.offsets, fp.points, fp.sigmas, M[:3, :3], M[:3, 3],
+            KERNEL_IDS[cfg.kernel], float(cfg.kernel_param), float(cfg.flag_weight), flagged,
+        )  # fmt: skip
+        return int(used), int(n_flagged), float(rms), flagged
+    r = np.empty(fp.n)
+    for dt in np.unique(dts):
+        m = dts == dt
+        p = pose.compose(gtsam.Pose3.Expmap(np.asarray(twist, float) * dt)) if dt != 0 else pose
+        r[m] = plane_residuals(p, fp.normals[m], fp.offsets[m], fp.points[m])
     w = robust_weight(r / fp.sigmas, cfg.kernel, cfg.kernel_param)
     flagged = w < cfg.flag_weight
     used = ~flagged

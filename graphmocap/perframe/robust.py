@@ -20,7 +20,7 @@ from numba import njit
 from graphmocap.perframe import _kernels as K
 from graphmocap.perframe.solver import COST_RTOL, MAX_COND, P_MAX
 
-__all__ = ["KERNEL_IDS", "OK", "BAIL", "FrameStart", "robust_refine", "frame_start"]
+__all__ = ["KERNEL_IDS", "OK", "BAIL", "FrameStart", "robust_refine", "frame_start", "plane_diagnostics"]
 
 #: robust kernel names → the compiled kernels' integer ids
 KERNEL_IDS = {"none": 0, "huber": 1, "cauchy": 2, "tukey": 3, "geman_mcclure": 4}
@@ -354,6 +354,29 @@ def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_
         )
         out_f[F_INLIERS_SOL] = n_rob / N
     return OK, iters
+
+
+@njit(cache=True)
+def plane_diagnostics(nrm, off, X, sig, R, t, kid, k, flag_weight, flagged):
+    """Planes used, planes flagged and the residual RMS (m) of the used planes of one frame at ``(R, t)``.
+
+    A plane is flagged (``flagged[i] = True``) when its robust weight ``w(r_i/σ_i)`` is below ``flag_weight``;
+    the compiled twin of :func:`graphmocap.engine.graph.frame_diagnostics` for a frame without strobed planes.
+    """
+    used = 0
+    ss = 0.0
+    for i in range(off.shape[0]):
+        e = 0.0
+        for a in range(3):  # r = n·(R X + t) − d
+            e += nrm[i, a] * (R[a, 0] * X[i, 0] + R[a, 1] * X[i, 1] + R[a, 2] * X[i, 2] + t[a])
+        r = e - off[i]
+        _, w, _ = _weight_curvature(r / sig[i], kid, k)
+        flagged[i] = w < flag_weight
+        if not flagged[i]:
+            used += 1
+            ss += r * r
+    rms = math.sqrt(ss / used) if used else math.nan
+    return used, off.shape[0] - used, rms
 
 
 class FrameStart:
