@@ -24,7 +24,10 @@ Per simulated minute the script reports the push latency (mean, p50, p99, max), 
 rows against the true motion, statuses and resets. The verdicts at the end:
 
 * memory growth after warm-up (RSS at the end vs. the end of the first minute, and the peak) < 50 MB;
-* no slowdown: mean (and median) push latency of the last full minute within 20 % of the first;
+* no slowdown: mean (and median) push latency of the last full minute within 20 % of the first; and,
+  with the machine's load divided out, within 5 %: after every minute the first simulated second is pushed
+  through fresh trackers (the reference), and the ratio last/first of (median latency ÷ the reference's
+  median) is reported;
 * every frame accounted for: frames pushed == rows emitted, frame indices contiguous.
 """
 
@@ -195,6 +198,22 @@ def percentiles(x: np.ndarray) -> dict:
     }
 
 
+def reference_latency(frames: list, cfg: SmootherConfig, rate: float, repeats: int = 2) -> dict:
+    """Push latencies of ``frames`` through fresh :class:`FixedLagTracker` s (the machine-load reference).
+
+    ``repeats`` fresh trackers; the frames that fill the first window are left out (they are cheaper).
+    """
+    lat = []
+    for _ in range(repeats):
+        tracker = FixedLagTracker(cfg, rate)
+        for i, fp in enumerate(frames):
+            t0 = time.perf_counter()
+            tracker.push(fp)
+            if i > tracker.lag_frames:
+                lat.append(time.perf_counter() - t0)
+    return percentiles(np.asarray(lat))
+
+
 def run(args: argparse.Namespace) -> dict:
     rate = args.rate
     n_total = args.frames if args.frames is not None else int(round(args.minutes * 60.0 * rate))
@@ -225,10 +244,16 @@ def run(args: argparse.Namespace) -> dict:
     print(f"soak: {n_total} frames at {rate:g} Hz ({n_total / rate / 60:.2f} simulated min), "
           f"{args.cameras} cameras, lag {args.lag} s, covariance {cfg.covariance}", flush=True)  # fmt: skip
     rss_start = rss_mb()
+    # the load reference: the first simulated second, pushed through a FRESH tracker after every minute.
+    # Its latency moves only with the machine (other processes, CPU frequency), so the long-running
+    # tracker's latency divided by it compares minute 60 with minute 1 whatever else the machine did
+    calibration: list = []
     k0 = 0
     while k0 < n_total:
         n = min(chunk, n_total - k0)
         frames, truth = source.chunk(k0, n)
+        if not calibration:
+            calibration = list(frames)
         for j, fp in enumerate(frames):
             t0 = time.perf_counter()
             est = tracker.push(fp)
@@ -255,13 +280,17 @@ def run(args: argparse.Namespace) -> dict:
                     "resets": tracker.resets - resets_at_start,
                     "wall_s": time.perf_counter() - t_wall,
                 }
+                m["reference_latency"] = reference_latency(calibration, cfg, rate)
+                # medians (robust to the odd burst of other work): the same frames, a fresh window, this minute
+                m["latency_normalised"] = m["latency"]["p50_ms"] / m["reference_latency"]["p50_ms"]
                 minutes.append(m)
                 L = m["latency"]
                 print(
                     f"  min {m['minute']:3d}: {n_lat:6d} frames  latency mean {L['mean_ms']:.3f} p50 {L['p50_ms']:.3f} "
                     f"p99 {L['p99_ms']:.3f} max {L['max_ms']:.1f} ms  RSS {m['rss_mb']:.1f} MB  "
                     f"err mean {m['err_mean_mm']:.3f} p99 {m['err_p99_mm']:.3f} mm  resets {m['resets']}  "
-                    f"{statuses}  wall {m['wall_s']:.0f} s",
+                    f"{statuses}  reference p50 {m['reference_latency']['p50_ms']:.3f} ms (x{m['latency_normalised']:.3f})  "
+                    f"wall {m['wall_s']:.0f} s",
                     flush=True,
                 )
                 n_lat, statuses, resets_at_start, sink.err = 0, {}, tracker.resets, []
@@ -293,6 +322,9 @@ def run(args: argparse.Namespace) -> dict:
         "latency_last_minute": last["latency"],
         "latency_ratio_mean": last["latency"]["mean_ms"] / first["latency"]["mean_ms"],
         "latency_ratio_p50": last["latency"]["p50_ms"] / first["latency"]["p50_ms"],
+        # last/first minute of (latency / the same minute's fresh-tracker reference): the slowdown of the
+        # tracker itself, with the machine's own load divided out
+        "latency_ratio_normalised": last["latency_normalised"] / first["latency_normalised"],
         "frames_pushed": pushed,
         "rows_emitted": sink.rows,
         "rows_out_of_order": sink.out_of_order,
@@ -303,6 +335,7 @@ def run(args: argparse.Namespace) -> dict:
     report["verdict"] = {
         "memory_growth_below_50MB": report["memory_peak_growth_mb"] < 50.0,
         "no_slowdown_within_20pct": report["latency_ratio_mean"] <= 1.2 and report["latency_ratio_p50"] <= 1.2,
+        "no_slowdown_normalised_within_5pct": report["latency_ratio_normalised"] <= 1.05,
         "every_frame_accounted_for": pushed == n_total == sink.rows and sink.out_of_order == 0,
         "minutes_compared": [first["minute"], last["minute"]],
     }
@@ -338,7 +371,8 @@ def main(argv: list[str] | None = None) -> int:
         f"(p99 {report['latency_first_minute']['p99_ms']:.3f}), minute {v['minutes_compared'][1]} mean "
         f"{report['latency_last_minute']['mean_ms']:.3f} ms (p99 {report['latency_last_minute']['p99_ms']:.3f}): "
         f"ratio {report['latency_ratio_mean']:.3f} (p50 {report['latency_ratio_p50']:.3f}) -> "
-        f"{'PASS' if v['no_slowdown_within_20pct'] else 'FAIL'}\n"
+        f"{'PASS' if v['no_slowdown_within_20pct'] else 'FAIL'}; normalised by the fresh-tracker reference "
+        f"{report['latency_ratio_normalised']:.3f} -> {'PASS' if v['no_slowdown_normalised_within_5pct'] else 'FAIL'}\n"
         f"frames: pushed {report['frames_pushed']}, rows {report['rows_emitted']} {report['rows_by_source']}, "
         f"out of order {report['rows_out_of_order']}, resets {report['resets']} -> "
         f"{'PASS' if v['every_frame_accounted_for'] else 'FAIL'}"
