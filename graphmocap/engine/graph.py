@@ -18,6 +18,7 @@ from graphmocap.engine.frames import FramePlanes
 from graphmocap.factors import StackedPlaneFactor, plane_residuals
 from graphmocap.factors.interp import InterpolatedPlaneFactor
 from graphmocap.factors.kernels import weight as robust_weight
+from graphmocap.perframe._kernels import pose_row
 from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
 __all__ = [
@@ -52,13 +53,9 @@ def pose3(R: np.ndarray, t: np.ndarray) -> gtsam.Pose3:
 
 
 def pose_to_row(pose: gtsam.Pose3) -> np.ndarray:
-    """(7,) ``[tx, ty, tz, qx, qy, qz, qw]`` of a pose."""
+    """(7,) ``[tx, ty, tz, qx, qy, qz, qw]`` of a pose (``qw >= 0``, as ``rotmat_to_quat``)."""
     out = np.empty(7)
-    out[:3] = pose.translation()
-    q = pose.rotation().toQuaternion()
-    out[3:] = (q.x(), q.y(), q.z(), q.w())
-    if out[6] < 0:  # canonical sign, as rotmat_to_quat
-        out[3:] *= -1.0
+    pose_row(pose.matrix(), out)  # (one compiled call: this runs two or three times per body-frame)
     return out
 
 
@@ -200,16 +197,18 @@ def frame_diagnostics(
     """
     if fp.n == 0:
         return 0, 0, float("nan"), np.zeros(0, bool)
-    dts = fp.times - fp.time
-    if twist is None or not np.any(np.abs(dts) > STROBE_TOL_S):
-        # one compiled pass (residuals, weights, flags, RMS): this runs for every frame of every body
-        M = pose.matrix()  # (the frame's arrays are validated already: no plane_residuals re-check)
-        flagged = np.empty(fp.n, np.bool_)
-        used, n_flagged, rms = plane_diagnostics(
-            fp.normals, fp.offsets, fp.points, fp.sigmas, M[:3, :3], M[:3, 3],
-            KERNEL_IDS[cfg.kernel], float(cfg.kernel_param), float(cfg.flag_weight), flagged,
-        )  # fmt: skip
+    # one compiled pass (residuals, weights, flags, RMS): this runs for every frame of every body. With a
+    # twist, a strobed frame (a plane off the frame time) comes back as used = -1 for the path below
+    M = pose.matrix()  # (the frame's arrays are validated already: no plane_residuals re-check)
+    flagged = np.empty(fp.n, np.bool_)
+    used, n_flagged, rms = plane_diagnostics(
+        fp.normals, fp.offsets, fp.points, fp.sigmas, M[:3, :3], M[:3, 3], KERNEL_IDS[cfg.kernel],
+        float(cfg.kernel_param), float(cfg.flag_weight), flagged, None if twist is None else fp.times,
+        float(fp.time), STROBE_TOL_S,
+    )  # fmt: skip
+    if used >= 0:
         return int(used), int(n_flagged), float(rms), flagged
+    dts = fp.times - fp.time
     r = np.empty(fp.n)
     for dt in np.unique(dts):
         m = dts == dt

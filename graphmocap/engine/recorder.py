@@ -24,10 +24,14 @@ from graphmocap.engine.qestimate import resolve_q
 __all__ = ["FixedLagRecorder", "track_fixed_lag", "fixed_lag_info"]
 
 
+_NO_STD = np.full(6, np.nan)
+
+
 def _std_from_cov(cov: np.ndarray | None) -> np.ndarray:
+    """(6,) standard deviations ``√max(diag Σ, 0)`` (NaN without a covariance)."""
     if cov is None:
-        return np.full(6, np.nan)
-    return np.sqrt(np.clip(np.diag(cov), 0, None))
+        return _NO_STD  # (callers copy it into their rows)
+    return np.sqrt(np.maximum(cov.diagonal(), 0.0))
 
 
 class FixedLagRecorder:

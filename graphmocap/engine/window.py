@@ -40,33 +40,34 @@ from graphmocap.perframe._kernels import cholesky_lower
 __all__ = ["ChainWindow", "InformationChain", "chain_marginal_covariances"]
 
 _S = 12  # state dimension: X (Pose3, 6) then V (Vector6, 6)
+_X_CHR = ord("x")
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _oldest_marginal(D, E, start, M, cap, out):
     """(6, 6) pose block of ``[Λ⁻¹]_00`` of the block-tridiagonal window; False if not positive definite.
 
     ``D[(start + j) % cap]`` (12, 12): unary information of state j (its marginal prior included);
     ``E[(start + j) % cap]`` (24, 24): information of the factors between states j−1 and j (j ≥ 1).
     Backward Schur recursion from the newest state: ``Q_j = Λ_jj − C_j Q_{j+1}⁻¹ C_jᵀ``, ``C_j = Λ_j,j+1``.
+    (Three-index element access, not ``D[s][a, b]``, and fastmath: the recursion runs once per body-frame.)
     """
     Q = np.empty((_S, _S))
     L = np.empty((_S, _S))
     W = np.empty((_S, _S))
     j = M - 1
     s = (start + j) % cap
-    Q[:, :] = D[s]
-    if j > 0:
-        Q += E[s][_S:, _S:]
+    for a in range(_S):
+        for b in range(_S):
+            Q[a, b] = D[s, a, b] + (E[s, _S + a, _S + b] if j > 0 else 0.0)
     while j > 0:
         # Q_{j−1} = Λ_{j−1,j−1} − C Q_j⁻¹ Cᵀ with C = E_j[:12, 12:]; W = L⁻¹ Cᵀ, C Q⁻¹ Cᵀ = WᵀW
         if not cholesky_lower(Q, L):
             return False
         s = (start + j) % cap
-        Ej = E[s]
         for c in range(_S):  # forward substitution, column c of Cᵀ = row c of C
             for i in range(_S):
-                acc = Ej[c, _S + i]
+                acc = E[s, c, _S + i]
                 for m in range(i):
                     acc -= L[i, m] * W[m, c]
                 W[i, c] = acc / L[i, i]
@@ -74,9 +75,9 @@ def _oldest_marginal(D, E, start, M, cap, out):
         s0 = (start + j) % cap
         for a in range(_S):
             for b in range(a + 1):
-                acc = D[s0][a, b] + Ej[a, b]
+                acc = D[s0, a, b] + E[s, a, b]
                 if j > 0:
-                    acc += E[s0][_S + a, _S + b]
+                    acc += E[s0, _S + a, _S + b]
                 for m in range(_S):
                     acc -= W[m, a] * W[m, b]
                 Q[a, b] = acc
@@ -268,6 +269,7 @@ class InformationChain:
         self.M = 0
         self.valid = True
         self.slot_of: dict[int, int] = {}  # key → absolute slot number
+        self.part_of: dict[int, int] = {}  # key → offset of its block within the state (X: 0, V: 6)
         self.base = 0  # absolute slot number of the oldest slot
         self.keys: list[tuple[int, int]] = []  # (X key, V key) per slot, oldest first
         self.unary: list[list] = []  # factors per slot
@@ -290,6 +292,8 @@ class InformationChain:
         a = self.base + self.M
         self.slot_of[x_key] = a
         self.slot_of[v_key] = a
+        self.part_of[x_key] = 0
+        self.part_of[v_key] = 6
         self.keys.append((x_key, v_key))
         self.unary.append([])
         self.edge.append([])
@@ -298,14 +302,12 @@ class InformationChain:
         self.E[s] = 0.0
         self.M += 1
 
-    def _offset(self, key: int, first: int) -> int:
-        j = self.slot_of[key] - first
-        return _S * j + (0 if self.keys[self.slot_of[key] - self.base][0] == key else 6)
-
     def _add_info(self, dst: np.ndarray, factor, theta: gtsam.Values, first: int) -> None:
         """``dst += `` the factor's information at θ, its keys' blocks placed at their state offsets."""
         lin = factor.linearize(theta)
-        offs = np.array([self._offset(key, first) for key in lin.keys()], np.int64)
+        slot_of, part_of = self.slot_of, self.part_of
+        # offset of a key's block: 12 per state after slot ``first``, then 0 (X) or 6 (V) within the state
+        offs = np.array([_S * (slot_of[key] - first) + part_of[key] for key in lin.keys()], np.int64)
         _scatter_add(dst, lin.information(), offs)
 
     def add_factors(self, graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values) -> None:
@@ -315,7 +317,7 @@ class InformationChain:
             if f is None:
                 continue
             try:
-                slots = {self.slot_of[key] for key in f.keys()}
+                slots = [self.slot_of[key] for key in f.keys()]
             except KeyError:
                 self.valid = False
                 return
@@ -372,6 +374,7 @@ class InformationChain:
             self.edge[1] = []
         for key in self.keys[0]:
             self.slot_of.pop(key, None)
+            self.part_of.pop(key, None)
         self.keys.pop(0)
         self.unary.pop(0)
         self.edge.pop(0)
@@ -456,7 +459,7 @@ class ChainWindow:
         if chain is not None:
             new = [key for key in (timestamps or {}) if key not in chain.slot_of]
             if len(new) == 2:
-                xk, vk = sorted(new, key=lambda key: gtsam.Symbol(key).chr() != ord("x"))
+                xk, vk = new if new[0] >> 56 == _X_CHR else new[::-1]  # (a Symbol's character: its top byte)
                 chain.add_state(xk, vk)
             elif new:
                 chain.valid = False

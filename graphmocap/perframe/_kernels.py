@@ -536,3 +536,31 @@ def cholesky_lower(A, L):
         for j in range(i + 1, n):
             L[i, j] = 0.0
     return True
+
+
+@njit(cache=True)
+def pose_row(M, out):
+    """``out`` (7,) = ``[tx, ty, tz, qx, qy, qz, qw]`` (unit, ``qw >= 0``) of a (4, 4) pose matrix (m).
+
+    The compiled twin of :func:`graphmocap.core.geometry.rotmat_to_quat` for one pose: Shepperd's method,
+    the branch of the largest of ``(m00, m11, m22, trace)`` (the first on ties, as ``argmax``).
+    """
+    out[0], out[1], out[2] = M[0, 3], M[1, 3], M[2, 3]
+    m00, m11, m22 = M[0, 0], M[1, 1], M[2, 2]
+    tr = m00 + m11 + m22
+    if m00 >= m11 and m00 >= m22 and m00 >= tr:
+        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-300))  # s = 4 qx
+        qx, qy, qz, qw = 0.25 * s, (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s, (M[2, 1] - M[1, 2]) / s
+    elif m11 >= m22 and m11 >= tr:
+        s = 2.0 * math.sqrt(max(1.0 - m00 + m11 - m22, 1e-300))  # s = 4 qy
+        qx, qy, qz, qw = (M[0, 1] + M[1, 0]) / s, 0.25 * s, (M[1, 2] + M[2, 1]) / s, (M[0, 2] - M[2, 0]) / s
+    elif m22 >= tr:
+        s = 2.0 * math.sqrt(max(1.0 - m00 - m11 + m22, 1e-300))  # s = 4 qz
+        qx, qy, qz, qw = (M[0, 2] + M[2, 0]) / s, (M[1, 2] + M[2, 1]) / s, 0.25 * s, (M[1, 0] - M[0, 1]) / s
+    else:
+        s = 2.0 * math.sqrt(max(1.0 + tr, 1e-300))  # s = 4 qw
+        qx, qy, qz, qw = (M[2, 1] - M[1, 2]) / s, (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s, 0.25 * s
+    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
+    if qw < 0.0:
+        norm = -norm
+    out[3], out[4], out[5], out[6] = qx / norm, qy / norm, qz / norm, qw / norm

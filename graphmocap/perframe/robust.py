@@ -357,12 +357,18 @@ def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_
 
 
 @njit(cache=True)
-def plane_diagnostics(nrm, off, X, sig, R, t, kid, k, flag_weight, flagged):
+def plane_diagnostics(nrm, off, X, sig, R, t, kid, k, flag_weight, flagged, times=None, time=0.0, tol=0.0):
     """Planes used, planes flagged and the residual RMS (m) of the used planes of one frame at ``(R, t)``.
 
     A plane is flagged (``flagged[i] = True``) when its robust weight ``w(r_i/σ_i)`` is below ``flag_weight``;
     the compiled twin of :func:`graphmocap.engine.graph.frame_diagnostics` for a frame without strobed planes.
+    With ``times`` (N,) given, a plane measured more than ``tol`` (s) from ``time`` returns ``(-1, 0, nan)``
+    without evaluating anything: a strobed frame, for the caller's general path.
     """
+    if times is not None:
+        for i in range(times.shape[0]):
+            if abs(times[i] - time) > tol:
+                return -1, 0, math.nan
     used = 0
     ss = 0.0
     for i in range(off.shape[0]):
