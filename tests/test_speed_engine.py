@@ -147,3 +147,20 @@ def test_compression_switch(ring):
     gap = np.abs(res_on.tracks["body"].position - res_off.tracks["body"].position).max()
     assert gap < 2e-6  # first-order equal: far below the 15 µm error of either
     _ = V  # (keys of the velocity states are part of the chain above)
+
+
+def test_compiled_pose_row_matches_rotmat_to_quat():
+    """``pose_to_row``'s compiled quaternion equals the numpy Shepperd reference (and the sign rule qw >= 0)
+    on random rotations and on the half-turns where each of Shepperd's four branches is taken."""
+    from graphmocap.core.geometry import rotmat_to_quat
+    from graphmocap.engine.graph import pose_to_row
+
+    rng = np.random.default_rng(11)
+    rots = [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    rots += [gtsam.Rot3.Expmap(rng.normal(size=3) * rng.uniform(0.0, 3.14)).matrix() for _ in range(500)]
+    for R in rots:
+        t = rng.normal(size=3)
+        row = pose_to_row(gtsam.Pose3(gtsam.Rot3(R), t))
+        np.testing.assert_array_equal(row[:3], t)
+        np.testing.assert_allclose(row[3:], rotmat_to_quat(R), atol=1e-15)
+        assert row[6] >= 0.0
