@@ -400,6 +400,9 @@ class ChainWindow:
         States whose timestamp is older than the newest timestamp minus ``lag_s`` are marginalised
         after each update (the rule of ``IncrementalFixedLagSmoother``).
     params : gtsam.ISAM2Params
+    relinearize_threshold, relinearize_threshold_velocity, relinearize_skip : as set in ``params``
+    track_information : keep the :class:`InformationChain` mirror (the lagged covariance)
+    states_hint : states the window holds at most (the mirror's initial capacity; it grows if needed)
     """
 
     def __init__(
@@ -410,6 +413,7 @@ class ChainWindow:
         relinearize_threshold_velocity: float = 0.1,
         relinearize_skip: int = 1,
         track_information: bool = False,
+        states_hint: int = 64,
     ) -> None:
         self.lag_s = float(lag_s)
         self.isam = gtsam.ISAM2(params)
@@ -422,7 +426,9 @@ class ChainWindow:
         self.last_result: gtsam.ISAM2Result | None = None  # of the last update (variables re-eliminated, ...)
         self.information_seconds = 0.0  # time spent keeping the information-form mirror (benchmarks)
         # the same linear system in information form, for a cheap lagged covariance (module docstring)
-        self.chain = InformationChain() if track_information else None
+        # sized to the window (it grows if ever needed): the covariance recursion walks every slot each frame,
+        # and a ring twice the window's size only spreads that walk over twice the cache lines
+        self.chain = InformationChain(max(4, int(states_hint))) if track_information else None
 
     # ----------------------------------------------------------------------------- IFLS interface
     def update(
