@@ -211,26 +211,33 @@ def _scatter_add(dst, info, offs):
 @njit(cache=True)
 def _eliminate_oldest(D, E, s0, s1, prior):
     """Schur complement of the oldest state onto the next: ``prior = E₁₁ − C ᵀ (D₀ + E₀₀)⁻¹ C``; D[s1] += prior."""
-    A = D[s0] + E[s1][:_S, :_S]
+    A = np.empty((_S, _S))
+    for a in range(_S):
+        for b in range(_S):
+            A[a, b] = D[s0, a, b] + E[s1, a, b]
     L = np.empty((_S, _S))
     if not cholesky_lower(A, L):
         return False
     W = np.empty((_S, _S))
     for c in range(_S):  # W = L⁻¹ C, C = E[s1][:12, 12:]
         for i in range(_S):
-            acc = E[s1][i, _S + c]
+            acc = E[s1, i, _S + c]
             for m in range(i):
                 acc -= L[i, m] * W[m, c]
             W[i, c] = acc / L[i, i]
     for a in range(_S):
         for b in range(a + 1):
-            acc = E[s1][_S + a, _S + b]
+            acc = E[s1, _S + a, _S + b]
             for m in range(_S):
                 acc -= W[m, a] * W[m, b]
             prior[a, b] = acc
             prior[b, a] = acc
-    D[s1] += prior
-    E[s1][:, :] = 0.0
+    for a in range(_S):
+        for b in range(_S):
+            D[s1, a, b] += prior[a, b]
+    for a in range(2 * _S):
+        for b in range(2 * _S):
+            E[s1, a, b] = 0.0
     return True
 
 
