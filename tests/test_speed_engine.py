@@ -150,8 +150,8 @@ def test_compression_switch(ring):
 
 
 def test_compiled_pose_row_matches_rotmat_to_quat():
-    """``pose_to_row``'s compiled quaternion equals the numpy Shepperd reference (and the sign rule qw >= 0)
-    on random rotations and on the half-turns where each of Shepperd's four branches is taken."""
+    """``pose_to_row``'s compiled quaternion is GTSAM's ``toQuaternion`` bit for bit (sign rule qw >= 0) and the
+    numpy Shepperd reference to 1e-15, on random rotations and on the half-turns of every branch."""
     from graphmocap.core.geometry import rotmat_to_quat
     from graphmocap.engine.graph import pose_to_row
 
@@ -163,4 +163,7 @@ def test_compiled_pose_row_matches_rotmat_to_quat():
         row = pose_to_row(gtsam.Pose3(gtsam.Rot3(R), t))
         np.testing.assert_array_equal(row[:3], t)
         np.testing.assert_allclose(row[3:], rotmat_to_quat(R), atol=1e-15)
+        q = gtsam.Rot3(R).toQuaternion()
+        ref = np.array([q.x(), q.y(), q.z(), q.w()])
+        np.testing.assert_array_equal(row[3:], -ref if ref[3] < 0 else ref)
         assert row[6] >= 0.0

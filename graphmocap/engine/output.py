@@ -19,6 +19,7 @@ from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import CONFLICT_DELTA_CHI2, STROBE_TOL_S, V, frame_diagnostics
 from graphmocap.factors.kernels import kernel_split
+from graphmocap.perframe._kernels import quaternion_rows
 
 __all__ = [
     "rotation_quaternions",
@@ -33,38 +34,11 @@ __all__ = [
 def rotation_quaternions(R: np.ndarray) -> np.ndarray:
     """(K, 4) ``[qx, qy, qz, qw]`` (``qw ≥ 0``) of (K, 3, 3) rotation matrices, as GTSAM's ``Rot3.toQuaternion``.
 
-    Eigen's conversion (the same branches and operations, so the same numbers as
-    :func:`graphmocap.engine.graph.pose_to_row`): for ``tr R > 0``, ``w = ½√(1 + tr R)``,
-    ``(x, y, z) = (R₂₁ − R₁₂, R₀₂ − R₂₀, R₁₀ − R₀₁)/(4w)``; else from the largest diagonal entry.
+    The kernel of :func:`graphmocap.engine.graph.pose_to_row` (Eigen's conversion), over every frame at once.
     """
-    m = np.asarray(R, float).reshape(-1, 3, 3)
+    m = np.ascontiguousarray(np.asarray(R, float).reshape(-1, 3, 3))
     q = np.empty((m.shape[0], 4))
-    tr = m[:, 0, 0] + (m[:, 1, 1] + m[:, 2, 2])  # (Eigen's summation order)
-    pos = tr > 0
-    mp = m[pos]
-    s = np.sqrt(tr[pos] + 1.0)
-    q[pos, 3] = 0.5 * s
-    s = 0.5 / s
-    q[pos, 0] = (mp[:, 2, 1] - mp[:, 1, 2]) * s
-    q[pos, 1] = (mp[:, 0, 2] - mp[:, 2, 0]) * s
-    q[pos, 2] = (mp[:, 1, 0] - mp[:, 0, 1]) * s
-    neg = np.flatnonzero(~pos)
-    if neg.size:
-        mn = m[neg]
-        d = np.stack([mn[:, 0, 0], mn[:, 1, 1], mn[:, 2, 2]], axis=1)
-        i = np.where(d[:, 1] > d[:, 0], 1, 0)
-        i = np.where(d[:, 2] > d[np.arange(neg.size), i], 2, i)
-        j, k = (i + 1) % 3, (i + 2) % 3
-        r = np.arange(neg.size)
-        s = np.sqrt(mn[r, i, i] - mn[r, j, j] - mn[r, k, k] + 1.0)
-        c = np.empty((neg.size, 4))
-        c[r, i] = 0.5 * s
-        s = 0.5 / s
-        c[:, 3] = (mn[r, k, j] - mn[r, j, k]) * s
-        c[r, j] = (mn[r, j, i] + mn[r, i, j]) * s
-        c[r, k] = (mn[r, k, i] + mn[r, i, k]) * s
-        q[neg] = c
-    q[q[:, 3] < 0] *= -1.0  # canonical sign, as pose_to_row
+    quaternion_rows(m, q)
     return q
 
 

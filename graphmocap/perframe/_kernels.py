@@ -539,28 +539,42 @@ def cholesky_lower(A, L):
 
 
 @njit(cache=True)
-def pose_row(M, out):
-    """``out`` (7,) = ``[tx, ty, tz, qx, qy, qz, qw]`` (unit, ``qw >= 0``) of a (4, 4) pose matrix (m).
-
-    The compiled twin of :func:`graphmocap.core.geometry.rotmat_to_quat` for one pose: Shepperd's method,
-    the branch of the largest of ``(m00, m11, m22, trace)`` (the first on ties, as ``argmax``).
-    """
-    out[0], out[1], out[2] = M[0, 3], M[1, 3], M[2, 3]
-    m00, m11, m22 = M[0, 0], M[1, 1], M[2, 2]
-    tr = m00 + m11 + m22
-    if m00 >= m11 and m00 >= m22 and m00 >= tr:
-        s = 2.0 * math.sqrt(max(1.0 + m00 - m11 - m22, 1e-300))  # s = 4 qx
-        qx, qy, qz, qw = 0.25 * s, (M[0, 1] + M[1, 0]) / s, (M[0, 2] + M[2, 0]) / s, (M[2, 1] - M[1, 2]) / s
-    elif m11 >= m22 and m11 >= tr:
-        s = 2.0 * math.sqrt(max(1.0 - m00 + m11 - m22, 1e-300))  # s = 4 qy
-        qx, qy, qz, qw = (M[0, 1] + M[1, 0]) / s, 0.25 * s, (M[1, 2] + M[2, 1]) / s, (M[0, 2] - M[2, 0]) / s
-    elif m22 >= tr:
-        s = 2.0 * math.sqrt(max(1.0 - m00 - m11 + m22, 1e-300))  # s = 4 qz
-        qx, qy, qz, qw = (M[0, 2] + M[2, 0]) / s, (M[1, 2] + M[2, 1]) / s, 0.25 * s, (M[1, 0] - M[0, 1]) / s
+def _quat_into(M, out, o):
+    """``out[o:o+4]`` = ``[qx, qy, qz, qw]`` (``qw >= 0``) of the rotation block of ``M``, as GTSAM's
+    ``Rot3.toQuaternion`` (Eigen's conversion: the same branches and operations, so the same numbers)."""
+    tr = M[0, 0] + (M[1, 1] + M[2, 2])  # (Eigen's summation order)
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0)
+        qw = 0.5 * s
+        s = 0.5 / s
+        qx, qy, qz = (M[2, 1] - M[1, 2]) * s, (M[0, 2] - M[2, 0]) * s, (M[1, 0] - M[0, 1]) * s
     else:
-        s = 2.0 * math.sqrt(max(1.0 + tr, 1e-300))  # s = 4 qw
-        qx, qy, qz, qw = (M[2, 1] - M[1, 2]) / s, (M[0, 2] - M[2, 0]) / s, (M[1, 0] - M[0, 1]) / s, 0.25 * s
-    norm = math.sqrt(qx * qx + qy * qy + qz * qz + qw * qw)
-    if qw < 0.0:
-        norm = -norm
-    out[3], out[4], out[5], out[6] = qx / norm, qy / norm, qz / norm, qw / norm
+        i = 1 if M[1, 1] > M[0, 0] else 0
+        if M[2, 2] > M[i, i]:
+            i = 2
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = math.sqrt(M[i, i] - M[j, j] - M[k, k] + 1.0)
+        q = np.empty(3)
+        q[i] = 0.5 * s
+        s = 0.5 / s
+        qw = (M[k, j] - M[j, k]) * s
+        q[j] = (M[j, i] + M[i, j]) * s
+        q[k] = (M[k, i] + M[i, k]) * s
+        qx, qy, qz = q[0], q[1], q[2]
+    if qw < 0.0:  # canonical sign, as rotmat_to_quat
+        qx, qy, qz, qw = -qx, -qy, -qz, -qw
+    out[o], out[o + 1], out[o + 2], out[o + 3] = qx, qy, qz, qw
+
+
+@njit(cache=True)
+def pose_row(M, out):
+    """``out`` (7,) = ``[tx, ty, tz, qx, qy, qz, qw]`` (``qw >= 0``) of a (4, 4) pose matrix (m)."""
+    out[0], out[1], out[2] = M[0, 3], M[1, 3], M[2, 3]
+    _quat_into(M, out, 3)
+
+
+@njit(cache=True)
+def quaternion_rows(R, out):
+    """``out`` (K, 4) = the quaternions ``[qx, qy, qz, qw]`` of (K, 3, 3) rotations (as :func:`pose_row`)."""
+    for f in range(R.shape[0]):
+        _quat_into(R[f], out[f], 0)
