@@ -77,6 +77,8 @@ class BodyFrames:
         obs = take.observations
         idx = body.index_of(obs.marker)
         sel = np.flatnonzero(idx >= 0)
+        if sel.size and sel[-1] - sel[0] + 1 == sel.size:
+            sel = slice(int(sel[0]), int(sel[-1]) + 1)  # one body's rows in one block: views, not copies
         self.body = body
         self.n_frames = take.n_frames
         self.frame_times = take.frame_times
