@@ -6,7 +6,8 @@ The base revision is exported with ``git archive`` into a temporary folder; each
 ``graphmocap.tools.bench.run_bench('batch', ...)`` in a fresh process (one per revision, alternating, so
 both see the same machine state), without and with the marginal covariances, after an untimed
 warm-up run in the same process (numba's kernels load from their cache, the base's compile once). It
-prints the median wall-clock seconds of each revision for 10,000 frames, the time split
+prints the median wall-clock seconds (and the median CPU time of ``track_batch``, which a loaded machine
+inflates less) of each revision for 10,000 frames, the time split
 (init / graph / solve / marginals / output) of the median run, the translation RMSE, and the ratio
 this/base. The base's ``run_bench`` must accept ``variant`` (any revision since the compressed factors).
 """
@@ -42,9 +43,22 @@ if tree:
             return PathFinder.find_spec(name, path=[where[parent]]) if parent in where else None
 
     sys.meta_path.insert(0, Tree())
+import time
+import graphmocap.engine.batch as batch
 from graphmocap.tools.bench import run_bench
+cpu, track_batch = [], batch.track_batch
+
+def timed(*a, **k):  # the process CPU time of track_batch, measured the same way for both revisions
+    c = time.process_time()
+    out = track_batch(*a, **k)
+    cpu.append(time.process_time() - c)
+    return out
+
+batch.track_batch = timed
 run_bench("batch", cameras=6, markers=4, frames=60, covariance=cov)  # warm-up (kernels), untimed
-print(json.dumps(run_bench("batch", cameras=cams, markers=6, frames=frames, covariance=cov)))
+rep = run_bench("batch", cameras=cams, markers=6, frames=frames, covariance=cov)
+rep["cpu_seconds"] = cpu[-1]
+print(json.dumps(rep))
 """
 
 
@@ -95,15 +109,20 @@ def main(argv: list[str] | None = None) -> int:
                 for name in ("base", "this"):
                     r = _median_run(runs[name])
                     sp = r["split_s"]
+                    cpu = statistics.median(x["cpu_seconds"] for x in runs[name])
                     print(
                         f"  {name:<5} {r['seconds']:6.2f} s (median of {args.repeats}: "
                         + ", ".join(f"{x['seconds']:.2f}" for x in runs[name])
-                        + f") | init {sp['init']:.2f} graph {sp['graph']:.2f} solve {sp['solve']:.2f} "
+                        + f"; CPU {cpu:.2f} s) | init {sp['init']:.2f} graph {sp['graph']:.2f} solve {sp['solve']:.2f} "
                         f"marginals {sp['marginals']:.2f} output {sp['output']:.2f} s | RMSE {r['rmse_translation_mm']:.5f} mm"
                     )
                     row[name] = r
                     row[f"{name}_seconds"] = [x["seconds"] for x in runs[name]]
-                print(f"  ratio this/base: {row['this']['seconds'] / row['base']['seconds']:.2f}")
+                    row[f"{name}_cpu_seconds"] = cpu
+                print(
+                    f"  ratio this/base: {row['this']['seconds'] / row['base']['seconds']:.2f} wall-clock, "
+                    f"{row['this_cpu_seconds'] / row['base_cpu_seconds']:.2f} CPU"
+                )
                 rows.append(row)
     if args.json:
         print(json.dumps(rows))

@@ -139,7 +139,8 @@ def run_bench(
     ``variant``; fixed-lag also ``bodies``, ``body_frames_per_second`` (and ``cpu_body_frames_per_second``),
     ``latency_ms_mean/p50/p99/max`` (per body-frame update), ``split_ms`` / ``split_ms_p50`` (mean / median
     ms per body-frame in the Newton start, factor building, the GTSAM update, the lagged covariance) and
-    ``lag_s``; batch ``split_s`` (init, graph, solve, marginals, output; s) and ``solver``.
+    ``lag_s``; batch ``split_s`` (init, graph, solve, marginals, output; s), ``cpu_seconds`` (process CPU time)
+    and ``solver``.
     """
     n = int(frames or DEFAULT_FRAMES.get(method, 3000))
     rng = np.random.default_rng(seed)
@@ -180,13 +181,16 @@ def run_bench(
     track_batch(ring_take(6, 4, 60, np.random.default_rng(1), rate_hz=rate_hz), cfg)
     split: dict = {}
     # (what run_method runs, plus the time split)
+    cpu0 = time.process_time()
     res = track_batch(take, cfg, timings=split, whole_take_passes=variant != "perframe")
+    cpu = time.process_time() - cpu0
     track = res.tracks["body"]
     return {
         **base,
         "planes_per_frame": len(take.observations) / n,
         "frames_per_second": n / res.seconds,
         "seconds": res.seconds,
+        "cpu_seconds": cpu,
         "ratio_to_10k": n / res.seconds / 10000.0,
         "rmse_translation_mm": float(summarize(track, take.truth["body"])["rmse_translation_mm"]),
         "split_s": split,
