@@ -6,8 +6,8 @@ For each camera count: baseline (frames/s, ratio to the document's 10,000 frames
 new (per-frame update mean/p50/p99/max ms, body-frames/s wall-clock and CPU time, the time split in
 Newton start / factor building / GTSAM update / lagged covariance), without and with the lagged
 covariance; batch old, perframe and new (seconds for 10,000 frames, split init/graph/solve/marginals/output;
-"perframe" = the new engine with its initialisation and output run frame by frame from Python, the code before
-the whole-take passes); and
+"perframe" = the new engine with its initialisation and output run frame by frame from Python, their
+references; ``benchmarks/bench_batch_versions.py --base REV`` times the batch against a whole earlier revision); and
 ``--bodies`` bodies tracked in one process by the new engine. "old" = ``compressed_factors`` and
 ``chain_window`` off: every frame one stacked ``CustomFactor`` under ``IncrementalFixedLagSmoother``
 and the Python Gauss–Newton batch — the engine before this change, in the same process and machine

@@ -30,7 +30,8 @@ DEFAULT_FRAMES = {"baseline": 20000, "fixed-lag": 3000, "batch": 10000}
 #: Frame rate of the baseline's benchmark take (its published frames/s figures were measured at 250 Hz).
 BASELINE_RATE_HZ = 250.0
 #: engine settings of each variant ("new": the defaults; "perframe": the defaults, with the batch smoother's
-#: initialisation and output run frame by frame from Python, as before the whole-take passes)
+#: initialisation and output run frame by frame from Python — their references; the code before them is best
+#: timed as a revision: ``benchmarks/bench_batch_versions.py --base REV``)
 VARIANTS = {"new": {}, "perframe": {}, "old": {"compressed_factors": False, "chain_window": False}}
 SPLIT_NAMES = ("newton", "factors", "gtsam_update", "covariance")
 
