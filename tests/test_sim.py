@@ -14,6 +14,7 @@ from graphmocap.io.configs import config_path, configs_root
 from graphmocap.io.scenario import ScenarioError, load_scenario, simulate_scenario, simulate_scenario_file
 from graphmocap.io.schema import read_rig
 from graphmocap.sim import (
+    SampledMotion,
     SyntheticMotion,
     camera_blocks,
     document_rig,
@@ -377,3 +378,37 @@ def test_scenario_dict_round_trip() -> None:
     sc["frames"], sc["duration_s"] = 90, None
     take = simulate_scenario(sc, seed=1)
     assert take.n_frames == 90
+
+
+def test_sampled_motion_is_smooth_between_samples() -> None:
+    """The cubic interpolant of 70 Hz samples of a smooth motion stays within a few hundredths of a
+    millimetre of it (linear + slerp: over a millimetre) and keeps the velocity continuous at the samples."""
+    motion = SyntheticMotion(
+        np.zeros(3), np.array([[0.4, 0.3, 0.2]]), np.array([[1.5, 2.0, 1.1]]), np.zeros((1, 3)), np.eye(3),
+        np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]), np.array([6.0, 2.0]), np.array([0.0, 1.0, 0.0]), 0.5, 2.0, 0.0,
+    )  # fmt: skip
+    ts = np.arange(0.0, 2.0, 1 / 70.0)
+    t_s, R_s = motion.poses(ts)
+    tq = np.sort(np.random.default_rng(4).uniform(0.05, 1.95, 500))
+    t_q, R_q = motion.poses(tq)
+    err = {}
+    for interp in ("linear", "cubic"):
+        sm = SampledMotion(ts, t_s, R_s, interpolation=interp)
+        t_i, R_i = sm.poses(tq)
+        err[interp] = (
+            np.max(np.linalg.norm(t_i - t_q, axis=1)),
+            np.max(np.linalg.norm(so3_log(np.einsum("nba,nbc->nac", R_q, R_i)), axis=1)),
+        )
+        t_at, R_at = sm.poses(ts)
+        np.testing.assert_allclose(t_at, t_s, atol=1e-12)  # through the samples
+        np.testing.assert_allclose(R_at, R_s, atol=1e-12)
+    assert err["cubic"][0] < 5e-5 < 1e-3 < err["linear"][0]  # m
+    assert err["cubic"][1] < 1e-4 < 1e-3 < err["linear"][1]  # rad
+    # one-sided rates at a sample agree (C¹): linear translation and body angular rate
+    sm, h = SampledMotion(ts, t_s, R_s), 1e-6
+    for k in (10, 70, 120):
+        t_a, R_a = sm.poses(np.array([ts[k] - h, ts[k], ts[k] + h]))
+        np.testing.assert_allclose((t_a[1] - t_a[0]) / h, (t_a[2] - t_a[1]) / h, atol=1e-4)
+        np.testing.assert_allclose(so3_log(R_a[0].T @ R_a[1]) / h, so3_log(R_a[1].T @ R_a[2]) / h, atol=1e-4)
+    with pytest.raises(ValueError, match="interpolation"):
+        SampledMotion(ts, t_s, R_s, interpolation="spline")

@@ -12,7 +12,7 @@ from typing import Protocol
 
 import numpy as np
 
-from graphmocap.core.geometry import canonical_quat, quat_to_rotmat, rotmat_to_quat, so3_exp, so3_log
+from graphmocap.core.geometry import canonical_quat, quat_to_rotmat, rotmat_to_quat, skew, so3_exp, so3_log
 
 __all__ = ["Motion", "SyntheticMotion", "SampledMotion", "pose7", "slerp", "lowpass_poses"]
 
@@ -157,19 +157,26 @@ class SyntheticMotion:
 class SampledMotion:
     """A motion given by samples (e.g. fitted to a recording), interpolated in between.
 
-    Translation is interpolated linearly, rotation by slerp; times outside the samples are clamped
-    to the first / last sample.
+    ``interpolation="cubic"`` (default): a C¹ cubic Hermite curve through the samples, translation in the
+    world frame and rotation on the manifold (``R(τ) = R_i·Exp(h(τ))``), with each sample's velocity the
+    derivative of the parabola through it and its two neighbours. A physical motion has a continuous
+    velocity; the piecewise-linear path (``"linear"``: linear translation, slerp) bends at every sample, an
+    impulsive acceleration of ``Δv/Δt`` there, so a marker measured between samples (sequential strobing) sat
+    up to ``|Δv|·Δt/8`` off any smooth path — 0.9 mm at the 70 Hz head recording's 4 g peaks, 9× its plane
+    noise. Times outside the samples are clamped to the first / last sample.
 
     Attributes
     ----------
     times : (F,) increasing sample times (s)
     translations : (F, 3) (m)
     quats : (F, 4) ``[qx, qy, qz, qw]`` (body → world)
+    interpolation : ``"cubic"`` or ``"linear"``
     """
 
     times: np.ndarray
     translations: np.ndarray
     quats: np.ndarray
+    interpolation: str = "cubic"
 
     def __post_init__(self) -> None:
         t = np.asarray(self.times, float).reshape(-1)
@@ -184,6 +191,8 @@ class SampledMotion:
             raise ValueError("SampledMotion: times must increase")
         if not (np.all(np.isfinite(tr)) and np.all(np.isfinite(q))):
             raise ValueError("SampledMotion: non-finite samples (interpolate gaps first)")
+        if self.interpolation not in ("cubic", "linear"):
+            raise ValueError(f"SampledMotion: interpolation must be 'cubic' or 'linear', got {self.interpolation!r}")
         object.__setattr__(self, "times", t)
         object.__setattr__(self, "translations", tr)
         object.__setattr__(self, "quats", q)
@@ -195,9 +204,51 @@ class SampledMotion:
             return np.repeat(self.translations, len(t), 0), np.repeat(quat_to_rotmat(self.quats), len(t), 0)
         i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
         s = (t - self.times[i]) / (self.times[i + 1] - self.times[i])
-        trans = (1.0 - s)[:, None] * self.translations[i] + s[:, None] * self.translations[i + 1]  # linear
-        q = slerp(self.quats[i], self.quats[i + 1], s)
-        return trans, quat_to_rotmat(q)
+        if self.interpolation == "linear":
+            trans = (1.0 - s)[:, None] * self.translations[i] + s[:, None] * self.translations[i + 1]  # linear
+            return trans, quat_to_rotmat(slerp(self.quats[i], self.quats[i + 1], s))
+        return self._cubic(i, s)
+
+    def _cubic(self, i: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """C¹ cubic Hermite pose at fraction ``s`` (N,) of the intervals ``i`` (N,)."""
+        dt = np.diff(self.times)
+        R = quat_to_rotmat(self.quats)
+        phi = so3_log(np.einsum("fba,fbc->fac", R[:-1], R[1:]))  # body-frame increment: R_{i+1} = R_i Exp(φ_i)
+        v = _sample_rates(dt, np.diff(self.translations, axis=0) / dt[:, None])  # (F, 3) m/s, world
+        w = _sample_rates(dt, phi / dt[:, None])  # (F, 3) rad/s, body
+        h = dt[i][:, None]
+        s2, s3 = (s * s)[:, None], (s * s * s)[:, None]
+        h00, h10, h01, h11 = 2 * s3 - 3 * s2 + 1, s3 - 2 * s2 + s[:, None], -2 * s3 + 3 * s2, s3 - s2  # Hermite basis
+        p = self.translations
+        trans = h00 * p[i] + h10 * h * v[i] + h01 * p[i + 1] + h11 * h * v[i + 1]
+        # R(τ) = R_i Exp(h(τ)), h(0) = 0, h(1) = φ_i, h'(0) = ω_i Δt, h'(1) = J_r(φ_i)⁻¹ ω_{i+1} Δt: the body
+        # rate J_r(h)·h'/Δt then equals the sample's rate at both ends
+        w_end = np.einsum("nab,nb->na", _right_jacobian_inverse(phi[i]), w[i + 1])
+        rot = h10 * h * w[i] + h01 * phi[i] + h11 * h * w_end
+        return trans, R[i] @ so3_exp(rot)
+
+
+def _sample_rates(dt: np.ndarray, slopes: np.ndarray) -> np.ndarray:
+    """(F, 3) rate at each sample: the derivative of the parabola through it and its neighbours.
+
+    ``slopes`` (F−1, 3) are the interval rates, ``dt`` (F−1,) the interval lengths; the end samples take
+    their interval's rate.
+    """
+    out = np.empty((len(dt) + 1, 3))
+    out[0], out[-1] = slopes[0], slopes[-1]
+    a, b = dt[:-1, None], dt[1:, None]
+    out[1:-1] = (b * slopes[:-1] + a * slopes[1:]) / (a + b)  # ṗ_i = (Δt₊ s₋ + Δt₋ s₊)/(Δt₋ + Δt₊)
+    return out
+
+
+def _right_jacobian_inverse(phi: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) ``J_r(φ)⁻¹ = I + ½[φ]× + (1/θ² − (1 + cos θ)/(2θ sin θ))[φ]×²`` of (N, 3) rotation vectors."""
+    theta = np.linalg.norm(phi, axis=1)[:, None, None]
+    K = skew(phi)
+    small = theta < 1e-6
+    safe = np.where(small, 1.0, theta)
+    c = np.where(small, 1.0 / 12.0, 1.0 / safe**2 - (1.0 + np.cos(safe)) / (2.0 * safe * np.sin(safe)))
+    return np.eye(3) + 0.5 * K + c * (K @ K)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -189,7 +189,7 @@ def fit_cluster(
     # interpolate the frames without a fit
     times = np.arange(n_frames) / rate_hz
     q = rotmat_to_quat(R)
-    interp = SampledMotion(times[ok], t[ok], q[ok])
+    interp = SampledMotion(times[ok], t[ok], q[ok], interpolation="linear")  # (gap fill: as before)
     t_all, R_all = interp.poses(times)
     t_all[ok], R_all[ok] = t[ok], R[ok]
     pred = np.einsum("fab,mb->fma", R_all, body) + t_all[:, None]
