@@ -41,7 +41,9 @@ from graphmocap.engine.graph import (
     strobe_split,
 )
 from graphmocap.engine.init import InitPass, init_pass
+from graphmocap.engine.noise import rescaled
 from graphmocap.engine.qestimate import resolve_q
+from graphmocap.engine.strobe_start import strobe_corrected
 from graphmocap.engine.window import chain_marginal_covariances
 
 __all__ = [
@@ -186,12 +188,20 @@ def gauss_newton_run(
     tolerance: float = 1e-9,
     step_tolerance: float = 1e-9,
 ) -> tuple[gtsam.Values, int, float, bool]:
-    """Gauss–Newton with backtracking, driven from Python.
+    """Gauss–Newton with a line search, driven from Python.
 
     Stops when the relative decrease of the error is below ``tolerance``, when the largest update of
     any variable is below ``step_tolerance`` (m, rad, m/s, rad/s: the estimate no longer moves), when no
     step along the Gauss–Newton direction decreases the error (at the optimum to numerical precision) —
     these three are convergence — or after ``max_iterations`` (not converged).
+
+    The line search backtracks (halving) when the full step increases the error. When the full step
+    decreases it and the previous iteration's decrease shows *linear* convergence (this decrease more than
+    :data:`LINEAR_CONVERGENCE_RATIO` of the last one — with a robust kernel the steps are iteratively
+    reweighted least squares, whose weights ``w = ρ'(u)/u`` exceed the curvature ``ρ″(u)`` of the loss, so
+    every step falls short along the slow directions), it also tries doubled steps (up to
+    :data:`MAX_STEP_EXPANSION` ×) while the error keeps falling. Gauss–Newton proper (quadratic convergence)
+    never triggers that.
 
     Returns
     -------
@@ -202,6 +212,7 @@ def gauss_newton_run(
     """
     err = graph.error(values)
     it = 0
+    last_decrease = None
     while it < max_iterations:
         it += 1
         delta = graph.linearize(values).optimize()
@@ -218,11 +229,26 @@ def gauss_newton_run(
             step *= 0.5
         if trial_err > err:
             return values, it, err, True  # no descent along the Gauss–Newton direction: at the optimum
+        if step == 1.0 and last_decrease is not None and err - trial_err > LINEAR_CONVERGENCE_RATIO * last_decrease:
+            while step < MAX_STEP_EXPANSION:
+                longer = values.retract(delta.scale(2.0 * step))
+                longer_err = graph.error(longer)
+                if longer_err >= trial_err:
+                    break
+                trial, trial_err, step = longer, longer_err, 2.0 * step
         decrease = err - trial_err
         values, err = trial, trial_err
         if decrease <= tolerance * max(err, 1e-300):
             return values, it, err, True
+        last_decrease = decrease
     return values, it, err, False
+
+
+#: Successive error decreases in this ratio or more (linear convergence, reweighted least squares) make
+#: :func:`gauss_newton_run` try longer steps; Gauss–Newton near its optimum shrinks them far faster.
+LINEAR_CONVERGENCE_RATIO = 0.25
+#: Longest step :func:`gauss_newton_run` tries, in multiples of the Gauss–Newton step.
+MAX_STEP_EXPANSION = 16.0
 
 
 def gtsam_optimize(
@@ -251,6 +277,17 @@ def solve_problem(problem: BatchProblem, values: gtsam.Values, cfg: SmootherConf
 
 #: Kernels whose loss is convex: a single Gauss–Newton stage converges to the one optimum.
 CONVEX_KERNELS = ("none", "huber")
+#: Kernels whose loss is bounded (ρ → const): a plane far off at the start has no pull left, so it can never
+#: be drawn back (``graduated: auto`` starts these from the convex Huber optimum).
+BOUNDED_LOSS_KERNELS = ("tukey", "geman_mcclure")
+
+
+def graduates(cfg: SmootherConfig) -> bool:
+    """Whether :func:`solve_graduated` runs the convex Huber stage first for ``cfg``: ``graduated`` true and
+    a non-convex kernel, or ``graduated: auto`` and a kernel of bounded loss."""
+    if cfg.graduated == "auto":
+        return cfg.kernel in BOUNDED_LOSS_KERNELS
+    return bool(cfg.graduated) and cfg.kernel not in CONVEX_KERNELS
 
 
 def solve_graduated(
@@ -258,12 +295,13 @@ def solve_graduated(
 ) -> tuple[gtsam.Values, int, float, bool]:
     """Optimise ``problem`` with graduated non-convexity: first the convex Huber loss, then ``cfg.kernel``.
 
-    A redescending kernel (Cauchy, Tukey, Geman–McClure) started far from the optimum may discount good
-    planes that merely disagree with a poor start, and converges slowly (reweighted least squares far
-    from its fixed point). The Huber stage (same threshold) is convex: it reaches its single optimum from
-    the initialisation, close to the robust one; the final kernel then starts there and decides the
-    outliers from poses that are already consistent with the good planes. With a convex ``cfg.kernel``
-    (or ``cfg.graduated`` off) there is one stage.
+    A redescending kernel started far from the optimum may discount good planes that merely disagree with
+    a poor start (strobed frames start from per-frame solves that ignore the strobe timing: their late
+    markers sit millimetres off, where Tukey's weight is exactly 0 — measured: 71 mm RMSE, diverging, on
+    ``real_optotrak``), and converges slowly. The Huber stage (same threshold) is convex: it reaches its
+    single optimum from the initialisation, close to the robust one; the final kernel then starts there
+    and decides the outliers from poses that are already consistent with the good planes. One stage when
+    :func:`graduates` says no.
 
     Returns
     -------
@@ -272,7 +310,7 @@ def solve_graduated(
     values, iters, converged = problem.initial, 0, True
     # (a graph of compressed frames only has no robust kernel left to graduate: each frame is its
     # robust optimum's quadratic already)
-    if cfg.graduated and cfg.kernel not in CONVEX_KERNELS and problem.custom_factors:
+    if graduates(cfg) and problem.custom_factors:
         convex = build_batch_problem(frames, replace(cfg, kernel="huber"), init)
         values, it, _, conv = solve_problem(convex, values, cfg)
         iters, converged = iters + it, converged and conv
@@ -381,6 +419,9 @@ def track_batch(
         track = BodyTrack.empty(body.name, take.frame_times)
         ip = init_pass(frames, cfg)
         cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
+        frames, ip, info.setdefault("plane_sigma_scale", {})[body.name] = rescaled(frames, cfg, ip)
+        if cfg.strobe_interpolation:
+            ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # strobed frames start on their own timing
         info.setdefault("q", {})[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
         t1 = _time.perf_counter()
         problem = build_batch_problem(frames, cfg_b, ip)

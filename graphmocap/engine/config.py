@@ -32,6 +32,10 @@ class SmootherConfig:
         Kernel threshold in units of the plane sigma.
     default_plane_sigma_m : float
         Plane sigma (m) where the take gives none.
+    plane_sigma_scale : float or "auto"
+        Factor on every plane sigma (offline tracking). ``auto``: the variance factor of the per-frame solves'
+        residuals where the data's noise is off the declared one by more than a factor of two, else 1
+        (:mod:`graphmocap.engine.noise`); a live tracker uses the declared sigmas.
     prior_rotation_sigma, prior_translation_sigma : float
         Weak prior on the first pose (rad, m) — it only fixes the gauge of an empty start.
     prior_angular_velocity_sigma, prior_linear_velocity_sigma : float
@@ -67,9 +71,11 @@ class SmootherConfig:
         real motion), loosen the motion prior there and re-solve (batch:
         :func:`graphmocap.engine.batch.loosen_where_the_prior_conflicts`; fixed-lag: the motion factor into
         the newest frame).
-    graduated : bool
+    graduated : bool or "auto"
         Batch: graduated non-convexity — optimise with the convex Huber loss first, then with ``kernel``
         (robust convergence from a poor start; see :func:`graphmocap.engine.batch.solve_graduated`).
+        ``auto``: for the kernels of bounded loss (tukey, geman_mcclure), whose far-off planes have no pull
+        left; ``true``: for every non-convex kernel (cauchy too).
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
     jump_m, jump_rad : float
@@ -98,6 +104,7 @@ class SmootherConfig:
     kernel: str = "cauchy"
     kernel_param: float = 3.0
     default_plane_sigma_m: float = 1e-4
+    plane_sigma_scale: float | str = "auto"
     prior_rotation_sigma: float = 1.0
     prior_translation_sigma: float = 1.0
     prior_angular_velocity_sigma: float = 10.0
@@ -114,7 +121,7 @@ class SmootherConfig:
     max_iterations: int = 20
     tolerance: float = 1e-7
     adaptive_prior: bool = True
-    graduated: bool = False
+    graduated: bool | str = "auto"
     strobe_interpolation: bool = True
     jump_m: float = 0.05
     jump_rad: float = 0.5
@@ -127,6 +134,17 @@ class SmootherConfig:
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
             raise ValueError(f"unknown robust kernel {self.kernel!r}; choose one of {', '.join(KERNELS)}")
+        if isinstance(self.plane_sigma_scale, str):
+            if self.plane_sigma_scale != "auto":
+                raise ValueError(
+                    f"solver setting plane_sigma_scale must be a positive number or 'auto', got {self.plane_sigma_scale!r}"
+                )
+        elif not (np.isfinite(self.plane_sigma_scale) and self.plane_sigma_scale > 0):
+            raise ValueError(f"solver setting plane_sigma_scale must be positive, got {self.plane_sigma_scale}")
+        else:
+            self.plane_sigma_scale = float(self.plane_sigma_scale)
+        if isinstance(self.graduated, str) and self.graduated != "auto":
+            raise ValueError(f"solver setting graduated must be true, false or 'auto', got {self.graduated!r}")
         for name in ("q_rotation", "q_translation"):
             v = getattr(self, name)
             if isinstance(v, str):

@@ -7,6 +7,7 @@ observations once and hands out cheap per-frame views.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -92,6 +93,12 @@ class BodyFrames:
         self._markers = obs.marker[sel]
         self._times = obs.time[sel]
         self._bounds = np.searchsorted(obs.frame[sel], np.arange(take.n_frames + 1), side="left")
+
+    def with_sigma_scale(self, scale: float) -> BodyFrames:
+        """A copy whose plane sigmas are ``scale ×`` these (at least 1 fm: ``1/σ²`` stays far from overflow)."""
+        out = copy.copy(self)
+        out._sigmas = np.clip(self._sigmas * float(scale), 1e-15, 1e3)
+        return out
 
     def count(self, k: int) -> int:
         """Number of planes of frame ``k``."""

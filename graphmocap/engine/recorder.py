@@ -19,6 +19,7 @@ from graphmocap.engine.fixed_lag import FixedLagEstimate, FixedLagTracker
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.graph import pose_to_row, record_frame
 from graphmocap.engine.init import init_pass
+from graphmocap.engine.noise import rescaled
 from graphmocap.engine.qestimate import resolve_q
 
 __all__ = ["FixedLagRecorder", "track_fixed_lag", "fixed_lag_info"]
@@ -205,13 +206,17 @@ def track_fixed_lag(
     tracks: dict[str, BodyTrack] = {}
     resets = {}
     q_used: dict[str, list[float]] = {}
+    sigma_scale: dict[str, float] = {}
     for body in take.bodies:
         frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
-        if cfg.q_is_auto:
+        cfg_b = cfg
+        if cfg.q_is_auto or cfg.plane_sigma_scale == "auto":
             ip = init_pass(frames, cfg)
             cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
+            frames, _, sigma_scale[body.name] = rescaled(frames, cfg, ip)  # the noise the data show
         else:
-            cfg_b = cfg
+            sigma_scale[body.name] = float(cfg.plane_sigma_scale)
+            frames = frames.with_sigma_scale(sigma_scale[body.name]) if sigma_scale[body.name] != 1.0 else frames
         q_used[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
         recorder = FixedLagRecorder(body.name, cfg_b, take.rate_hz, capacity=take.n_frames)
         for k in range(take.n_frames):
@@ -221,6 +226,7 @@ def track_fixed_lag(
         tracks[body.name] = recorder.finish(final_updates)
         resets[body.name] = int(recorder.tracker.resets)
     info = fixed_lag_info(cfg, [t.extra["latency_s"] for t in tracks.values()], resets, q_used)
+    info["plane_sigma_scale"] = sigma_scale
     return TrackResult("fixed-lag", tracks, seconds=_time.perf_counter() - t_start, info=info)
 
 

@@ -1,0 +1,103 @@
+"""The plane noise the data show: variance of unit weight of the per-frame solves (pure: numpy).
+
+A take declares each plane's sigma ``σ`` (from the cameras' reading noise). The per-frame least-squares
+solves of the initialisation (:func:`graphmocap.engine.init.init_pass`) leave whitened residuals
+``u = r/σ``; with the declared sigmas right, the pooled a-posteriori variance factor
+
+    s² = Σ_k Σ_i u_ki² / Σ_k (n_k − 6)
+
+(over each frame's inliers, ``|u| < 5``) is a ``χ²_ν/ν`` variable, 1 ± sqrt(2/ν). Where it is far from 1 the
+declared noise is wrong, and so is the balance the smoothers strike between the planes and the motion
+prior: planes that are (much) more precise than declared get pulled towards the prior's prediction — on
+exact readings declared at 0.1 px the zero-latency pose sat 0.0033 mm off where every frame's own solve is
+exact. ``plane_sigma_scale: auto`` then multiplies every plane sigma by ``s`` (a geodesist's variance
+component estimate). Strobed frames are left out of the estimate: their per-frame solve ignores the strobe
+timing, so their residuals measure the motion within the frame, not the noise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.graph import strobe_split
+from graphmocap.engine.init import InitPass, init_pass
+from graphmocap.factors import plane_residuals
+
+__all__ = [
+    "variance_of_unit_weight",
+    "plane_sigma_scale",
+    "rescaled",
+    "NOISE_SCALE_BAND",
+    "MIN_SIGMA_SCALE",
+    "MIN_NOISE_DOF",
+]
+
+#: ``auto`` rescales only when the data's sigma is off the declared one by more than this factor (either
+#: way): a declared noise right to within a factor of two is left as the user gave it.
+NOISE_SCALE_BAND = 2.0
+#: Smallest scale applied: readings exact to rounding give ``s ~ 1e-11``; at 1e-7 the motion prior weighs
+#: 1e-14 of what the declared noise gave it (the zero-latency pose then rounds like the per-frame solve:
+#: 1e-16 m on ``noise_free``), and the weights ``1/σ²`` (~1e23 /m²) stay far from overflow.
+MIN_SIGMA_SCALE = 1e-7
+#: Degrees of freedom (Σ (n_k − 6)) below which ``auto`` keeps the declared noise (``s²`` too uncertain).
+MIN_NOISE_DOF = 200
+
+
+def variance_of_unit_weight(frames: BodyFrames, inits: list, ok: np.ndarray) -> tuple[float, int]:
+    """Pooled variance factor ``s²`` of the per-frame solves and its degrees of freedom.
+
+    Parameters
+    ----------
+    frames : BodyFrames
+    inits : per frame, the per-frame solve (``gtsam.Pose3``) or None
+    ok : (F,) bool, the frame's own planes fixed the pose
+
+    Returns
+    -------
+    s2 : float, ``Σ u² / Σ (n − 6)`` over the inliers (``|u| < 5``) of the unstrobed frames fixed by their own
+        planes with more than six inliers; NaN without any
+    dof : int, ``Σ (n − 6)``
+    """
+    num, dof = 0.0, 0
+    for k in np.flatnonzero(ok):
+        fp = frames[k]
+        pose = inits[k]
+        if pose is None or fp.n <= 6 or not strobe_split(fp)[0].all():
+            continue
+        u = plane_residuals(pose, fp.normals, fp.offsets, fp.points) / fp.sigmas  # u = r/σ
+        inl = np.abs(u) < 5.0
+        n = int(inl.sum())
+        if n > 6:
+            num += float(np.sum(u[inl] ** 2))
+            dof += n - 6
+    return (num / dof if dof else float("nan")), dof
+
+
+def plane_sigma_scale(cfg: SmootherConfig, frames: BodyFrames, inits: list, ok: np.ndarray) -> float:
+    """Factor on every plane sigma: ``cfg.plane_sigma_scale``, or for ``auto`` the data's ``s`` where it lies
+    outside ``[1/NOISE_SCALE_BAND, NOISE_SCALE_BAND]`` (else 1, the declared noise), at least
+    :data:`MIN_SIGMA_SCALE`."""
+    if cfg.plane_sigma_scale != "auto":
+        return float(cfg.plane_sigma_scale)
+    s2, dof = variance_of_unit_weight(frames, inits, ok)
+    if dof < MIN_NOISE_DOF or not np.isfinite(s2):
+        return 1.0
+    s = float(np.sqrt(s2))
+    if 1.0 / NOISE_SCALE_BAND <= s <= NOISE_SCALE_BAND:
+        return 1.0
+    return max(s, MIN_SIGMA_SCALE)
+
+
+def rescaled(frames: BodyFrames, cfg: SmootherConfig, init: InitPass) -> tuple[BodyFrames, InitPass, float]:
+    """The body's frames with every plane sigma times :func:`plane_sigma_scale`, and their initialisation.
+
+    Unchanged (the same objects) when the scale is 1; else the initialisation is run again on the rescaled
+    planes (the compressed frame factors carry the planes' information).
+    """
+    scale = plane_sigma_scale(cfg, frames, init.inits, init.ok)
+    if scale == 1.0:
+        return frames, init, scale
+    scaled = frames.with_sigma_scale(scale)
+    return scaled, init_pass(scaled, cfg), scale
