@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import graphmocap.engine.batch as batch
-from graphmocap.core.metrics import summarize
+from graphmocap.core.crlb import frame_bounds
+from graphmocap.core.metrics import crlb_ratios, summarize
 from graphmocap.engine.batch import gauss_newton_run, graduates, track_batch
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
@@ -95,7 +96,8 @@ def strobed_take():
 def test_bounded_kernels_converge_on_a_strobed_take(strobed_take):
     """Tukey judged against a start that its planes contradict discards good planes (weight exactly 0) and
     stalls at the cap in a poor minimum; from the Huber optimum (``graduated: auto``) the bounded-loss kernels
-    converge by the rule, within 10 % of the Gaussian optimum on this clean take."""
+    converge by the rule, within 20 % of the Gaussian optimum on this clean take (at 3σ their Gaussian
+    efficiency is 77 % (Tukey) and 91 % (Geman-McClure): 1.14x and 1.05x the RMSE per plane)."""
     take = strobed_take
     rmse = {}
     for kernel, graduated in (("none", "auto"), ("tukey", "auto"), ("geman_mcclure", "auto"), ("tukey", False)):
@@ -104,7 +106,7 @@ def test_bounded_kernels_converge_on_a_strobed_take(strobed_take):
         if graduated == "auto":
             assert res.info["converged"]["tool"], (kernel, res.info["iterations"])
     base = rmse["none", "auto"]
-    assert rmse["tukey", "auto"] < 1.1 * base and rmse["geman_mcclure", "auto"] < 1.1 * base
+    assert rmse["tukey", "auto"] < 1.2 * base and rmse["geman_mcclure", "auto"] < 1.2 * base
     assert rmse["tukey", False] > 1.3 * rmse["tukey", "auto"]
 
 
@@ -130,3 +132,18 @@ def test_line_search_lengthens_the_steps_of_linear_convergence():
         batch.MAX_STEP_EXPANSION = keep
     assert converged and conv_plain and 2 * it < it_plain
     np.testing.assert_allclose(out.atPoint3(1), out_plain.atPoint3(1), atol=1e-5)
+
+
+def test_strobed_planes_of_the_last_frame_keep_their_timing():
+    """The last frame's late markers sit on the WNOA interpolation towards a tail state (the motion prior
+    alone carries it): put on the frame's own pose they dragged it to 7x its bound on ``optotrak_strobed``
+    with the Gaussian loss. The tail state has no row of its own; the last frame keeps its covariance."""
+    sc = load_scenario("scenarios/optotrak_strobed.yaml")
+    sc["duration_s"] = 1.0
+    take = simulate_scenario(sc)
+    res = track_batch(take, SmootherConfig(kernel="none"))
+    track = res.tracks["tool"]
+    bound = frame_bounds(take, "tool")["translation_m"]
+    r = crlb_ratios(track, take.truth["tool"], bound)
+    assert track.n_frames == take.n_frames and np.isfinite(r[-1]) and r[-1] < 3.0
+    assert np.all(np.isfinite(track.std[-1])) and np.all(track.std[-1] > 0)

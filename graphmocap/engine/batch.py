@@ -35,6 +35,7 @@ from graphmocap.engine.graph import (
     interpolated_plane_factor,
     motion_factor,
     plane_factor,
+    predict,
     prior_conflict,
     reacquired_plane_factors,
     record_frame,
@@ -78,6 +79,7 @@ class BatchProblem:
     status: np.ndarray
     iterations: np.ndarray
     custom_factors: int = 0  # Python CustomFactors in the graph (0: GTSAM's own optimiser can run it)
+    tail: bool = False  # a state one frame period after ``last`` carries the last frame's strobed planes
 
 
 def build_batch_problem(
@@ -116,6 +118,7 @@ def build_batch_problem(
         graph.add(f)
     compressed = init.compressed or [None] * n
     custom = 0  # Python CustomFactors added
+    tail = False
     for k in range(first, last + 1):
         fp = frames[k]
         reacquired = bool(ok[k]) and k > first and not ok[max(first, k - REACQUIRE_FRAMES) : k].all()
@@ -125,7 +128,7 @@ def build_batch_problem(
             graph.add(comp.factor)
         else:
             at, later = strobe_split(fp)
-            if not cfg.strobe_interpolation or k == last or not later.any():
+            if not cfg.strobe_interpolation or not later.any() or (k == last and k == first):
                 at, later = np.ones(fp.n, bool), np.zeros(fp.n, bool)  # timing ignored (or nothing after)
             if at.any() and reacquired:
                 # re-acquisition after a gap: inliers decided by the frame's own solve, Gaussian (see graph.py)
@@ -136,9 +139,12 @@ def build_batch_problem(
                 graph.add(plane_factor(X(k), fp.subset(at), cfg))
                 custom += 1
             if later.any():
-                # strobed planes: on the WNOA interpolation between this frame's state and the next
-                graph.add(interpolated_plane_factor(k, times[k], k + 1, times[k + 1], fp.subset(later), cfg))
+                # strobed planes: on the WNOA interpolation between this frame's state and the next (after
+                # the last frame: a tail state one frame period on, carried by the motion prior alone)
+                t_next = times[k + 1] if k < last else times[k] + (times[k] - times[k - 1])
+                graph.add(interpolated_plane_factor(k, times[k], k + 1, t_next, fp.subset(later), cfg))
                 custom += 1
+                tail = k == last
         if k > first and not jumps[k]:
             cfg_k = cfg
             if q_scale is not None and q_scale[k] != 1.0:
@@ -159,7 +165,12 @@ def build_batch_problem(
         else:
             twist = gtsam.Pose3.Logmap(inits[a].between(inits[b])) / (times[b] - times[a])
         values.insert(V(k), twist)
-    return BatchProblem(graph, values, first, last, status, iterations, custom)
+    if tail:
+        dt = times[last] - times[last - 1]
+        graph.add(motion_factor(last, times[last], last + 1, times[last] + dt, cfg))
+        values.insert(X(last + 1), predict(values.atPose3(X(last)), values.atVector(V(last)), dt))
+        values.insert(V(last + 1), values.atVector(V(last)))
+    return BatchProblem(graph, values, first, last, status, iterations, custom, tail)
 
 
 def gauss_newton(
@@ -187,10 +198,12 @@ def gauss_newton_run(
     max_iterations: int = 20,
     tolerance: float = 1e-9,
     step_tolerance: float = 1e-9,
+    chi2_tolerance: float = 0.0,
 ) -> tuple[gtsam.Values, int, float, bool]:
     """Gauss–Newton with a line search, driven from Python.
 
-    Stops when the relative decrease of the error is below ``tolerance``, when the largest update of
+    Stops when the decrease of the error is below ``tolerance`` relative to it or below ``chi2_tolerance``
+    (absolute, in the error's ½χ² units; :data:`CONVERGED_CHI2` from :func:`solve_problem`), when the largest update of
     any variable is below ``step_tolerance`` (m, rad, m/s, rad/s: the estimate no longer moves), when no
     step along the Gauss–Newton direction decreases the error (at the optimum to numerical precision) —
     these three are convergence — or after ``max_iterations`` (not converged).
@@ -238,12 +251,19 @@ def gauss_newton_run(
                 trial, trial_err, step = longer, longer_err, 2.0 * step
         decrease = err - trial_err
         values, err = trial, trial_err
-        if decrease <= tolerance * max(err, 1e-300):
+        if decrease <= max(tolerance * err, chi2_tolerance, 1e-300):
             return values, it, err, True
         last_decrease = decrease
     return values, it, err, False
 
 
+#: Error decrease (½χ² units) below which the estimate no longer moves against its own uncertainty: a step
+#: that lowers ½χ² by Δ moved the state by at most sqrt(2Δ) standard deviations (Mahalanobis, in the joint
+#: posterior) — every pose by less than 0.045 of its own σ at 1e-3. Independent of the take's size, unlike
+#: ``tolerance`` (relative): reweighted least squares with a bounded-loss kernel creeps on at 1e-6 relative
+#: per iteration after the estimate has settled (Tukey on ``optotrak_strobed``: RMSE changes in the fifth
+#: digit over the last ten iterations before the 1e-7 rule stops it).
+CONVERGED_CHI2 = 1e-3
 #: Successive error decreases in this ratio or more (linear convergence, reweighted least squares) make
 #: :func:`gauss_newton_run` try longer steps; Gauss–Newton near its optimum shrinks them far faster.
 LINEAR_CONVERGENCE_RATIO = 0.25
@@ -272,7 +292,7 @@ def solve_problem(problem: BatchProblem, values: gtsam.Values, cfg: SmootherConf
     """Optimise ``problem`` from ``values``: GTSAM's LM when every factor is built in, else :func:`gauss_newton_run`."""
     if problem.custom_factors == 0:
         return gtsam_optimize(problem.graph, values, cfg.max_iterations, cfg.tolerance)
-    return gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance)
+    return gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance, chi2_tolerance=CONVERGED_CHI2)
 
 
 #: Kernels whose loss is convex: a single Gauss–Newton stage converges to the one optimum.
@@ -380,14 +400,14 @@ def _marginals(problem: BatchProblem, values: gtsam.Values, n_frames: int) -> np
     O(frames)); ``gtsam.Marginals`` (per-key Bayes-tree queries, 3× slower) where that does not apply.
     """
     cov = np.full((n_frames, 6, 6), np.nan)
-    span = range(problem.first, problem.last + 1)
+    span = range(problem.first, problem.last + 1 + int(problem.tail))  # (the tail state: a chain link too)
     try:
         chain = chain_marginal_covariances(problem.graph.linearize(values), [(X(k), V(k)) for k in span])
         if chain is not None:
-            cov[problem.first : problem.last + 1] = chain
+            cov[problem.first : problem.last + 1] = chain[: problem.last + 1 - problem.first]
             return cov
         marginals = gtsam.Marginals(problem.graph, values)
-        for k in span:
+        for k in range(problem.first, problem.last + 1):
             cov[k] = marginals.marginalCovariance(X(k))
     except RuntimeError:
         return None
