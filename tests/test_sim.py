@@ -410,5 +410,11 @@ def test_sampled_motion_is_smooth_between_samples() -> None:
         t_a, R_a = sm.poses(np.array([ts[k] - h, ts[k], ts[k] + h]))
         np.testing.assert_allclose((t_a[1] - t_a[0]) / h, (t_a[2] - t_a[1]) / h, atol=1e-4)
         np.testing.assert_allclose(so3_log(R_a[0].T @ R_a[1]) / h, so3_log(R_a[1].T @ R_a[2]) / h, atol=1e-4)
+    # after the last sample (a strobed last frame's late markers) it goes on at the end rates
+    t_after, R_after = sm.poses(np.array([ts[-1] + 0.004]))
+    t_last, R_last = sm.poses(ts[-2:])
+    v_end = (t_last[1] - t_last[0]) * 70.0
+    np.testing.assert_allclose(t_after[0], t_last[1] + 0.004 * v_end, atol=1e-12)
+    assert np.linalg.norm(so3_log(R_last[1].T @ R_after[0])) > 0
     with pytest.raises(ValueError, match="interpolation"):
         SampledMotion(ts, t_s, R_s, interpolation="spline")

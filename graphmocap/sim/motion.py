@@ -163,7 +163,8 @@ class SampledMotion:
     velocity; the piecewise-linear path (``"linear"``: linear translation, slerp) bends at every sample, an
     impulsive acceleration of ``Δv/Δt`` there, so a marker measured between samples (sequential strobing) sat
     up to ``|Δv|·Δt/8`` off any smooth path — 0.9 mm at the 70 Hz head recording's 4 g peaks, 9× its plane
-    noise. Times outside the samples are clamped to the first / last sample.
+    noise. Outside the samples the cubic curve goes on at the end interval's rates (the late markers of a
+    strobed last frame); ``"linear"`` clamps to the first / last sample.
 
     Attributes
     ----------
@@ -200,6 +201,12 @@ class SampledMotion:
     def poses(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Translations ``(N, 3)`` and rotations ``(N, 3, 3)`` at ``times`` ``(N,)`` (s)."""
         t = np.clip(np.asarray(times, float).reshape(-1), self.times[0], self.times[-1])
+        if self.interpolation == "cubic" and len(self.times) > 1:
+            return self._extrapolated(np.asarray(times, float).reshape(-1), *self._inside(t))
+        return self._inside(t)
+
+    def _inside(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Poses at times ``t`` (N,) within the samples."""
         if len(self.times) == 1:
             return np.repeat(self.translations, len(t), 0), np.repeat(quat_to_rotmat(self.quats), len(t), 0)
         i = np.clip(np.searchsorted(self.times, t, side="right") - 1, 0, len(self.times) - 2)
@@ -208,6 +215,21 @@ class SampledMotion:
             trans = (1.0 - s)[:, None] * self.translations[i] + s[:, None] * self.translations[i + 1]  # linear
             return trans, quat_to_rotmat(slerp(self.quats[i], self.quats[i + 1], s))
         return self._cubic(i, s)
+
+    def _extrapolated(self, times: np.ndarray, trans: np.ndarray, rot: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``trans``/``rot`` at the clamped ``times``, moved on at the end samples' rates where ``times`` lie
+        outside the samples (a strobed marker measured after the last sample: the body does not stop there)."""
+        for end, out in ((0, times < self.times[0]), (-1, times > self.times[-1])):
+            if out.any():
+                dt = self.times[1] - self.times[0] if end == 0 else self.times[-1] - self.times[-2]
+                a, b = (0, 1) if end == 0 else (-2, -1)
+                R = quat_to_rotmat(self.quats[[a, b]])
+                w = so3_log(R[0].T @ R[1]) / dt  # body rate of the end interval
+                v = (self.translations[b] - self.translations[a]) / dt
+                d = times[out] - self.times[end]
+                trans[out] = self.translations[end] + d[:, None] * v  # p = p_end + v·Δ
+                rot[out] = R[end] @ so3_exp(d[:, None] * w)  # R = R_end Exp(ω Δ)
+        return trans, rot
 
     def _cubic(self, i: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """C¹ cubic Hermite pose at fraction ``s`` (N,) of the intervals ``i`` (N,)."""
