@@ -75,17 +75,19 @@ def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) 
     inlet.open_stream(10.0)
     ready.set()
     while not stop.is_set():
-        chunk, stamps = inlet.pull_chunk(timeout=0.05, max_samples=4096)
-        now = pylsl.local_clock()
-        for x, ts in zip(chunk, stamps, strict=True):
-            got.append((x[0], ts, now))
+        # one sample at a time, stamped as it arrives: pull_chunk(timeout=T) waits until max_samples came or T
+        # passed, which alone added ~T/2 to every figure (the "27 ms" of the first measurement, T = 50 ms)
+        x, ts = inlet.pull_sample(timeout=0.1)
+        if x is not None:
+            got.append((x[0], ts, pylsl.local_clock()))
     inlet.close_stream()
     del inlet
 
 
-def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float) -> dict:
+def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float, workers: int | None) -> dict:
     # the take's bodies (and rig) as files for live; the replay process simulates the take in memory (a
     # 10-body minute is 13 million readings: writing and parsing that CSV would dominate the run)
+    work.mkdir(parents=True, exist_ok=True)
     take = make_take(n_bodies, 0.1, rate_hz, seed=n_bodies)
     folder = work / f"take{n_bodies}"
     write_take(take, folder, readings=readings_of(take))
@@ -96,7 +98,8 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     live = subprocess.Popen(
         [sys.executable, "-c", _ENTRY, "live", "--source", src, "--bodies", str(folder / "bodies.yaml")]
         + ["--config", str(cfg), "--out", str(work / f"live{n_bodies}"), "--publish", pub]
-        + ["--wait-subscribers", "900", "--timeout", "900", "--end-after", "10", "--duration", str(seconds + grace)],
+        + ["--wait-subscribers", "900", "--timeout", "900", "--end-after", "10", "--duration", str(seconds + grace)]
+        + (["--workers", str(workers)] if workers is not None else []),
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -117,6 +120,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         stderr=subprocess.PIPE,
         text=True,
     )
+    cpu_bench0 = time.process_time()
     replay_out, _ = replay.communicate(timeout=seconds * 3 + 900)
     import pylsl
 
@@ -127,6 +131,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     stop.set()
     for t in threads:
         t.join(10)
+    cpu_bench = time.process_time() - cpu_bench0
     if live.returncode != 0:
         raise SystemExit(f"live failed ({live.returncode}): {live_err.strip()[-500:]}")
     doc = json.loads((work / f"live{n_bodies}" / "result.json").read_text())
@@ -134,6 +139,9 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     arr = np.array(got) if got else np.zeros((0, 3))
     lat_ms = (arr[:, 2] - arr[:, 1]) * 1e3
     n = int(round(seconds * rate_hz))
+    rep = json.loads(replay_out.strip().splitlines()[-1])
+    wall = max(doc["seconds"], 1e-9)
+    workers_cpu = [100.0 * w["cpu_s"] / wall for w in info.get("workers", [])]
     return {
         "bodies": n_bodies,
         "cameras": len(take.rig),
@@ -150,11 +158,19 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         "live_latency_ms_p99": info["latency_ms_p99"],
         "live_update_ms_p50_per_body": info["update_ms_p50"],
         "live_update_ms_p99_per_body": info["update_ms_p99"],
-        "live_cpu_percent": 100.0 * info["cpu_s"] / max(doc["seconds"], 1e-9),
+        "live_workers": len(info.get("workers", [])) or 1,
+        "live_cpu_percent": 100.0 * info["cpu_s"] / wall,
+        "live_workers_cpu_percent": workers_cpu,
+        "replay_cpu_percent": 100.0 * rep["cpu_s"] / max(rep["seconds"], 1e-9),
+        "bench_inlets_cpu_percent": 100.0 * cpu_bench / max(seconds, 1e-9),
+        "replay_push_late_ms_p50": rep["push_late_ms_p50"],
+        "replay_push_late_ms_p99": rep["push_late_ms_p99"],
+        "live_arrival_ms_p50": info["arrival_ms_p50"],
+        "live_arrival_ms_p99": info["arrival_ms_p99"],
         "finished_after_last_frame_s": float(t_done - t_sent),
         "stopped_by": info["stopped_by"],
         "live_frames_per_s": info["frames_out"] / max(doc["seconds"], 1e-9),
-        "replay": replay_out.strip().splitlines()[-1] if replay_out.strip() else "",
+        "replay_frames_sent": rep["frames_sent"],
     }
 
 
@@ -163,9 +179,28 @@ def replay_process(n_bodies: int, seconds: float, rate_hz: float, name: str) -> 
     from graphmocap.live.replay import replay
 
     take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies)
+    cpu0 = time.process_time()
     rep = replay(take, readings_of(take), name=name, wait_s=120.0)
-    print(f"replay: sent {rep['frames_sent']} frames in {rep['seconds']:.2f} s", flush=True)
+    rep["cpu_s"] = time.process_time() - cpu0
+    print(json.dumps(rep), flush=True)
     return 0
+
+
+def _line(r: dict) -> str:
+    wcpu = "+".join(f"{c:.0f}" for c in r["live_workers_cpu_percent"])
+    return (
+        f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz, {r['seconds']:g} s, "
+        f"{r['live_workers']} worker(s): sent {r['frames_sent']}, received {r['poses_received']}, "
+        f"lost {r['frames_lost']}; end-to-end p50 {r['e2e_ms_p50']:.2f} ms, p99 {r['e2e_ms_p99']:.2f} ms, "
+        f"max {r['e2e_ms_max']:.1f} ms; replay push late p50 {r['replay_push_late_ms_p50']:.2f} ms "
+        f"p99 {r['replay_push_late_ms_p99']:.2f}; stamp->live p50 {r['live_arrival_ms_p50']:.2f} ms "
+        f"p99 {r['live_arrival_ms_p99']:.2f}; live: sample->pose p50 {r['live_latency_ms_p50']:.2f} ms "
+        f"p99 {r['live_latency_ms_p99']:.2f}, update p50 {r['live_update_ms_p50_per_body']:.2f} ms/body, "
+        f"{r['live_frames_per_s']:.0f} frames/s; CPU: live {r['live_cpu_percent']:.0f} %"
+        f"{' + workers ' + wcpu + ' %' if wcpu else ''}, replay {r['replay_cpu_percent']:.0f} %, "
+        f"inlets {r['bench_inlets_cpu_percent']:.0f} %; stopped by {r['stopped_by']} "
+        f"{r['finished_after_last_frame_s']:.1f} s after the last frame"
+    )
 
 
 def main() -> int:
@@ -178,22 +213,18 @@ def main() -> int:
     ap.add_argument(
         "--grace", type=float, default=10.0, help="live stops this long after the take's length (a backlog is lost)"
     )
+    ap.add_argument(
+        "--workers", type=int, nargs="+", default=[None], help="live --workers values to run (default: live's own)"
+    )
     ap.add_argument("--json", default=None, help="write the figures to this file")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
         for nb in args.bodies:
-            r = run_one(nb, args.seconds, args.rate, Path(tmp), args.grace)
-            rows.append(r)
-            print(
-                f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz, {r['seconds']:g} s: "
-                f"sent {r['frames_sent']}, received {r['poses_received']}, lost {r['frames_lost']}; "
-                f"end-to-end p50 {r['e2e_ms_p50']:.2f} ms, p99 {r['e2e_ms_p99']:.2f} ms, max {r['e2e_ms_max']:.1f} ms; "
-                f"live: sample->pose p50 {r['live_latency_ms_p50']:.2f} ms, update p50 {r['live_update_ms_p50_per_body']:.2f} "
-                f"ms/body, CPU {r['live_cpu_percent']:.0f} %, {r['live_frames_per_s']:.0f} frames/s; "
-                f"stopped by {r['stopped_by']} {r['finished_after_last_frame_s']:.1f} s after the last frame",
-                flush=True,
-            )
+            for nw in args.workers:
+                r = run_one(nb, args.seconds, args.rate, Path(tmp) / f"w{nw}", args.grace, nw)
+                rows.append(r)
+                print(_line(r), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0

@@ -38,6 +38,16 @@ def scenario_take(scenario: str, frames: int, seed: int | None = None):
     return simulate_scenario(sc, seed)
 
 
+def plates_take(n_bodies: int, frames: int, seed: int = 1, rate_hz: float = 300.0):
+    """``n_bodies`` six-marker plates in a 12-camera ring (the benchmark's take), ``frames`` frames."""
+    from graphmocap.sim import offset_marker_ids, plate_6, ring_rig, simulate
+
+    bodies = offset_marker_ids([plate_6() for _ in range(n_bodies)])
+    bodies = tuple(type(b)(f"plate{k}", b.marker_ids, b.points) for k, b in enumerate(bodies))
+    spec = {"rate_hz": rate_hz, "frames": frames, "noise_px": 0.1, "seed": seed}
+    return simulate(spec, np.random.default_rng(seed), rig=ring_rig(3), bodies=bodies)
+
+
 def readings_of(take) -> np.ndarray:
     """The raw readings ``u`` (px) behind the take's planes (inverse of ``LinearCamera.plane_of``)."""
     return readings_from_planes(take.rig, take.observations.camera, take.observations.normal)

@@ -11,7 +11,7 @@ import json
 
 import numpy as np
 import pytest
-from _live import Listener, Procs, config_file, scenario_take, unique, write
+from _live import Listener, Procs, config_file, plates_take, scenario_take, unique, write
 
 from graphmocap.cli.main import main
 from graphmocap.io.results import read_result
@@ -19,7 +19,12 @@ from graphmocap.live.session import STATUS_CONFIDENCE
 
 pylsl = pytest.importorskip("pylsl", reason="pylsl (liblsl) is not usable on this machine")
 
-CASES = [("default", 120, "planes"), ("wrong_ids", 120, "readings"), ("optotrak_strobed", 250, "readings")]
+CASES = [
+    ("default", 120, "planes"),
+    ("wrong_ids", 120, "readings"),
+    ("optotrak_strobed", 250, "readings"),
+    ("plates_sharded", 150, "readings"),  # 3 bodies over 2 worker processes
+]
 
 
 def assert_same_tracks(live, offline, tol=1e-9):
@@ -47,7 +52,8 @@ class Case:
         self.root = root / scenario
         self.root.mkdir()
         self.scenario = scenario
-        self.take = scenario_take(scenario, frames)
+        self.sharded = scenario == "plates_sharded"
+        self.take = plates_take(3, frames) if self.sharded else scenario_take(scenario, frames)
         self.folder = write(self.take, self.root / "take", form)
         self.offline_dir, self.live_dir = self.root / "offline", self.root / "live"
         self.procs = Procs(self.root)
@@ -59,6 +65,7 @@ class Case:
         else:
             cfg = config_file(self.root)
             self.settings = ["--config", str(cfg)]
+        self.workers = ["--workers", "2"] if self.sharded else ["--workers", "1"]
 
     def track_offline(self, settings) -> None:
         argv = ["track", str(self.folder), "--method", "fixed-lag", *settings, "--out", str(self.offline_dir)]
@@ -69,6 +76,7 @@ class Case:
         self.live = self.procs.start(
             *("live", "--source", src, "--bodies", str(self.folder / "bodies.yaml"), *self.settings),
             *("--out", str(self.live_dir), "--publish", pub, "--wait-subscribers", "120", "--timeout", "120"),
+            *self.workers,
             log="live",
         )
         self.poses, self.smoothed = Listener(pub), Listener(f"{pub}-smoothed")
@@ -134,6 +142,12 @@ def test_live_equals_offline(cases, scenario):
     assert all(np.isfinite(info[k]) for k in ("latency_ms_p50", "latency_ms_p99", "latency_ms_max"))
     assert "warning" not in procs.stderr("live")
     assert info["q"] == offline_res.info["q"]
+    if case.sharded:  # the bodies were tracked in two other processes, split 1 + 2 (or 2 + 1)
+        assert sorted(len(w["bodies"]) for w in info["workers"]) == [1, 2]
+        assert all(w["alive"] and not w["error"] and w["cpu_s"] > 0 for w in info["workers"])
+        assert sum((w["bodies"] for w in info["workers"]), []) == list(offline_res.tracks)
+    else:
+        assert info["workers"] == []
 
     # the pose streams: one sample per frame, the folder's numbers, stamped with the frame's time
     bodies = list(offline_res.tracks)

@@ -5,6 +5,8 @@
   with those frames emptied;
 * malformed samples of each kind: counted, one warning line per kind, the rest tracked as offline;
 * SIGTERM / SIGINT / --duration finish the folder; SIGKILL leaves a readable folder missing at most ~1 s;
+* a shard worker killed mid-take: one error line, its bodies ``failed`` from then on, the others tracked,
+  every row written and published, the session ends normally;
 * bodies/rig that do not match the stream, no stream, ``auto`` q: one error line, exit status 2.
 """
 
@@ -17,7 +19,7 @@ import time
 
 import numpy as np
 import pytest
-from _live import Listener, Procs, config_file, readings_of, scenario_take, unique, wait_for, write
+from _live import Listener, Procs, config_file, plates_take, readings_of, scenario_take, unique, wait_for, write
 
 from graphmocap.cli.main import main
 from graphmocap.core.model import Take
@@ -252,6 +254,58 @@ def test_sigterm_duration_and_sigkill(tmp_path):
     common, i, j = np.intersect1d(killed.time, term.time, return_indices=True)
     if killed.time[0] == term.time[0]:
         np.testing.assert_array_equal(killed.position[i], term.position[j])
+
+
+def test_dead_worker_reported_its_bodies_failed_rest_tracked(tmp_path):
+    take = plates_take(2, 900, seed=5)  # 3 s at 300 Hz, played in real time
+    folder = write(take, tmp_path / "take", "readings")
+    cfg = config_file(tmp_path)
+    src, pub = unique("src"), unique("poses")
+    out = tmp_path / "live"
+    procs = Procs(tmp_path)
+    listener = None
+    try:
+        live = procs.start(
+            *("live", "--source", src, "--bodies", str(folder / "bodies.yaml"), "--config", str(cfg)),
+            *("--out", str(out), "--publish", pub, "--timeout", "120", "--wait-subscribers", "120", "--workers", "2"),
+            log="live",
+        )
+        listener = Listener(pub)
+        smoothed = Listener(f"{pub}-smoothed", read=False)
+        replay = procs.start("replay", str(folder), "--name", src, "--wait", "120", log="replay")
+        wait_for(lambda: listener.count() >= 300, 180, "300 poses")
+        wait_for(lambda: (out / "result.json").exists() and info_of(out)["workers"], 30, "the workers in result.json")
+        victim = info_of(out)["workers"][1]
+        import os
+
+        os.kill(victim["pid"], signal.SIGKILL)
+        n_at_kill = listener.count()
+        assert procs.wait(live, 120) == 0, procs.stderr("live")
+        assert procs.wait(replay, 60) == 0
+        P, _ = listener.result()
+    finally:
+        for lst in (listener, smoothed):
+            if lst is not None:
+                lst.stop()
+        procs.cleanup()
+    err = [line for line in procs.stderr("live").splitlines() if "error" in line]
+    assert len(err) == 1 and "worker 1" in err[0] and "plate1" in err[0] and "died" in err[0], err
+    info = info_of(out)
+    assert info["stopped_by"] == "end of take" and info["frames_out"] == take.n_frames
+    w = info["workers"][1]
+    assert w["bodies"] == ["plate1"] and not w["alive"] and "-9" in w["error"]
+    res = read_result(out)[0]
+    alive, dead = res.tracks["plate0"], res.tracks["plate1"]
+    assert alive.n_frames == dead.n_frames == take.n_frames == P.shape[0]
+    np.testing.assert_array_equal(P[:, 0], np.arange(take.n_frames))
+    # the dead worker's body: solved up to some frame before the kill, failed from there on
+    s = int(np.flatnonzero(dead.status != "failed").max()) + 1
+    assert 100 < s <= n_at_kill + 30 and np.all(dead.status[s:] == "failed")
+    # its status channel: the poses published before the death were its own, every later one is failed
+    assert np.all(P[n_at_kill + 100 :, 1 + 8 + 7] == 0.0) and (P[: s - 40, 1 + 8 + 7] > 0).mean() > 0.9
+    # the other body is tracked to the end
+    assert (alive.status[s:] == "solved").mean() > 0.9
+    assert np.all(P[-100:, 1 + 7] > 0)
 
 
 def test_mismatched_bodies_or_rig_one_line_before_anything(tmp_path, capsys):

@@ -1,12 +1,18 @@
-"""The source stream layout (pure numpy, no LSL): every reading of a take survives encode → decode."""
+"""The source stream layout and the frame decoder (pure numpy, no LSL): encode → decode → planes as offline."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
 from _live import readings_of, scenario_take
 
+from graphmocap.core.readings import RigPlanes, planes_from_readings
+from graphmocap.engine.frames import BodyFrames
+from graphmocap.live.decode import FrameDecoder, pack, unpack
 from graphmocap.live.layout import SourceLayout, layout_for_take, take_samples
+from graphmocap.sim import ring_rig
 
 
 def _rows(take, readings):
@@ -60,3 +66,58 @@ def test_decode_flags_non_finite_and_bad_frame():
     assert d.problems == {"non-finite reading": 1} and len(d.camera) == len(seen) - 1
     x[0] = 2.5
     assert layout.decode(x).frame < -1  # not a frame number
+
+
+@pytest.mark.parametrize(
+    ("scenario", "form"), [("wrong_ids", "readings"), ("optotrak_strobed", "readings"), ("default", "planes")]
+)
+def test_frame_decoder_gives_the_offline_planes(scenario, form):
+    """Sample → FrameSet (vectorised, all bodies at once) equals the take reader + BodyFrames, body by body."""
+    take = scenario_take(scenario, 30, seed=3)
+    u = readings_of(take) if form == "readings" else None
+    obs = take.observations
+    if u is not None:
+        # the offline path reads raw readings through planes_from_readings (take_io.read_take)
+        normal, offset, sigma = planes_from_readings(take.rig, obs.camera, u)
+        obs = dataclasses.replace(obs, normal=normal, offset=offset, sigma=sigma)
+        take = dataclasses.replace(take, observations=obs)
+    layout = layout_for_take(take, u)
+    samples = take_samples(take, u, layout, 0, take.n_frames)
+    sigmas = np.array([1e-4 * (j + 1) for j in range(len(take.bodies))])  # per body defaults
+    dec = FrameDecoder(layout, take.bodies, sigmas, take.rig)
+    offline = [BodyFrames(take, b, sigmas[j]) for j, b in enumerate(take.bodies)]
+    n_planes = 0
+    for k in range(take.n_frames):
+        fs, bad = dec.planes(dec.decode(samples[k]), layout.frame_time(k))
+        assert bad == 0
+        row, again = unpack(pack(fs, k, 0, fs.n_bodies))  # what a shard worker receives
+        assert row == k
+        for j in range(len(take.bodies)):
+            want, got, via_pipe = offline[j][k], fs.body(j, k), again.body(j, k)
+            assert (got.frame, got.time) == (want.frame, want.time)
+            key_w = np.lexsort((want.offsets, want.markers, want.cameras))
+            key_g = np.lexsort((got.offsets, got.markers, got.cameras))
+            for name in ("normals", "points", "sigmas", "cameras", "markers", "times"):
+                np.testing.assert_array_equal(getattr(got, name)[key_g], getattr(want, name)[key_w], err_msg=name)
+                np.testing.assert_array_equal(getattr(via_pipe, name), getattr(got, name), err_msg=name)
+            # d = n·c: BLAS's summation order depends on the batch (also between offline subsets)
+            np.testing.assert_allclose(got.offsets[key_g], want.offsets[key_w], rtol=0, atol=1e-15)
+            np.testing.assert_array_equal(via_pipe.offsets, got.offsets)
+            n_planes += got.n
+    assert n_planes > 5 * take.n_frames  # the comparison saw planes
+
+
+def test_rig_planes_match_planes_from_readings():
+    rig = ring_rig(3)
+    rng = np.random.default_rng(7)
+    camera = rng.choice(rig.ids, 5000)
+    u = rng.uniform(0, 2048, 5000)
+    nominal = {int(rig.ids[0]): 2.0}
+    want = planes_from_readings(rig, camera, u, nominal)
+    geo = RigPlanes(rig, nominal)
+    index = geo.index(camera)
+    got = geo.planes(index, u)
+    np.testing.assert_array_equal(got[0], want[0])  # normals bit-identical
+    np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-14)
+    np.testing.assert_array_equal(got[2], want[2])
+    assert geo.index(np.array([10**6, int(rig.ids[-1])])).tolist() == [-1, len(rig) - 1]

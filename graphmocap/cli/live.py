@@ -35,6 +35,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="before tracking, wait up to S s until both pose streams have a consumer (none missed)",
     )
     p.add_argument("--final-updates", type=int, default=0, help="extra iSAM2 iterations when the window is flushed")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="shard the bodies over N worker processes (1: all in this process; default: 1 up to 4 bodies, "
+        "then one per 4 bodies, at most one per core)",
+    )
     p.set_defaults(func=_cmd_live)
 
 
@@ -93,6 +100,8 @@ def _cmd_live(args: argparse.Namespace) -> int:
     from graphmocap.io.solver_config import load_solver_config
     from graphmocap.live.session import LiveError, LiveOptions, LiveSession
 
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be at least 1, got {args.workers}")
     bodies = read_bodies(args.bodies)
     rig, nominal = (None, {})
     if args.rig is not None:
@@ -117,6 +126,7 @@ def _cmd_live(args: argparse.Namespace) -> int:
         final_updates=args.final_updates,
         wait_subscribers_s=args.wait_subscribers,
         status_line=sys.stdout.isatty(),
+        workers=args.workers,
     )
     try:
         info = LiveSession(options).run()

@@ -14,7 +14,13 @@ import numpy as np
 
 from graphmocap.core.model import Rig
 
-__all__ = ["DEFAULT_NOMINAL_RANGE_M", "nominal_range_for", "planes_from_readings", "readings_from_planes"]
+__all__ = [
+    "DEFAULT_NOMINAL_RANGE_M",
+    "RigPlanes",
+    "nominal_range_for",
+    "planes_from_readings",
+    "readings_from_planes",
+]
 
 #: Range (m) used for the sigma of raw readings when a camera gives no ``nominal_range_m``.
 DEFAULT_NOMINAL_RANGE_M = 3.0
@@ -72,6 +78,57 @@ def planes_from_readings(
     if not np.all(covered):
         raise ValueError(f"planes_from_readings: camera {int(camera[~covered][0])} is not in the rig")
     return normals, offsets, sigma
+
+
+class RigPlanes:
+    """A rig's camera geometry gathered once: readings of any cameras → world planes in one vectorised step.
+
+    The per-frame form of :func:`planes_from_readings` (``graphmocap live`` converts hundreds of readings per
+    frame at hundreds of frames per second): the same arithmetic, with each reading's camera looked up
+    in arrays built once instead of a loop over the cameras. Normals and sigmas are bit-identical to
+    :func:`planes_from_readings`; offsets ``d = n·c`` agree to rounding (≲ 1e-15 m: BLAS sums the three
+    products in an order that depends on the batch, so even :func:`planes_from_readings` of a subset
+    differs from the whole at that level).
+
+    Parameters
+    ----------
+    rig : the cameras
+    nominal_range_m : see :func:`nominal_range_for`
+    """
+
+    def __init__(self, rig: Rig, nominal_range_m: float | Mapping[int, float] | None = None) -> None:
+        ids = np.asarray(rig.ids, np.int64)
+        self._order = np.argsort(ids, kind="stable")
+        self._sorted_ids = ids[self._order]
+        cams = rig.cameras
+        self._rotation = np.stack([c.rotation for c in cams]) if cams else np.zeros((0, 3, 3))  # (C, 3, 3)
+        self._position = np.stack([c.position for c in cams]) if cams else np.zeros((0, 3))  # (C, 3) world
+        self._u0 = np.array([c.principal_point_px for c in cams], float)
+        self._f = np.array([c.focal_length_px for c in cams], float)
+        # σ ≈ σ_u·r/f per camera, the expression of planes_from_readings
+        self._sigma = np.array(
+            [c.noise_px / c.focal_length_px * nominal_range_for(nominal_range_m, c.id) for c in cams], float
+        )
+
+    def index(self, camera: np.ndarray) -> np.ndarray:
+        """(N,) position in ``rig.cameras`` of each camera ID (−1: not in the rig)."""
+        camera = np.asarray(camera, np.int64).reshape(-1)
+        if not self._sorted_ids.size:
+            return np.full(camera.shape, -1, np.int64)
+        pos = np.clip(np.searchsorted(self._sorted_ids, camera), 0, self._sorted_ids.size - 1)
+        return np.where(self._sorted_ids[pos] == camera, self._order[pos], -1)
+
+    def planes(self, index: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """World planes of readings ``u`` (N,) px of the cameras at ``index`` (N,) (from :meth:`index`, all ≥ 0).
+
+        Returns ``normals`` (N, 3), ``offsets`` (N,) m, ``sigma`` (N,) m as :func:`planes_from_readings`.
+        """
+        u = np.asarray(u, float).reshape(-1)
+        n_c = np.stack([np.ones_like(u), np.zeros_like(u), -(u - self._u0[index]) / self._f[index]], axis=1)
+        n_c /= np.linalg.norm(n_c, axis=1, keepdims=True)  # n_c = (1, 0, −(u−u0)/f)/‖·‖
+        n = (self._rotation[index] @ n_c[:, :, None])[:, :, 0]  # n = R n_c
+        d = (n[:, None, :] @ self._position[index][:, :, None])[:, 0, 0]  # d = n·c
+        return n, d, self._sigma[index].copy()
 
 
 def readings_from_planes(rig: Rig, camera: np.ndarray, normal: np.ndarray) -> np.ndarray:

@@ -52,7 +52,8 @@ def replay(
 
     Returns
     -------
-    dict with ``frames_sent`` and ``seconds`` (wall time of the playback).
+    dict with ``frames_sent``, ``seconds`` (wall time of the playback) and ``push_late_ms_p50/p99/max``
+    (how long after its stamp each sample was pushed: the scheduling delay of this process).
 
     Notes
     -----
@@ -85,6 +86,7 @@ def replay(
     k = start_frame
     offset = 0  # frame counter of take frame k is k + offset (looping continues the counter)
     cache = (None, None)
+    late = np.zeros(max(n, 1))  # push time − stamp of each sample (s), the first lap
     try:
         while not stop.is_set() and n:
             if k >= n:
@@ -102,15 +104,29 @@ def replay(
                 continue
             stamps = [t0 + (sent + j) * period for j in range(stop_at - k)]
             outlet.push_chunk(cache[1][k - a : stop_at - a], stamps)
+            if sent + stop_at - k <= late.size:
+                late[sent : sent + stop_at - k] = pylsl.local_clock() - np.array(stamps)
             sent += stop_at - k
             k = stop_at
         if hold:
             stop.wait()
-            return {"frames_sent": sent, "seconds": time.monotonic() - wall0}
+            return _summary(sent, time.monotonic() - wall0, late)
         end = np.full(layout.n_channels, np.nan)
         end[0] = END_OF_TAKE
         outlet.push_sample(end, t0 + sent * period)
         time.sleep(1.0)  # let the last samples leave before the outlet goes (a lost inlet drops its buffer)
     finally:
         del outlet
-    return {"frames_sent": sent, "seconds": time.monotonic() - wall0}
+    return _summary(sent, time.monotonic() - wall0, late)
+
+
+def _summary(sent: int, seconds: float, late: np.ndarray) -> dict:
+    x = late[: min(sent, late.size)] * 1e3
+    p50, p99, mx = (np.percentile(x, 50), np.percentile(x, 99), x.max()) if x.size else (np.nan,) * 3
+    return {
+        "frames_sent": sent,
+        "seconds": seconds,
+        "push_late_ms_p50": float(p50),
+        "push_late_ms_p99": float(p99),
+        "push_late_ms_max": float(mx),
+    }

@@ -25,12 +25,10 @@ Faults
 
 from __future__ import annotations
 
-import dataclasses
 import signal
 import sys
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,22 +36,18 @@ from pathlib import Path
 import numpy as np
 
 from graphmocap.core.model import Observations, Rig, RigidBody, Take
-from graphmocap.core.readings import planes_from_readings
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.frames import BodyFrames, FramePlanes
-from graphmocap.engine.graph import pose_to_row
-from graphmocap.engine.recorder import FixedLagRecorder, fixed_lag_info
+from graphmocap.engine.recorder import fixed_lag_info
 from graphmocap.io.results import ResultAppender
-from graphmocap.live.layout import END_OF_TAKE, DecodedFrame, check_against
+from graphmocap.live.decode import FrameDecoder, FrameSet
+from graphmocap.live.layout import END_OF_TAKE, check_against
 from graphmocap.live.lsl import SOURCE_TYPE, import_pylsl, layout_of, read_rig_text, resolve, rig_yaml_of
+from graphmocap.live.shards import LocalShards, ProcessShards, ShardCore, default_workers, warm_up
+from graphmocap.live.writer import STATUS_CONFIDENCE, LiveOutput, make_outlets, pose_channels
 
 __all__ = ["LiveOptions", "LiveSession", "LiveError", "STATUS_CONFIDENCE", "pose_channels"]
 
-#: Value of a body's status channel in the pose streams.
-STATUS_CONFIDENCE = {"solved": 1.0, "extrapolated": 0.75, "predicted": 0.5, "failed": 0.0}
 _RESTART_RUN = 3  # samples in a row that continue each other: a restarted frame counter
-_NORMAL_MIN = 1e-9  # |n| below this is no plane (as the take reader)
-_NORMAL_RENORM_TOL = 1e-12  # | |n| - 1 | above this: rescale (n, d), as the take reader
 
 
 class LiveError(Exception):
@@ -81,60 +75,7 @@ class LiveOptions:
     final_updates: int = 0
     wait_subscribers_s: float = 0.0
     status_line: bool = False
-
-
-def pose_channels(bodies: tuple[RigidBody, ...]) -> list[dict[str, str]]:
-    """Channels of the pose streams: ``frame``, then per body X, Y, Z, OrientationA–D, status."""
-    out = [{"label": "frame", "type": "FrameIndex", "unit": "count"}]
-    for b in bodies:
-        for axis in "XYZ":
-            out.append({"label": f"{b.name}_{axis}", "object": b.name, "type": f"Position{axis}", "unit": "meters"})
-        for part, comp in zip("ABCD", "wxyz", strict=True):
-            out.append(
-                {
-                    "label": f"{b.name}_Orientation{part}",
-                    "object": b.name,
-                    "type": f"Orientation{part}",
-                    "unit": "normalized",
-                    "component": comp,
-                }
-            )
-        out.append({"label": f"{b.name}_status", "object": b.name, "type": "Confidence", "unit": "normalized"})
-    return out
-
-
-def _warm_up(cfg: SmootherConfig) -> None:
-    """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
-    from graphmocap.engine.recorder import track_fixed_lag
-    from graphmocap.sim.ring import ring_take
-
-    track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), dataclasses.replace(cfg, covariance=False))
-
-
-class _Series:
-    """A growing float array (latencies)."""
-
-    def __init__(self) -> None:
-        self.data = np.zeros(1024)
-        self.n = 0
-
-    def add(self, x: float) -> None:
-        self.extend(np.array([x]))
-
-    def extend(self, xs: np.ndarray) -> None:
-        need = self.n + len(xs)
-        if need > self.data.shape[0]:
-            self.data = np.concatenate([self.data[: self.n], np.zeros(max(need, 2 * self.n) - self.n)])
-        self.data[self.n : need] = xs
-        self.n = need
-
-    def stats_ms(self, prefix: str, last: int | None = None) -> dict[str, float]:
-        """p50, p99, max in ms (of the ``last`` values only, when given)."""
-        x = self.data[max(0, self.n - last) if last else 0 : self.n] * 1e3
-        if not x.size:
-            return {f"{prefix}_p50": float("nan"), f"{prefix}_p99": float("nan"), f"{prefix}_max": float("nan")}
-        p50, p99 = np.percentile(x, [50, 99])
-        return {f"{prefix}_p50": float(p50), f"{prefix}_p99": float(p99), f"{prefix}_max": float(x.max())}
+    workers: int | None = None  # shard worker processes (1: every body in this process; None: by body count)
 
 
 class LiveSession:
@@ -159,9 +100,8 @@ class LiveSession:
         self.malformed: dict[str, int] = {}
         self.counter_restarts: list[list[int]] = []
         self.gaps_logged = 0
-        self.latency = _Series()  # sample taken from the inlet → its pose pushed (s)
-        self.age = _Series()  # sample's timestamp → its pose pushed (s)
-        self.update_s = _Series()  # tracker update per body and frame (s)
+        self.output: LiveOutput | None = None
+        self.shards: LocalShards | ProcessShards | None = None
         self._cpu0 = time.process_time()
 
     # ------------------------------------------------------------------ setup
@@ -207,7 +147,6 @@ class LiveSession:
         except ValueError as exc:
             raise LiveError(str(exc)) from None
         self.rig, self.nominal = rig, nominal
-        self.known_cameras = np.unique(self.layout.cameras) if rig is None else rig.ids
         self.source_meta = {
             "name": full.name(),
             "source_id": full.source_id(),
@@ -219,10 +158,41 @@ class LiveSession:
         missing = [b.name for b in o.bodies if b.name not in o.configs]
         if missing:
             raise LiveError(f"no smoother settings for body {missing[0]!r}")
-        self.recorders = {b.name: FixedLagRecorder(b.name, o.configs[b.name], self.layout.rate_hz) for b in o.bodies}
-        self.lag_frames = next(iter(self.recorders.values())).tracker.lag_frames if o.bodies else 0
-        self._make_outlets()
-        _warm_up(next(iter(o.configs.values())) if o.configs else SmootherConfig(q_rotation=0.5, q_translation=0.05))
+        sigmas = np.array([o.configs[b.name].default_plane_sigma_m for b in o.bodies], float)
+        try:
+            self.decoder = FrameDecoder(self.layout, o.bodies, sigmas, rig, nominal)
+        except ValueError as exc:
+            raise LiveError(str(exc)) from None
+        from graphmocap.engine.fixed_lag import FixedLagTracker
+
+        first = o.configs[o.bodies[0].name] if o.bodies else SmootherConfig(q_rotation=0.5, q_translation=0.05)
+        self.lag_frames = FixedLagTracker(first, self.layout.rate_hz).lag_frames if o.bodies else 0
+        self.outlets = make_outlets(
+            self.pylsl, o.bodies, o.publish, self.layout.rate_hz, self.lag_frames, self.source_meta, o.outlet_buffer_s
+        )
+        self.pose_outlet, self.smoothed_outlet = self.outlets
+        self.output = LiveOutput(self.pylsl, o.bodies, self.pose_outlet, self.smoothed_outlet, self.info)
+        self.output.flush_last = int(60 * self.layout.rate_hz)  # while running: the last minute (cheap to recompute)
+        emit_every = max(1, int(round(0.03 * self.layout.rate_hz)))  # final rows leave in chunks of ~30 ms
+        n_workers = o.workers if o.workers is not None else default_workers(len(o.bodies))
+        n_workers = max(1, min(int(n_workers), len(o.bodies)))
+        if n_workers == 1:
+            self.shards = LocalShards(ShardCore(o.bodies, o.configs, self.layout.rate_hz, emit_every), self.output)
+            warm_up(first)
+        else:
+            try:
+                self.shards = ProcessShards(
+                    o.bodies,
+                    o.configs,
+                    self.layout.rate_hz,
+                    emit_every,
+                    n_workers,
+                    self.output,
+                    self._row_time,
+                    self.log,
+                )
+            except RuntimeError as exc:
+                raise LiveError(str(exc)) from None
         if o.wait_subscribers_s > 0:
             # a consumer that must not miss the first poses subscribes before the source's data flows
             t_end = time.monotonic() + o.wait_subscribers_s
@@ -233,64 +203,10 @@ class LiveSession:
         except (self.pylsl.util.TimeoutError, self.pylsl.util.LostError, RuntimeError):
             raise LiveError(f"the source {o.source!r} went away before its data could be opened") from None
 
-    def _make_outlets(self) -> None:
-        o, pylsl = self.o, self.pylsl
-        channels = pose_channels(o.bodies)
-        self.outlets = []
-        for name, lagged in ((o.publish, False), (f"{o.publish}-smoothed", True)):
-            info = pylsl.StreamInfo(name, "MoCap", len(channels), self.layout.rate_hz, pylsl.cf_double64, name)
-            desc = info.desc()
-            chs = desc.append_child("channels")
-            for ch in channels:
-                node = chs.append_child("channel")
-                for k, v in ch.items():
-                    node.append_child_value(k, v)
-            codes = desc.append_child("status_codes")
-            for st, val in STATUS_CONFIDENCE.items():
-                codes.append_child_value(st, repr(val))
-            acq = desc.append_child("acquisition")
-            acq.append_child_value("manufacturer", "graphmocap")
-            acq.append_child_value("model", "fixed-lag smoother, smoothed output" if lagged else "fixed-lag smoother")
-            acq.append_child_value("source", self.source_meta["name"])
-            acq.append_child_value("source_id", self.source_meta["source_id"])
-            lag_s = self.lag_frames / self.layout.rate_hz
-            # stamps are the frames' measurement times: the processing lag is compensated in them
-            acq.append_child_value("compensated_lag", repr(lag_s if lagged else 0.0))
-            if lagged:
-                sm = desc.append_child("smoothing")
-                sm.append_child_value("lag_s", repr(lag_s))
-                sm.append_child_value("lag_frames", str(self.lag_frames))
-            self.outlets.append(pylsl.StreamOutlet(info, 0, max(1, int(np.ceil(o.outlet_buffer_s)))))
-        self.pose_outlet, self.smoothed_outlet = self.outlets
-
     # ------------------------------------------------------------------ per frame
-    def _planes(self, d: DecodedFrame, row: int, equiv: int) -> dict[str, FramePlanes]:
-        """Each body's planes of frame ``row`` (tracker time of counter ``equiv``), as a take's would be."""
-        t = self.layout.frame_time(equiv)
-        if self.layout.form == "readings":
-            keep = np.isin(d.camera, self.rig.ids)
-            camera, marker, dt = d.camera[keep], d.marker[keep], d.dt[keep]
-            with np.errstate(all="ignore"):
-                normal, offset, sigma = planes_from_readings(self.rig, camera, d.values[keep, 0], self.nominal)
-        else:
-            camera, marker, dt = d.camera, d.marker, d.dt
-            normal, offset, sigma = d.values[:, :3].copy(), d.values[:, 3].copy(), d.values[:, 4].copy()
-            norm = np.linalg.norm(normal, axis=1)
-            fix = np.abs(norm - 1.0) > _NORMAL_RENORM_TOL  # (n, d) ← (n, d)/|n|, the take reader's rule
-            with np.errstate(all="ignore"):
-                normal[fix] /= norm[fix, None]
-                offset[fix] /= norm[fix]
-            offset[norm < _NORMAL_MIN] = np.nan
-        ok = np.isfinite(normal).all(axis=1) & np.isfinite(offset)
-        if not ok.all():
-            self._malformed("non-finite reading", row, int((~ok).sum()), count_sample=False)
-            camera, marker, dt, normal, offset, sigma = (a[ok] for a in (camera, marker, dt, normal, offset, sigma))
-        obs = Observations(np.zeros(len(camera), np.int64), t + dt, camera, marker, normal, offset, sigma)
-        take = Take(self.layout.rate_hz, 1, t, self.o.bodies, obs, self.rig)
-        return {
-            b.name: dataclasses.replace(BodyFrames(take, b, self.o.configs[b.name].default_plane_sigma_m)[0], frame=row)
-            for b in self.o.bodies
-        }
+    def _row_time(self, row: int) -> float:
+        """Tracker time of result row ``row`` (rows count the frames from the first one received)."""
+        return self.layout.frame_time(self.first_equiv + row)
 
     def _malformed(self, kind: str, where: int | str, n: int = 1, *, count_sample: bool = True) -> None:
         if kind not in self.malformed:
@@ -302,63 +218,13 @@ class LiveSession:
         if count_sample:
             self.samples_malformed += 1
 
-    def _track(self, planes: dict[str, FramePlanes] | None, row: int, stamp: float, equiv: int) -> None:
-        """Push frame ``row`` (``planes`` None: nothing arrived for it) and publish its outputs."""
-        if planes is None:
-            planes = self._planes(self._empty, row, equiv)
-        sample = np.full(self.pose_outlet.channel_count, np.nan)
-        sample[0] = row
-        j = 1
-        for b in self.o.bodies:
-            est = self.recorders[b.name].push(planes[b.name])
-            if est.pose is not None:
-                r = pose_to_row(est.pose)
-                sample[j : j + 3] = r[:3]
-                sample[j + 3 : j + 7] = (r[6], r[3], r[4], r[5])  # w, x, y, z
-            sample[j + 7] = STATUS_CONFIDENCE[est.status]
-            self.status_now[b.name] = est.status
-            j += 8
-        self.pose_outlet.push_sample(sample, stamp)
-        self.stamps.append((row, stamp))
+    def _track(self, fs: FrameSet | None, row: int, stamp: float, equiv: int, taken: float = float("nan")) -> None:
+        """Push frame ``row`` (``fs`` None: nothing arrived for it) to the trackers; its poses follow in order."""
+        if fs is None:
+            fs = FrameSet.empty(self.layout.frame_time(equiv), len(self.o.bodies))
+        self.output.frame_sent(row, stamp, taken)
         self.next_row = row + 1
-        # rows leave the window every frame; they are written and published in chunks of ~30 ms
-        # (one call per chunk costs what one per row would: the smoothed stream is late by the lag anyway)
-        if row + 1 - self._emitted_upto >= self._emit_every:
-            self._emit_final()
-            self._emitted_upto = row + 1
-
-    def _emit_final(self, final: bool = False) -> None:
-        """Rows that left the window (``final``: all rows, the window flushed): to the folder and the smoothed stream."""
-        chunks = {}
-        for b in self.o.bodies:
-            rec = self.recorders[b.name]
-            f0 = rec.first_frame
-            rows = rec.finish(self.o.final_updates) if final else rec.pop_final()
-            if rows.n_frames:
-                chunks[b.name] = (rows, f0)
-                self.writer.append(b.name, rows, f0)
-                self.update_s.extend(rows.extra["latency_s"])
-        if not chunks:
-            return
-        rows0, first = next(iter(chunks.values()))
-        n = rows0.n_frames
-        out = np.full((n, self.smoothed_outlet.channel_count), np.nan)
-        out[:, 0] = np.arange(first, first + n)
-        j = 1
-        for b in self.o.bodies:
-            rows, _ = chunks[b.name]
-            out[:, j : j + 3] = rows.position
-            out[:, j + 3] = rows.quat[:, 3]  # w
-            out[:, j + 4 : j + 7] = rows.quat[:, :3]  # x, y, z
-            out[:, j + 7] = [STATUS_CONFIDENCE[s] for s in rows.status.tolist()]
-            j += 8
-        stamps = []
-        while self.stamps and self.stamps[0][0] < first + n:
-            r, stamp = self.stamps.popleft()
-            if r >= first:
-                stamps.append(stamp)
-        self.smoothed_outlet.push_chunk(out, stamps)
-        self.frames_out = first + n
+        self.shards.send(row, fs)
 
     def _counter(self, k: int) -> tuple[str, int]:
         """Classify frame counter ``k``: (``ok``|``gap``|``skip``, counter in tracker numbering)."""
@@ -390,7 +256,7 @@ class LiveSession:
         return "skip", equiv
 
     def _on_sample(self, x: np.ndarray, ts: float, taken: float) -> None:
-        d = self.layout.decode(x, self.known_cameras)
+        d = self.decoder.decode(x)
         if d.frame == END_OF_TAKE:
             self.stop_reason = "end of take"
             self.stop.set()
@@ -425,11 +291,11 @@ class LiveSession:
                 # stamps of the missing frames: between the last sample's and this one's
                 stamp = self.last_ts + (ts - self.last_ts) * (g + 1) / (gap + 1)
                 self._track(None, self.next_row, stamp, self.last_equiv + 1 + g)
-        self._track(self._planes(d, row, equiv), row, ts, equiv)
+        fs, bad = self.decoder.planes(d, self.layout.frame_time(equiv))
+        if bad:
+            self._malformed("non-finite reading", row, bad, count_sample=False)
         self.last_equiv, self.last_ts = equiv, ts
-        now = self.pylsl.local_clock()
-        self.latency.add(now - taken)
-        self.age.add(now - ts)
+        self._track(fs, row, ts, equiv, taken)
 
     def _start_writer(self, equiv: int) -> None:
         head = Take(
@@ -443,35 +309,42 @@ class LiveSession:
             {"lsl_source": self.source_meta, "source_first_frame": int(equiv)},
         )
         with_std = any(c.covariance for c in self.o.configs.values())
-        self.writer = ResultAppender(self.o.out, head, "fixed-lag", with_std=with_std, flush_s=self.o.flush_s)
+        with self.output.lock:
+            self.output.writer = ResultAppender(
+                self.o.out, head, "fixed-lag", with_std=with_std, flush_s=self.o.flush_s
+            )
 
     # ------------------------------------------------------------------ info / status
     def info(self, last: int | None = None) -> dict:
         """``result.json``'s info; ``last``: latency figures of the last ``last`` frames only (while running)."""
         cfg = next(iter(self.o.configs.values())) if self.o.configs else SmootherConfig()
-        upd = self.update_s.data[max(0, self.update_s.n - last * len(self.recorders)) if last else 0 : self.update_s.n]
-        info = fixed_lag_info(cfg, [upd], {n: int(r.tracker.resets) for n, r in self.recorders.items()}, {})
+        out = self.output
+        upd = out.update_s.last(last * len(self.o.bodies) if last else None)
+        info = fixed_lag_info(cfg, [upd], self.shards.resets(), {})
         info["q"] = {n: [c.q_rotation, c.q_translation] for n, c in self.o.configs.items()}
         # offline's latency_ms_* is the update time; live reports arrival → pose pushed under those names
         info["update_ms_p50"] = info.pop("latency_ms_p50")
         info["update_ms_p99"] = info.pop("latency_ms_p99")
         info["update_ms_mean"] = info.pop("latency_ms_mean")
-        info.update(self.latency.stats_ms("latency_ms", last))
-        info.update(self.age.stats_ms("age_ms", last))
+        info.update(out.latency.stats_ms("latency_ms", last))
+        info.update(out.age.stats_ms("age_ms", last))
+        info.update(out.arrival.stats_ms("arrival_ms", last))
         info.update(
             {
                 "live": True,
                 "source": self.source_meta,
                 "publish": [self.o.publish, f"{self.o.publish}-smoothed"],
                 "frames_received": self.frames_received,
-                "frames_out": self.frames_out,
+                "frames_out": out.frames_out,
                 "samples_malformed": self.samples_malformed,
                 "frames_missing": self.frames_missing,
-                "malformed": {k.replace(" ", "_"): v for k, v in self.malformed.items()},
-                "counter_restarts": self.counter_restarts,
+                # copies first: the collector thread may ask while the session thread counts
+                "malformed": {k.replace(" ", "_"): v for k, v in dict(self.malformed).items()},
+                "counter_restarts": list(self.counter_restarts),
                 "stopped_by": self.stop_reason or "running",
                 "final_updates": self.o.final_updates,
                 "cpu_s": time.process_time() - self._cpu0,  # this process, all threads (liblsl's included)
+                "workers": self.shards.workers_info(),  # [] when every body is tracked in this process
             }
         )
         return info
@@ -484,8 +357,8 @@ class LiveSession:
             return
         rate = (self.frames_received - self._n_status) / max(now - self._t_status, 1e-9)
         self._t_status, self._n_status = now, self.frames_received
-        lat = self.latency.stats_ms("l", last=int(10 * self.layout.rate_hz))
-        bodies = " ".join(f"{n}:{s}" for n, s in self.status_now.items())
+        lat = self.output.latency.stats_ms("l", last=int(10 * self.layout.rate_hz))
+        bodies = " ".join(f"{n}:{s}" for n, s in dict(self.output.status_now).items())
         line = (
             f"{rate:7.1f} frames/s  latency p50 {lat['l_p50']:.2f} ms p99 {lat['l_p99']:.2f} ms  "
             f"missing {self.frames_missing}  malformed {self.samples_malformed}  {bodies}"
@@ -503,26 +376,20 @@ class LiveSession:
             self._setup()
         except BaseException:
             self._close_inlet()  # inlets go before the outlets they read
+            self._close_shards()
             raise
         o = self.o
         self.max_gap = max(1, int(round(o.max_gap_s * self.layout.rate_hz)))
-        self._emit_every = max(1, int(round(0.03 * self.layout.rate_hz)))
-        self._emitted_upto = 0
         self.last_equiv = self.first_equiv = self.last_ts = None
-        self.shift, self._run, self.next_row, self.frames_out = 0, None, 0, 0
-        self.stamps: deque[tuple[int, float]] = deque()
-        self.status_now = {b.name: "-" for b in o.bodies}
+        self.shift, self._run, self.next_row = 0, None, 0
         self._t_status, self._n_status = time.monotonic(), 0
-        self._empty = DecodedFrame(0, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros((0, 1)), np.zeros(0))
-        if self.layout.form == "planes":
-            self._empty.values = np.zeros((0, 5))
-        self.writer = None
         self._lost_at: float | None = None  # when the source was found gone (None: present)
         self._last_sample = time.monotonic()
         self._last_probe = 0.0
         self._refused: set[str] = set()
         old = self._install_signals()
         t_start = time.monotonic()
+        self.output.t_start = t_start
         try:
             while not self.stop.is_set():
                 now = time.monotonic()
@@ -552,10 +419,6 @@ class LiveSession:
                 self._lost_at = None
                 self._last_sample = time.monotonic()
                 self._on_sample(x, ts, self.pylsl.local_clock())
-                if self.writer is not None and self.writer.due():
-                    # while running, the latency figures cover the last minute (cheap to recompute)
-                    last = int(60 * self.layout.rate_hz)
-                    self.writer.flush(self.info(last), time.monotonic() - t_start)
                 self._status()
             if self.stop.is_set() and not self.stop_reason:
                 self.stop_reason = "signal"
@@ -563,10 +426,15 @@ class LiveSession:
         finally:
             self._restore_signals(old)
             self._close_inlet()
-            for outlet in getattr(self, "outlets", []):
-                del outlet
+            self._close_shards()
             self.outlets = []
             self.pose_outlet = self.smoothed_outlet = None
+            if self.output is not None:
+                self.output.pose_outlet = self.output.smoothed_outlet = None
+
+    def _close_shards(self) -> None:
+        if self.shards is not None:
+            self.shards.close()
 
     def _gone(self, what: str) -> None:
         if self._lost_at is None:
@@ -624,14 +492,15 @@ class LiveSession:
             del inlet
 
     def _finish(self, seconds: float) -> dict:
-        if self.writer is None:  # not one frame arrived: an empty but complete folder
+        if self.output.writer is None:  # not one frame arrived: an empty but complete folder
             self._start_writer(0)
-        self._emit_final(final=True)
+        self.shards.finish(self.o.final_updates)
         self._status(force=True)
         if self.o.status_line:
             sys.stdout.write("\n")
         info = self.info()
-        self.writer.close(info, seconds)
+        with self.output.lock:
+            self.output.writer.close(info, seconds)
         return info
 
     def _install_signals(self):

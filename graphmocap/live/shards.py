@@ -1,0 +1,435 @@
+"""The trackers of ``graphmocap live``: every body in this process, or the bodies sharded over worker processes.
+
+Bodies are independent, so ``live --workers N`` splits them into N contiguous groups, each tracked by a
+worker process (start method ``spawn``: liblsl and ``fork`` do not mix). Per frame the session decodes
+the sample once and sends each worker the planes of its bodies (one flat float64 buffer,
+:func:`~graphmocap.live.decode.pack`); each worker pushes them through its bodies'
+:class:`~graphmocap.engine.recorder.FixedLagRecorder` (the code behind ``graphmocap track``) and sends
+back the frame's poses and, every ``emit_every`` frames, the final rows that left the window. A
+collector thread of the session puts the workers' answers back together in frame order and hands them
+to :class:`~graphmocap.live.writer.LiveOutput`. The numbers do not depend on the sharding.
+
+A worker that dies (or raises) is reported with one error line; its bodies get ``failed`` rows from
+the first frame whose final row it had not delivered (the rest of the session keeps tracking).
+
+Messages (``send_bytes``; first byte the kind): to a worker ``F`` + a packed frame, ``X`` + final
+updates (flush the window and stop); from a worker ``R`` ready, ``P`` + float64 ``[row, poses]``,
+``C`` + pickled final rows, ``D`` + pickled ``{resets, cpu_s}`` (done), ``E`` + an error line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import multiprocessing.connection as mpc
+import os
+import pickle
+import signal
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+
+import numpy as np
+
+from graphmocap.core.model import RigidBody
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.recorder import FixedLagRecorder
+from graphmocap.live.decode import FrameSet, pack, unpack
+from graphmocap.live.writer import POSE_WIDTH, STATUS_CONFIDENCE, LiveOutput, pose_block
+
+__all__ = ["ShardCore", "LocalShards", "ProcessShards", "default_workers", "split_bodies", "warm_up"]
+
+#: Thread counts of the numeric libraries in a worker (one core each: N workers on N cores).
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+_STATUS_OF = {v: k for k, v in STATUS_CONFIDENCE.items()}
+#: Bodies one core keeps at 300 Hz with room to spare (fixed-lag, 12 cameras, lagged covariance on).
+BODIES_PER_CORE = 4
+
+
+def default_workers(n_bodies: int, cores: int | None = None) -> int:
+    """Worker processes for ``n_bodies``: 1 (in this process) up to :data:`BODIES_PER_CORE` bodies, else one per
+    :data:`BODIES_PER_CORE` bodies, at most one per core."""
+    if cores is None:
+        try:
+            cores = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            cores = os.cpu_count() or 1
+    if n_bodies <= BODIES_PER_CORE:
+        return 1
+    return max(1, min(cores, -(-n_bodies // BODIES_PER_CORE), n_bodies))
+
+
+def split_bodies(n_bodies: int, n_workers: int) -> list[tuple[int, int]]:
+    """``n_workers`` contiguous ranges ``[b0, b1)`` of bodies, sizes differing by at most one."""
+    edges = np.linspace(0, n_bodies, n_workers + 1).round().astype(int)
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True) if b > a]
+
+
+def warm_up(cfg: SmootherConfig) -> None:
+    """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
+    from graphmocap.engine.recorder import track_fixed_lag
+    from graphmocap.sim.ring import ring_take
+
+    track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), dataclasses.replace(cfg, covariance=False))
+
+
+class ShardCore:
+    """The recorders of a group of bodies: a frame's planes in, its poses out, final rows every ``emit_every`` frames.
+
+    Parameters
+    ----------
+    bodies, configs, rate_hz : the bodies, their settings (numeric q), the nominal frame rate
+    emit_every : final rows are handed out after frames ``row`` with ``(row + 1) % emit_every == 0``
+    first_row : the first frame pushed (a stand-in for a dead worker starts mid-take)
+    """
+
+    def __init__(
+        self,
+        bodies: tuple[RigidBody, ...],
+        configs: dict[str, SmootherConfig],
+        rate_hz: float,
+        emit_every: int,
+        first_row: int = 0,
+    ) -> None:
+        self.bodies = bodies
+        self.recorders = [FixedLagRecorder(b.name, configs[b.name], rate_hz) for b in bodies]
+        for rec in self.recorders:
+            rec.first_frame = rec.n_pushed = rec.n_final = first_row
+        self.emit_every = max(1, int(emit_every))
+        self.next_row = first_row
+
+    def frame(self, row: int, fs: FrameSet) -> tuple[np.ndarray, list[str], list | None]:
+        """Push frame ``row`` (``fs``: these bodies' planes): (poses (B · POSE_WIDTH,), statuses, final rows or None)."""
+        block = np.empty(POSE_WIDTH * len(self.recorders))
+        statuses = []
+        for j, rec in enumerate(self.recorders):
+            est = rec.push(fs.body(j, row))
+            pose_block(block[POSE_WIDTH * j : POSE_WIDTH * (j + 1)], est.pose, est.status)
+            statuses.append(est.status)
+        self.next_row = row + 1
+        chunks = self.pop_final() if (row + 1) % self.emit_every == 0 else None
+        return block, statuses, chunks
+
+    def pop_final(self) -> list:
+        """Per body ``(rows, first frame)``: the rows that left the window since the last call."""
+        out = []
+        for rec in self.recorders:
+            f0 = rec.first_frame
+            out.append((rec.pop_final(), f0))
+        return out
+
+    def finish(self, final_updates: int = 0) -> list:
+        """Flush every window: per body ``(rows, first frame)`` of the rows not handed out yet."""
+        out = []
+        for rec in self.recorders:
+            f0 = rec.first_frame
+            out.append((rec.finish(final_updates), f0))
+        return out
+
+    def resets(self) -> dict[str, int]:
+        return {rec.body: int(rec.tracker.resets) for rec in self.recorders}
+
+
+class LocalShards:
+    """Every body in this process (``--workers 1``): each frame is tracked and published at once."""
+
+    def __init__(self, core: ShardCore, output: LiveOutput) -> None:
+        self.core, self.output = core, output
+
+    def send(self, row: int, fs: FrameSet) -> None:
+        block, statuses, chunks = self.core.frame(row, fs)
+        self.output.poses(row, block, statuses)
+        if chunks is not None:
+            self.output.final(chunks)
+
+    def finish(self, final_updates: int) -> None:
+        self.output.final(self.core.finish(final_updates))
+
+    def resets(self) -> dict[str, int]:
+        return self.core.resets()
+
+    def workers_info(self) -> list[dict]:
+        return []
+
+    def close(self) -> None:
+        pass
+
+
+def _worker_main(conn, bodies, configs, rate_hz: float, emit_every: int) -> None:
+    """A shard worker: track the frames that come in until ``X`` (or the session's end of the pipe closes)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the session stops us
+    try:
+        core = ShardCore(bodies, configs, rate_hz, emit_every)
+        warm_up(configs[bodies[0].name])
+        conn.send_bytes(b"R")
+        while True:
+            msg = conn.recv_bytes()
+            if msg[:1] == b"F":
+                row, fs = unpack(msg[1:])
+                block, _, chunks = core.frame(row, fs)
+                conn.send_bytes(b"P" + np.concatenate([[float(row)], block]).tobytes())
+                if chunks is not None:
+                    conn.send_bytes(b"C" + pickle.dumps(chunks, protocol=pickle.HIGHEST_PROTOCOL))
+            elif msg[:1] == b"X":
+                conn.send_bytes(b"C" + pickle.dumps(core.finish(int(msg[1:])), protocol=pickle.HIGHEST_PROTOCOL))
+                conn.send_bytes(b"D" + pickle.dumps({"resets": core.resets(), "cpu_s": time.process_time()}))
+                return
+    except (EOFError, OSError, BrokenPipeError):
+        return  # the session went away
+    except BaseException as exc:  # noqa: BLE001 - reported by the session as one line
+        try:
+            conn.send_bytes(b"E" + f"{type(exc).__name__}: {' '.join(str(exc).split())}".encode())
+        except OSError:
+            pass
+
+
+@dataclasses.dataclass
+class _Worker:
+    index: int
+    b0: int
+    b1: int
+    process: mp.process.BaseProcess
+    conn: mpc.Connection
+    poses: deque = dataclasses.field(default_factory=deque)  # float64 [row, poses] not published yet
+    chunks: deque = dataclasses.field(default_factory=deque)  # final rows not written yet
+    chunk_end: int = 0  # end of the final rows received so far
+    alive: bool = True  # messages may still come
+    done: bool = False
+    error: str = ""
+    stand_in: ShardCore | None = None  # after a death: failed rows from stand_in_from on
+    stand_in_from: int = 0
+    resets: dict = dataclasses.field(default_factory=dict)
+    cpu_s: float = float("nan")
+
+
+class ProcessShards:
+    """Bodies sharded over ``n_workers`` worker processes (see the module docstring).
+
+    Parameters
+    ----------
+    bodies, configs, rate_hz, emit_every : as :class:`ShardCore`
+    n_workers : worker processes (at most one per body)
+    output : where the poses and final rows go (from the collector thread)
+    time_of : tracker time of a row (for the stand-in of a dead worker)
+    log : one-line messages
+    start_timeout_s : how long a worker may take to start (imports, numba cache) before the session gives up
+    """
+
+    def __init__(
+        self,
+        bodies: tuple[RigidBody, ...],
+        configs: dict[str, SmootherConfig],
+        rate_hz: float,
+        emit_every: int,
+        n_workers: int,
+        output: LiveOutput,
+        time_of: Callable[[int], float],
+        log: Callable[[str], None],
+        start_timeout_s: float = 300.0,
+    ) -> None:
+        self.bodies, self.configs, self.rate_hz, self.emit_every = bodies, configs, rate_hz, emit_every
+        self.output, self.time_of, self.log = output, time_of, log
+        self.finishing = False
+        self.final_updates = 0
+        self._kick = threading.Event()  # a frame was sent (wakes the collector when no worker is left)
+        self.workers: list[_Worker] = []
+        ctx = mp.get_context("spawn")
+        old = {k: os.environ.get(k) for k in WORKER_ENV}
+        os.environ.update(WORKER_ENV)  # the spawned interpreters start with one thread per numeric library
+        try:
+            for i, (b0, b1) in enumerate(split_bodies(len(bodies), n_workers)):
+                parent, child = ctx.Pipe(duplex=True)
+                sub = {b.name: configs[b.name] for b in bodies[b0:b1]}
+                p = ctx.Process(
+                    target=_worker_main,
+                    args=(child, bodies[b0:b1], sub, rate_hz, emit_every),
+                    name=f"graphmocap-live-worker{i}",
+                    daemon=True,
+                )
+                p.start()
+                child.close()
+                self.workers.append(_Worker(i, b0, b1, p, parent))
+        finally:
+            for k, v in old.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        t_end = time.monotonic() + start_timeout_s
+        for w in self.workers:
+            msg = b""
+            try:
+                if w.conn.poll(max(0.0, t_end - time.monotonic())):
+                    msg = w.conn.recv_bytes()
+            except (EOFError, OSError):
+                pass
+            if msg != b"R":
+                self.close()
+                why = msg[1:].decode(errors="replace") if msg[:1] == b"E" else f"exit code {w.process.exitcode}"
+                raise RuntimeError(f"live worker {w.index} ({self._names(w)}) did not start: {why or 'timed out'}")
+        self.thread = threading.Thread(target=self._collect, name="graphmocap-live-collector", daemon=True)
+        self.thread.start()
+
+    def _names(self, w: _Worker) -> str:
+        return ", ".join(b.name for b in self.bodies[w.b0 : w.b1])
+
+    # ------------------------------------------------------------------ session side
+    def send(self, row: int, fs: FrameSet) -> None:
+        """Frame ``row`` to every worker (its bodies' planes only)."""
+        for w in self.workers:
+            if w.stand_in is None:
+                try:
+                    w.conn.send_bytes(b"F" + pack(fs, row, w.b0, w.b1))
+                except OSError:
+                    pass  # the collector reports the death
+        self._kick.set()
+
+    def finish(self, final_updates: int, timeout_s: float = 120.0) -> None:
+        """Flush every window and wait for the last rows (a worker that does not answer counts as dead)."""
+        self.final_updates = int(final_updates)
+        self.finishing = True
+        for w in self.workers:
+            if w.stand_in is None:
+                try:
+                    w.conn.send_bytes(b"X" + str(self.final_updates).encode())
+                except OSError:
+                    pass
+        self._kick.set()
+        self.thread.join(timeout_s)
+        if self.thread.is_alive():
+            for w in self.workers:
+                if w.alive:
+                    w.error = w.error or f"no answer within {timeout_s:g} s at the end"
+                    w.process.kill()
+            self.thread.join(30.0)
+
+    def resets(self) -> dict[str, int]:
+        out = {}
+        for w in self.workers:
+            out.update(w.resets)
+        return out
+
+    def workers_info(self) -> list[dict]:
+        return [
+            {
+                "pid": w.process.pid,
+                "bodies": [b.name for b in self.bodies[w.b0 : w.b1]],
+                "alive": w.stand_in is None,
+                "error": w.error,
+                "cpu_s": w.cpu_s,
+            }
+            for w in self.workers
+        ]
+
+    def close(self) -> None:
+        for w in self.workers:
+            try:
+                w.conn.close()
+            except OSError:
+                pass
+        for w in self.workers:
+            w.process.join(5.0)
+            if w.process.is_alive():
+                w.process.kill()
+                w.process.join(5.0)
+
+    # ------------------------------------------------------------------ collector thread
+    def _collect(self) -> None:
+        try:
+            while True:
+                live = {w.conn: w for w in self.workers if w.alive}
+                if not live:
+                    if self.finishing:
+                        break
+                    # every worker gone: the stand-ins answer each frame as it is sent
+                    self._kick.wait(0.5)
+                    self._kick.clear()
+                for conn in mpc.wait(list(live), timeout=0.5) if live else ():
+                    self._receive(live[conn])
+                self._publish()
+            self._publish()
+            for w in self.workers:
+                if w.stand_in is not None:
+                    w.chunks.append(w.stand_in.finish(self.final_updates))
+            self._emit()
+        except BaseException as exc:  # noqa: BLE001 - one line, the session finishes what it has
+            self.log(f"graphmocap live: error: collecting the workers' results failed: {type(exc).__name__}: {exc}")
+
+    def _receive(self, w: _Worker) -> None:
+        try:
+            msg = w.conn.recv_bytes()
+        except (EOFError, OSError):
+            self._died(w)
+            return
+        kind = msg[:1]
+        if kind == b"P":
+            w.poses.append(np.frombuffer(msg[1:], float))
+        elif kind == b"C":
+            chunks = pickle.loads(msg[1:])
+            w.chunks.append(chunks)
+            w.chunk_end = chunks[0][1] + chunks[0][0].n_frames
+        elif kind == b"D":
+            done = pickle.loads(msg[1:])
+            w.resets, w.cpu_s = done["resets"], done["cpu_s"]
+            w.alive, w.done = False, True
+        elif kind == b"E":
+            w.error = msg[1:].decode(errors="replace")
+            self._died(w)
+
+    def _died(self, w: _Worker) -> None:
+        """``w`` is gone: its bodies get failed rows from the first frame whose final row it did not deliver."""
+        w.alive = False
+        w.process.join(1.0)
+        why = w.error or f"exit code {w.process.exitcode}"
+        w.error = why
+        s = w.chunk_end
+        bodies = self.bodies[w.b0 : w.b1]
+        w.stand_in = ShardCore(bodies, self.configs, self.rate_hz, self.emit_every, first_row=s)
+        w.stand_in_from = s
+        self.log(
+            f"graphmocap live: error: worker {w.index} (pid {w.process.pid}, bodies {self._names(w)}) died ({why}); "
+            f"those bodies are failed from frame {s} on"
+        )
+        for r in range(s, self.output.next_row):  # rows already published: their final rows are lost
+            self._stand_in_frame(w, r)
+
+    def _stand_in_frame(self, w: _Worker, row: int) -> np.ndarray:
+        block, _, chunks = w.stand_in.frame(row, FrameSet.empty(self.time_of(row), w.b1 - w.b0))
+        if chunks is not None:
+            w.chunks.append(chunks)
+        return block
+
+    def _publish(self) -> None:
+        """Publish every frame whose poses are all in (frame order), then the final rows that are complete."""
+        out = self.output
+        while out.pending:
+            row = out.pending[0][0]
+            blocks = []
+            for w in self.workers:
+                while w.poses and int(w.poses[0][0]) < row:
+                    w.poses.popleft()  # a dead worker's poses of frames its stand-in covers
+                if w.stand_in is not None and row >= w.stand_in_from:
+                    blocks.append(None)
+                elif w.poses:
+                    blocks.append(w.poses[0])
+                else:
+                    return  # wait for this worker
+            parts = []
+            for w, x in zip(self.workers, blocks, strict=True):
+                if x is None:
+                    parts.append(self._stand_in_frame(w, row))
+                else:
+                    w.poses.popleft()
+                    parts.append(x[1:])
+            block = np.concatenate(parts)
+            statuses = [_STATUS_OF[float(c)] for c in block[POSE_WIDTH - 1 :: POSE_WIDTH]]
+            out.poses(row, block, statuses)
+        self._emit()
+
+    def _emit(self) -> None:
+        while self.workers and all(w.chunks for w in self.workers):
+            chunks = []
+            for w in self.workers:
+                chunks += w.chunks.popleft()
+            self.output.final(chunks)
