@@ -2,17 +2,20 @@
 
 A simulated take (12-camera ring, N six-marker plates, 300 Hz, raw readings) is replayed in real time
 by ``graphmocap replay``'s function (one process, the take simulated in memory) into ``graphmocap live``
-(another); this script subscribes to the
-pose stream and stamps every sample's arrival with ``pylsl.local_clock``. The latency of a frame is
-arrival − the sample's timestamp (the frame's measurement time, i.e. when replay sent it).
+(another, with ``--workers`` shard processes of its own); this script subscribes to the pose stream and
+stamps every sample's arrival with ``pylsl.local_clock`` (one ``pull_sample`` per sample). The latency of
+a frame is arrival − the sample's timestamp (the frame's measurement time, i.e. when replay sent it).
 
-Reported per body count: frames sent, pose samples received, frames lost (sent − received; 0 without
-faults; frames still queued when live stops ``--grace`` s after the take's end count as lost), latency
-p50/p99/max, live's own figures (sample taken → pose pushed, tracker update time),
-live's CPU use (process time / wall time of the session; 100 % = one core) and, when live does not keep
-up, how long after the last frame it finished (the backlog).
+Reported per (bodies, workers): frames sent, pose samples received, frames lost (sent − received; 0
+without faults; frames still queued when live stops ``--grace`` s after the take's end count as lost),
+end-to-end latency p50/p99/max, where it goes (replay pushing late after the stamp; stamp → live took
+the sample; live's sample → pose pushed), the tracker update per body, CPU use per process (process time
+/ wall time; 100 % = one core): live's main process, each shard worker, the replay, this script's
+inlets; and, when live does not keep up, how long after the last frame it finished (the backlog).
 
-    python benchmarks/bench_live.py                    # 60 s each, 10 bodies and 1 body
+    python benchmarks/bench_live.py --seconds 60 --bodies 1 10                # live's default workers
+    python benchmarks/bench_live.py --seconds 60 --bodies 10 --workers 1 2     # side by side
+    python benchmarks/bench_live.py --seconds 10 --bodies 1 --pull-chunk-too   # the first version's inlet too
     python benchmarks/bench_live.py --seconds 10 --bodies 1 --json live.json
 
 Every process uses a copy of the repository's machine-scope LSL configuration (loopback only) on
@@ -64,7 +67,7 @@ def readings_of(take) -> np.ndarray:
     return u
 
 
-def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) -> None:
+def listen(name: str, got: list, ready: threading.Event, stop: threading.Event, chunk_timeout: float = 0.0) -> None:
     import pylsl
 
     from graphmocap.live.lsl import resolve
@@ -75,6 +78,11 @@ def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) 
     inlet.open_stream(10.0)
     ready.set()
     while not stop.is_set():
+        if chunk_timeout > 0:  # the first version of this benchmark (--pull-chunk-too: side by side)
+            chunk, stamps = inlet.pull_chunk(timeout=chunk_timeout, max_samples=4096)
+            now = pylsl.local_clock()
+            got.extend((x[0], ts, now) for x, ts in zip(chunk, stamps, strict=True))
+            continue
         # one sample at a time, stamped as it arrives: pull_chunk(timeout=T) waits until max_samples came or T
         # passed, which alone added ~T/2 to every figure (the "27 ms" of the first measurement, T = 50 ms)
         x, ts = inlet.pull_sample(timeout=0.1)
@@ -84,7 +92,9 @@ def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) 
     del inlet
 
 
-def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float, workers: int | None) -> dict:
+def run_one(
+    n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float, workers: int | None, chunk_too: bool
+) -> dict:
     # the take's bodies (and rig) as files for live; the replay process simulates the take in memory (a
     # 10-body minute is 13 million readings: writing and parsing that CSV would dominate the run)
     work.mkdir(parents=True, exist_ok=True)
@@ -111,6 +121,10 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         threading.Thread(target=listen, args=(pub, got, ready, stop), daemon=True),
         threading.Thread(target=listen, args=(f"{pub}-smoothed", [], ready2, stop), daemon=True),
     ]
+    got_chunk: list = []
+    if chunk_too:
+        args = (pub, got_chunk, threading.Event(), stop, 0.05)
+        threads.append(threading.Thread(target=listen, args=args, daemon=True))
     for t in threads:
         t.start()
     replay = subprocess.Popen(
@@ -138,6 +152,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     info = doc["info"]
     arr = np.array(got) if got else np.zeros((0, 3))
     lat_ms = (arr[:, 2] - arr[:, 1]) * 1e3
+    chunk_ms = np.diff(np.array(got_chunk)[:, 1:], axis=1)[:, 0] * 1e3 if got_chunk else np.zeros(0)
     n = int(round(seconds * rate_hz))
     rep = json.loads(replay_out.strip().splitlines()[-1])
     wall = max(doc["seconds"], 1e-9)
@@ -171,6 +186,8 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         "stopped_by": info["stopped_by"],
         "live_frames_per_s": info["frames_out"] / max(doc["seconds"], 1e-9),
         "replay_frames_sent": rep["frames_sent"],
+        "e2e_ms_p50_pull_chunk_50ms": float(np.percentile(chunk_ms, 50)) if chunk_ms.size else float("nan"),
+        "e2e_ms_p99_pull_chunk_50ms": float(np.percentile(chunk_ms, 99)) if chunk_ms.size else float("nan"),
     }
 
 
@@ -200,6 +217,12 @@ def _line(r: dict) -> str:
         f"{' + workers ' + wcpu + ' %' if wcpu else ''}, replay {r['replay_cpu_percent']:.0f} %, "
         f"inlets {r['bench_inlets_cpu_percent']:.0f} %; stopped by {r['stopped_by']} "
         f"{r['finished_after_last_frame_s']:.1f} s after the last frame"
+        + (
+            f"; measured with pull_chunk(timeout=50 ms) instead: p50 {r['e2e_ms_p50_pull_chunk_50ms']:.2f} ms, "
+            f"p99 {r['e2e_ms_p99_pull_chunk_50ms']:.2f} ms"
+            if r["e2e_ms_p50_pull_chunk_50ms"] == r["e2e_ms_p50_pull_chunk_50ms"]
+            else ""
+        )
     )
 
 
@@ -216,13 +239,18 @@ def main() -> int:
     ap.add_argument(
         "--workers", type=int, nargs="+", default=[None], help="live --workers values to run (default: live's own)"
     )
+    ap.add_argument(
+        "--pull-chunk-too",
+        action="store_true",
+        help="a third inlet measures as the first version did (pull_chunk, 50 ms timeout), side by side",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this file")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
         for nb in args.bodies:
             for nw in args.workers:
-                r = run_one(nb, args.seconds, args.rate, Path(tmp) / f"w{nw}", args.grace, nw)
+                r = run_one(nb, args.seconds, args.rate, Path(tmp) / f"w{nw}", args.grace, nw, args.pull_chunk_too)
                 rows.append(r)
                 print(_line(r), flush=True)
     if args.json:

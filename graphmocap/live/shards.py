@@ -161,8 +161,9 @@ def _worker_main(conn, bodies, configs, rate_hz: float, emit_every: int) -> None
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the session stops us
     try:
         core = ShardCore(bodies, configs, rate_hz, emit_every)
-        warm_up(configs[bodies[0].name])
-        conn.send_bytes(b"R")
+        t0 = time.perf_counter()
+        warm_up(configs[bodies[0].name])  # the numba kernels load from the disk cache (compiled: ~10 s more)
+        conn.send_bytes(b"R" + pickle.dumps({"warm_up_s": time.perf_counter() - t0}))
         while True:
             msg = conn.recv_bytes()
             if msg[:1] == b"F":
@@ -201,6 +202,8 @@ class _Worker:
     stand_in_from: int = 0
     resets: dict = dataclasses.field(default_factory=dict)
     cpu_s: float = float("nan")
+    start_s: float = float("nan")  # spawn → ready (imports, warm-up)
+    warm_up_s: float = float("nan")
 
 
 class ProcessShards:
@@ -256,7 +259,8 @@ class ProcessShards:
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
-        t_end = time.monotonic() + start_timeout_s
+        t_spawn = time.monotonic()
+        t_end = t_spawn + start_timeout_s
         for w in self.workers:
             msg = b""
             try:
@@ -264,10 +268,17 @@ class ProcessShards:
                     msg = w.conn.recv_bytes()
             except (EOFError, OSError):
                 pass
-            if msg != b"R":
+            if msg[:1] == b"R":
+                w.start_s, w.warm_up_s = time.monotonic() - t_spawn, pickle.loads(msg[1:])["warm_up_s"]
+            else:
                 self.close()
-                why = msg[1:].decode(errors="replace") if msg[:1] == b"E" else f"exit code {w.process.exitcode}"
-                raise RuntimeError(f"live worker {w.index} ({self._names(w)}) did not start: {why or 'timed out'}")
+                if msg[:1] == b"E":
+                    why = msg[1:].decode(errors="replace")
+                elif w.process.exitcode is not None:
+                    why = f"exit code {w.process.exitcode}"
+                else:
+                    why = f"not ready within {start_timeout_s:g} s"
+                raise RuntimeError(f"live worker {w.index} ({self._names(w)}) did not start: {why}")
         self.thread = threading.Thread(target=self._collect, name="graphmocap-live-collector", daemon=True)
         self.thread.start()
 
@@ -318,6 +329,8 @@ class ProcessShards:
                 "alive": w.stand_in is None,
                 "error": w.error,
                 "cpu_s": w.cpu_s,
+                "start_s": w.start_s,
+                "warm_up_s": w.warm_up_s,
             }
             for w in self.workers
         ]
