@@ -204,6 +204,10 @@ class LiveSession:
             raise LiveError(f"the source {o.source!r} went away before its data could be opened") from None
 
     # ------------------------------------------------------------------ per frame
+    def _shard_error(self) -> None:
+        self.stop_reason = "error"
+        self.stop.set()
+
     def _row_time(self, row: int) -> float:
         """Tracker time of result row ``row`` (rows count the frames from the first one received)."""
         return self.layout.frame_time(self.first_equiv + row)

@@ -24,6 +24,7 @@ import multiprocessing as mp
 import multiprocessing.connection as mpc
 import os
 import pickle
+import select
 import signal
 import threading
 import time
@@ -195,6 +196,7 @@ class _Worker:
     poses: deque = dataclasses.field(default_factory=deque)  # float64 [row, poses] not published yet
     chunks: deque = dataclasses.field(default_factory=deque)  # final rows not written yet
     chunk_end: int = 0  # end of the final rows received so far
+    chunk_count: int = 0  # final-row messages received so far (the one of frame row r is ((r + 1) // emit_every))
     alive: bool = True  # messages may still come
     done: bool = False
     error: str = ""
@@ -217,6 +219,7 @@ class ProcessShards:
     time_of : tracker time of a row (for the stand-in of a dead worker)
     log : one-line messages
     start_timeout_s : how long a worker may take to start (imports, numba cache) before the session gives up
+    on_error : called (collector thread) when the results cannot be put together: the session should stop
     """
 
     def __init__(
@@ -230,12 +233,15 @@ class ProcessShards:
         time_of: Callable[[int], float],
         log: Callable[[str], None],
         start_timeout_s: float = 300.0,
+        on_error: Callable[[], None] | None = None,
     ) -> None:
         self.bodies, self.configs, self.rate_hz, self.emit_every = bodies, configs, rate_hz, emit_every
         self.output, self.time_of, self.log = output, time_of, log
         self.finishing = False
         self.final_updates = 0
         self._kick = threading.Event()  # a frame was sent (wakes the collector when no worker is left)
+        self.broken = False  # the collector failed: answers are drained, nothing more is published
+        self.on_error = on_error
         self.workers: list[_Worker] = []
         ctx = mp.get_context("spawn")
         old = {k: os.environ.get(k) for k in WORKER_ENV}
@@ -289,12 +295,22 @@ class ProcessShards:
     def send(self, row: int, fs: FrameSet) -> None:
         """Frame ``row`` to every worker (its bodies' planes only)."""
         for w in self.workers:
-            if w.stand_in is None:
+            if w.stand_in is None and w.alive:
+                if not select.select([], [w.conn.fileno()], [], 0)[1] and not self._writable(w):
+                    continue
                 try:
                     w.conn.send_bytes(b"F" + pack(fs, row, w.b0, w.b1))
                 except OSError:
                     pass  # the collector reports the death
         self._kick.set()
+
+    def _writable(self, w: _Worker, hung_s: float = 10.0) -> bool:
+        """Wait up to ``hung_s`` for room in ``w``'s pipe; a worker that reads nothing that long is killed."""
+        if select.select([], [w.conn.fileno()], [], hung_s)[1]:
+            return True
+        w.error = f"hung (read no frame for {hung_s:g} s)"
+        w.process.kill()  # the collector sees the end of its pipe and reports it
+        return False
 
     def finish(self, final_updates: int, timeout_s: float = 120.0) -> None:
         """Flush every window and wait for the last rows (a worker that does not answer counts as dead)."""
@@ -349,25 +365,40 @@ class ProcessShards:
 
     # ------------------------------------------------------------------ collector thread
     def _collect(self) -> None:
-        try:
-            while True:
-                live = {w.conn: w for w in self.workers if w.alive}
-                if not live:
-                    if self.finishing:
-                        break
-                    # every worker gone: the stand-ins answer each frame as it is sent
-                    self._kick.wait(0.5)
-                    self._kick.clear()
-                for conn in mpc.wait(list(live), timeout=0.5) if live else ():
-                    self._receive(live[conn])
-                self._publish()
-            self._publish()
+        while True:
+            live = {w.conn: w for w in self.workers if w.alive}
+            if not live:
+                if self.finishing:
+                    break
+                # every worker gone: the stand-ins answer each frame as it is sent
+                self._kick.wait(0.5)
+                self._kick.clear()
+            for conn in mpc.wait(list(live), timeout=0.5) if live else ():
+                self._receive(live[conn])
+            self._guarded(self._publish)
+        self._guarded(self._publish)
+        for w in self.workers:
+            if w.stand_in is not None and not self.broken:
+                w.chunks.append(w.stand_in.finish(self.final_updates))
+        self._guarded(self._emit)
+
+    def _guarded(self, step: Callable[[], None]) -> None:
+        """Run ``step``; a failure is one error line, and from then on the answers are only drained (the
+        workers never block on a full pipe) while the session stops."""
+        if self.broken:
             for w in self.workers:
-                if w.stand_in is not None:
-                    w.chunks.append(w.stand_in.finish(self.final_updates))
-            self._emit()
-        except BaseException as exc:  # noqa: BLE001 - one line, the session finishes what it has
-            self.log(f"graphmocap live: error: collecting the workers' results failed: {type(exc).__name__}: {exc}")
+                w.poses.clear()
+                w.chunks.clear()
+            return
+        try:
+            step()
+        except Exception as exc:  # noqa: BLE001 - one line, the session finishes what it has
+            self.broken = True
+            self.log(
+                f"graphmocap live: error: putting the workers' results together failed: {type(exc).__name__}: {exc}"
+            )
+            if self.on_error is not None:
+                self.on_error()
 
     def _receive(self, w: _Worker) -> None:
         try:
@@ -382,6 +413,7 @@ class ProcessShards:
             chunks = pickle.loads(msg[1:])
             w.chunks.append(chunks)
             w.chunk_end = chunks[0][1] + chunks[0][0].n_frames
+            w.chunk_count += 1
         elif kind == b"D":
             done = pickle.loads(msg[1:])
             w.resets, w.cpu_s = done["resets"], done["cpu_s"]
@@ -409,8 +441,11 @@ class ProcessShards:
 
     def _stand_in_frame(self, w: _Worker, row: int) -> np.ndarray:
         block, _, chunks = w.stand_in.frame(row, FrameSet.empty(self.time_of(row), w.b1 - w.b0))
-        if chunks is not None:
+        # the stand-in starts at the end of the worker's last final rows, before the frame that sent them:
+        # the (empty) final rows of the frames up to that one were the worker's
+        if chunks is not None and (row + 1) // self.emit_every > w.chunk_count:
             w.chunks.append(chunks)
+            w.chunk_count += 1
         return block
 
     def _publish(self) -> None:
