@@ -223,10 +223,21 @@ class SourceLayout:
         return out
 
     def _slot_of(self, camera: np.ndarray, marker: np.ndarray) -> np.ndarray:
-        table = {(int(c), int(m)): s for s, (c, m) in enumerate(zip(self.cameras, self.markers, strict=True))}
-        return np.array(
-            [table.get((int(c), int(m)), -1) for c, m in zip(camera, marker, strict=True)], np.int64
-        ).reshape(-1)
+        """(N,) slot of each (camera, marker) pair, −1 where the layout has none (one table lookup)."""
+        camera = np.asarray(camera, np.int64).reshape(-1)
+        marker = np.asarray(marker, np.int64).reshape(-1)
+        if "_slot_table" not in self.__dict__:
+            cams, marks = np.unique(self.cameras), np.unique(self.markers)
+            table = np.full((cams.size, marks.size), -1, np.int64)  # dense: the slots are (nearly) a full grid
+            table[np.searchsorted(cams, self.cameras), np.searchsorted(marks, self.markers)] = np.arange(self.n_slots)
+            object.__setattr__(self, "_slot_table", (cams, marks, table))
+        cams, marks, table = self.__dict__["_slot_table"]
+        if not (cams.size and marks.size):
+            return np.full(camera.shape, -1, np.int64)
+        ci = np.clip(np.searchsorted(cams, camera), 0, cams.size - 1)
+        mi = np.clip(np.searchsorted(marks, marker), 0, marks.size - 1)
+        hit = (cams[ci] == camera) & (marks[mi] == marker)
+        return np.where(hit, table[ci, mi], -1)
 
     # ------------------------------------------------------------------ decode
     def decode(self, sample: np.ndarray, known_cameras: np.ndarray | None = None) -> DecodedFrame:

@@ -79,7 +79,8 @@ def replay(
     if wait_s > 0:
         outlet.wait_for_consumers(wait_s)
     period = 1.0 / (take.rate_hz * speed)
-    block = max(1, int(round(take.rate_hz)))  # frames encoded at a time (about one second)
+    # frames encoded at a time: ~0.1 s, so that encoding the next block (a few ms) delays no sample much
+    block = max(1, int(round(take.rate_hz / 10)))
     t0 = pylsl.local_clock()
     wall0 = time.monotonic()
     sent = 0

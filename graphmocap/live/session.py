@@ -1,12 +1,12 @@
 """``graphmocap live``: track the bodies of a live LSL source frame by frame and publish their poses.
 
-Per sample (one frame): decode the channels (:mod:`graphmocap.live.layout`), turn the readings into
-planes exactly as a take's are (:func:`~graphmocap.core.readings.planes_from_readings`,
-:class:`~graphmocap.engine.frames.BodyFrames` of a one-frame take), push each body's planes through its
+Per sample (one frame): decode the channels and turn them into every body's planes in one vectorised
+step, as a take's would be (:mod:`graphmocap.live.decode`), push each body's planes through its
 :class:`~graphmocap.engine.recorder.FixedLagRecorder` (the code behind ``graphmocap track --method
-fixed-lag``), publish the zero-latency poses, and append the rows that left the window to the result
-folder (and to the ``<name>-smoothed`` stream). Every sample is processed, in order; the numbers do not
-depend on timing.
+fixed-lag``) — in this process or in shard worker processes (:mod:`graphmocap.live.shards`) — publish
+the zero-latency poses, and append the rows that left the window to the result folder (and to the
+``<name>-smoothed`` stream; :mod:`graphmocap.live.writer`). Every sample is processed, in order; the
+numbers do not depend on timing or on the sharding.
 
 Faults
 ------

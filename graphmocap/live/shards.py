@@ -165,17 +165,24 @@ def _worker_main(conn, bodies, configs, rate_hz: float, emit_every: int) -> None
         t0 = time.perf_counter()
         warm_up(configs[bodies[0].name])  # the numba kernels load from the disk cache (compiled: ~10 s more)
         conn.send_bytes(b"R" + pickle.dumps({"warm_up_s": time.perf_counter() - t0}))
+        wait_s = send_s = 0.0  # waiting for frames, sending answers (a worker that keeps up mostly waits)
         while True:
+            t0 = time.perf_counter()
             msg = conn.recv_bytes()
+            t1 = time.perf_counter()
+            wait_s += t1 - t0
             if msg[:1] == b"F":
                 row, fs = unpack(msg[1:])
                 block, _, chunks = core.frame(row, fs)
+                t2 = time.perf_counter()
                 conn.send_bytes(b"P" + np.concatenate([[float(row)], block]).tobytes())
                 if chunks is not None:
                     conn.send_bytes(b"C" + pickle.dumps(chunks, protocol=pickle.HIGHEST_PROTOCOL))
+                send_s += time.perf_counter() - t2
             elif msg[:1] == b"X":
                 conn.send_bytes(b"C" + pickle.dumps(core.finish(int(msg[1:])), protocol=pickle.HIGHEST_PROTOCOL))
-                conn.send_bytes(b"D" + pickle.dumps({"resets": core.resets(), "cpu_s": time.process_time()}))
+                done = {"resets": core.resets(), "cpu_s": time.process_time(), "wait_s": wait_s, "send_s": send_s}
+                conn.send_bytes(b"D" + pickle.dumps(done))
                 return
     except (EOFError, OSError, BrokenPipeError):
         return  # the session went away
@@ -205,6 +212,8 @@ class _Worker:
     resets: dict = dataclasses.field(default_factory=dict)
     cpu_s: float = float("nan")
     start_s: float = float("nan")  # spawn → ready (imports, warm-up)
+    wait_s: float = float("nan")  # waiting for frames (s)
+    send_s: float = float("nan")  # sending answers (s)
     warm_up_s: float = float("nan")
 
 
@@ -346,6 +355,8 @@ class ProcessShards:
                 "error": w.error,
                 "cpu_s": w.cpu_s,
                 "start_s": w.start_s,
+                "wait_s": w.wait_s,
+                "send_s": w.send_s,
                 "warm_up_s": w.warm_up_s,
             }
             for w in self.workers
@@ -416,7 +427,7 @@ class ProcessShards:
             w.chunk_count += 1
         elif kind == b"D":
             done = pickle.loads(msg[1:])
-            w.resets, w.cpu_s = done["resets"], done["cpu_s"]
+            w.resets, w.cpu_s, w.wait_s, w.send_s = done["resets"], done["cpu_s"], done["wait_s"], done["send_s"]
             w.alive, w.done = False, True
         elif kind == b"E":
             w.error = msg[1:].decode(errors="replace")
