@@ -93,7 +93,14 @@ def listen(name: str, got: list, ready: threading.Event, stop: threading.Event, 
 
 
 def run_one(
-    n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float, workers: int | None, chunk_too: bool
+    n_bodies: int,
+    seconds: float,
+    rate_hz: float,
+    work: Path,
+    grace: float,
+    workers: int | None,
+    chunk_too: bool,
+    covariance: bool = True,
 ) -> dict:
     # the take's bodies (and rig) as files for live; the replay process simulates the take in memory (a
     # 10-body minute is 13 million readings: writing and parsing that CSV would dominate the run)
@@ -102,7 +109,7 @@ def run_one(
     folder = work / f"take{n_bodies}"
     write_take(take, folder, readings=readings_of(take))
     cfg = work / "solver.yaml"
-    cfg.write_text("smoother:\n  q_rotation: 0.5\n  q_translation: 0.05\n")
+    cfg.write_text(f"smoother:\n  q_rotation: 0.5\n  q_translation: 0.05\n  covariance: {str(covariance).lower()}\n")
     src, pub = f"bench-src-{uuid.uuid4().hex[:6]}", f"bench-poses-{uuid.uuid4().hex[:6]}"
     env = dict(os.environ)
     live = subprocess.Popen(
@@ -159,6 +166,7 @@ def run_one(
     workers_cpu = [100.0 * w["cpu_s"] / wall for w in info.get("workers", [])]
     return {
         "bodies": n_bodies,
+        "covariance": covariance,
         "cameras": len(take.rig),
         "rate_hz": rate_hz,
         "seconds": seconds,
@@ -207,6 +215,7 @@ def _line(r: dict) -> str:
     wcpu = "+".join(f"{c:.0f}" for c in r["live_workers_cpu_percent"])
     return (
         f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz, {r['seconds']:g} s, "
+        f"covariance {'on' if r['covariance'] else 'off'}, "
         f"{r['live_workers']} worker(s): sent {r['frames_sent']}, received {r['poses_received']}, "
         f"lost {r['frames_lost']}; end-to-end p50 {r['e2e_ms_p50']:.2f} ms, p99 {r['e2e_ms_p99']:.2f} ms, "
         f"max {r['e2e_ms_max']:.1f} ms; replay push late p50 {r['replay_push_late_ms_p50']:.2f} ms "
@@ -240,6 +249,11 @@ def main() -> int:
         "--workers", type=int, nargs="+", default=[None], help="live --workers values to run (default: live's own)"
     )
     ap.add_argument(
+        "--no-covariance",
+        action="store_true",
+        help="smoother setting covariance: false (no lagged 6x6 covariance, no std columns; ~35 %% less per body)",
+    )
+    ap.add_argument(
         "--pull-chunk-too",
         action="store_true",
         help="a third inlet measures as the first version did (pull_chunk, 50 ms timeout), side by side",
@@ -250,7 +264,10 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
         for nb in args.bodies:
             for nw in args.workers:
-                r = run_one(nb, args.seconds, args.rate, Path(tmp) / f"w{nw}", args.grace, nw, args.pull_chunk_too)
+                work = Path(tmp) / f"b{nb}w{nw}"
+                r = run_one(
+                    nb, args.seconds, args.rate, work, args.grace, nw, args.pull_chunk_too, not args.no_covariance
+                )
                 rows.append(r)
                 print(_line(r), flush=True)
     if args.json:
