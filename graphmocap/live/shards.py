@@ -72,7 +72,8 @@ def warm_up(cfg: SmootherConfig) -> None:
     from graphmocap.engine.recorder import track_fixed_lag
     from graphmocap.sim.ring import ring_take
 
-    track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), dataclasses.replace(cfg, covariance=False))
+    # the settings of the session (covariance on or off takes other kernels), on a small take
+    track_fixed_lag(ring_take(6, 4, 30, np.random.default_rng(0)), cfg)
 
 
 class ShardCore:
@@ -157,36 +158,50 @@ class LocalShards:
         pass
 
 
+class _SessionGone(Exception):
+    """The session's end of the pipe is closed (or broken): the worker just ends."""
+
+
 def _worker_main(conn, bodies, configs, rate_hz: float, emit_every: int) -> None:
     """A shard worker: track the frames that come in until ``X`` (or the session's end of the pipe closes)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the whole group: the session stops us
+
+    def send(data: bytes) -> None:
+        try:
+            conn.send_bytes(data)
+        except OSError:
+            raise _SessionGone from None
+
     try:
         core = ShardCore(bodies, configs, rate_hz, emit_every)
         t0 = time.perf_counter()
         warm_up(configs[bodies[0].name])  # the numba kernels load from the disk cache (compiled: ~10 s more)
-        conn.send_bytes(b"R" + pickle.dumps({"warm_up_s": time.perf_counter() - t0}))
+        send(b"R" + pickle.dumps({"warm_up_s": time.perf_counter() - t0}))
         wait_s = send_s = 0.0  # waiting for frames, sending answers (a worker that keeps up mostly waits)
         while True:
             t0 = time.perf_counter()
-            msg = conn.recv_bytes()
+            try:
+                msg = conn.recv_bytes()
+            except (EOFError, OSError):
+                raise _SessionGone from None
             t1 = time.perf_counter()
             wait_s += t1 - t0
             if msg[:1] == b"F":
                 row, fs = unpack(msg[1:])
                 block, _, chunks = core.frame(row, fs)
                 t2 = time.perf_counter()
-                conn.send_bytes(b"P" + np.concatenate([[float(row)], block]).tobytes())
+                send(b"P" + np.concatenate([[float(row)], block]).tobytes())
                 if chunks is not None:
-                    conn.send_bytes(b"C" + pickle.dumps(chunks, protocol=pickle.HIGHEST_PROTOCOL))
+                    send(b"C" + pickle.dumps(chunks, protocol=pickle.HIGHEST_PROTOCOL))
                 send_s += time.perf_counter() - t2
             elif msg[:1] == b"X":
-                conn.send_bytes(b"C" + pickle.dumps(core.finish(int(msg[1:])), protocol=pickle.HIGHEST_PROTOCOL))
+                send(b"C" + pickle.dumps(core.finish(int(msg[1:])), protocol=pickle.HIGHEST_PROTOCOL))
                 done = {"resets": core.resets(), "cpu_s": time.process_time(), "wait_s": wait_s, "send_s": send_s}
-                conn.send_bytes(b"D" + pickle.dumps(done))
+                send(b"D" + pickle.dumps(done))
                 return
-    except (EOFError, OSError, BrokenPipeError):
-        return  # the session went away
-    except BaseException as exc:  # noqa: BLE001 - reported by the session as one line
+    except _SessionGone:
+        return
+    except BaseException as exc:  # noqa: BLE001 - reported by the session as one line (OSError of the work too)
         try:
             conn.send_bytes(b"E" + f"{type(exc).__name__}: {' '.join(str(exc).split())}".encode())
         except OSError:
@@ -436,9 +451,13 @@ class ProcessShards:
     def _died(self, w: _Worker) -> None:
         """``w`` is gone: its bodies get failed rows from the first frame whose final row it did not deliver."""
         w.alive = False
-        w.process.join(1.0)
-        why = w.error or f"exit code {w.process.exitcode}"
-        w.error = why
+        w.process.join(2.0)
+        code = w.process.exitcode
+        if code is None:  # its pipe ended while it runs: make sure it is gone, so that a send to it fails at once
+            w.process.kill()
+            w.process.join(5.0)
+        w.error = w.error or (f"exit code {code}" if code is not None else "its pipe closed while it ran; killed")
+        why = w.error
         s = w.chunk_end
         bodies = self.bodies[w.b0 : w.b1]
         w.stand_in = ShardCore(bodies, self.configs, self.rate_hz, self.emit_every, first_row=s)
