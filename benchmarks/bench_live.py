@@ -204,9 +204,7 @@ def replay_process(n_bodies: int, seconds: float, rate_hz: float, name: str) -> 
     from graphmocap.live.replay import replay
 
     take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies)
-    cpu0 = time.process_time()
-    rep = replay(take, readings_of(take), name=name, wait_s=120.0)
-    rep["cpu_s"] = time.process_time() - cpu0
+    rep = replay(take, readings_of(take), name=name, wait_s=120.0)  # cpu_s: of the playback only
     print(json.dumps(rep), flush=True)
     return 0
 

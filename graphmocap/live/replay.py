@@ -52,8 +52,9 @@ def replay(
 
     Returns
     -------
-    dict with ``frames_sent``, ``seconds`` (wall time of the playback) and ``push_late_ms_p50/p99/max``
-    (how long after its stamp each sample was pushed: the scheduling delay of this process).
+    dict with ``frames_sent``, ``seconds`` (wall time of the playback), ``cpu_s`` (this process's CPU time
+    during it) and ``push_late_ms_p50/p99/max`` (how long after its stamp each sample was pushed: the
+    scheduling delay of this process).
 
     Notes
     -----
@@ -82,7 +83,7 @@ def replay(
     # frames encoded at a time: ~0.1 s, so that encoding the next block (a few ms) delays no sample much
     block = max(1, int(round(take.rate_hz / 10)))
     t0 = pylsl.local_clock()
-    wall0 = time.monotonic()
+    wall0, cpu0 = time.monotonic(), time.process_time()
     sent = 0
     k = start_frame
     offset = 0  # frame counter of take frame k is k + offset (looping continues the counter)
@@ -111,22 +112,23 @@ def replay(
             k = stop_at
         if hold:
             stop.wait()
-            return _summary(sent, time.monotonic() - wall0, late)
+            return _summary(sent, time.monotonic() - wall0, time.process_time() - cpu0, late)
         end = np.full(layout.n_channels, np.nan)
         end[0] = END_OF_TAKE
         outlet.push_sample(end, t0 + sent * period)
         time.sleep(1.0)  # let the last samples leave before the outlet goes (a lost inlet drops its buffer)
     finally:
         del outlet
-    return _summary(sent, time.monotonic() - wall0, late)
+    return _summary(sent, time.monotonic() - wall0, time.process_time() - cpu0, late)
 
 
-def _summary(sent: int, seconds: float, late: np.ndarray) -> dict:
+def _summary(sent: int, seconds: float, cpu_s: float, late: np.ndarray) -> dict:
     x = late[: min(sent, late.size)] * 1e3
     p50, p99, mx = (np.percentile(x, 50), np.percentile(x, 99), x.max()) if x.size else (np.nan,) * 3
     return {
         "frames_sent": sent,
         "seconds": seconds,
+        "cpu_s": cpu_s,
         "push_late_ms_p50": float(p50),
         "push_late_ms_p99": float(p99),
         "push_late_ms_max": float(mx),

@@ -405,6 +405,7 @@ class LiveSession:
                     self.log(f"graphmocap live: source gone for {o.end_after_s:g} s: finishing")
                     break
                 if self.inlet is None:
+                    self.shards.flush()  # the frames before the source went away
                     self._reconnect()
                     continue
                 try:
@@ -414,6 +415,7 @@ class LiveSession:
                     self._close_inlet()
                     continue
                 if x is None:
+                    self.shards.flush()
                     if now - self._last_sample >= 1.0 and now - self._last_probe >= 1.0:
                         self._probe()
                     self._status()
@@ -423,6 +425,7 @@ class LiveSession:
                 self._lost_at = None
                 self._last_sample = time.monotonic()
                 self._on_sample(x, ts, self.pylsl.local_clock())
+                self._send_if_caught_up()
                 self._status()
             if self.stop.is_set() and not self.stop_reason:
                 self.stop_reason = "signal"
@@ -439,6 +442,17 @@ class LiveSession:
     def _close_shards(self) -> None:
         if self.shards is not None:
             self.shards.close()
+
+    def _send_if_caught_up(self, most: int = 32) -> None:
+        """Hand the frames to the shard workers once no sample waits in the inlet (or ``most`` frames are held)."""
+        if self.shards.n_buffered == 0:
+            return
+        try:
+            waiting = self.inlet.samples_available() if self.inlet is not None else 0
+        except Exception:  # noqa: BLE001 - a lost stream: send what we have
+            waiting = 0
+        if not waiting or self.shards.n_buffered >= most:
+            self.shards.flush()
 
     def _gone(self, what: str) -> None:
         if self._lost_at is None:

@@ -12,8 +12,9 @@ to :class:`~graphmocap.live.writer.LiveOutput`. The numbers do not depend on the
 A worker that dies (or raises) is reported with one error line; its bodies get ``failed`` rows from
 the first frame whose final row it had not delivered (the rest of the session keeps tracking).
 
-Messages (``send_bytes``; first byte the kind): to a worker ``F`` + a packed frame, ``X`` + final
-updates (flush the window and stop); from a worker ``R`` ready, ``P`` + float64 ``[row, poses]``,
+Messages (``send_bytes``; first byte the kind): to a worker ``F`` + packed frames (one, or several
+when the session catches up), ``X`` + final
+updates (flush the window and stop); from a worker ``R`` ready, ``P`` + float64 ``[row, poses]`` per frame,
 ``C`` + pickled final rows, ``D`` + pickled ``{resets, cpu_s}`` (done), ``E`` + an error line.
 """
 
@@ -145,6 +146,11 @@ class LocalShards:
         if chunks is not None:
             self.output.final(chunks)
 
+    n_buffered = 0  # every frame is tracked as it is sent
+
+    def flush(self) -> None:
+        pass
+
     def finish(self, final_updates: int) -> None:
         self.output.final(self.core.finish(final_updates))
 
@@ -156,6 +162,22 @@ class LocalShards:
 
     def close(self) -> None:
         pass
+
+
+def _batch(parts: list[bytes]) -> bytes:
+    """Packed frames as one message body: count, byte lengths (int64), the frames."""
+    head = np.array([len(parts), *map(len, parts)], np.int64).tobytes()
+    return head + b"".join(parts)
+
+
+def _split_batch(body: bytes) -> list[bytes]:
+    n = int(np.frombuffer(body, np.int64, 1)[0])
+    lengths = np.frombuffer(body, np.int64, n, 8)
+    at, out = 8 * (n + 1), []
+    for m in lengths.tolist():
+        out.append(body[at : at + m])
+        at += m
+    return out
 
 
 class _SessionGone(Exception):
@@ -187,11 +209,17 @@ def _worker_main(conn, bodies, configs, rate_hz: float, emit_every: int) -> None
             t1 = time.perf_counter()
             wait_s += t1 - t0
             if msg[:1] == b"F":
-                row, fs = unpack(msg[1:])
-                block, _, chunks = core.frame(row, fs)
+                # one or more frames: their poses go back in one message, then their final rows
+                poses, finals = [], []
+                for part in _split_batch(msg[1:]):
+                    row, fs = unpack(part)
+                    block, _, chunks = core.frame(row, fs)
+                    poses += [[float(row)], block]
+                    if chunks is not None:
+                        finals.append(chunks)
                 t2 = time.perf_counter()
-                send(b"P" + np.concatenate([[float(row)], block]).tobytes())
-                if chunks is not None:
+                send(b"P" + np.concatenate(poses).tobytes())
+                for chunks in finals:
                     send(b"C" + pickle.dumps(chunks, protocol=pickle.HIGHEST_PROTOCOL))
                 send_s += time.perf_counter() - t2
             elif msg[:1] == b"X":
@@ -216,6 +244,7 @@ class _Worker:
     process: mp.process.BaseProcess
     conn: mpc.Connection
     poses: deque = dataclasses.field(default_factory=deque)  # float64 [row, poses] not published yet
+    outbox: list = dataclasses.field(default_factory=list)  # packed frames not sent yet
     chunks: deque = dataclasses.field(default_factory=deque)  # final rows not written yet
     chunk_end: int = 0  # end of the final rows received so far
     chunk_count: int = 0  # final-row messages received so far (the one of frame row r is ((r + 1) // emit_every))
@@ -265,6 +294,7 @@ class ProcessShards:
         self.final_updates = 0
         self._kick = threading.Event()  # a frame was sent (wakes the collector when no worker is left)
         self.broken = False  # the collector failed: answers are drained, nothing more is published
+        self.n_buffered = 0  # frames sent to the outboxes since the last flush
         self.on_error = on_error
         self.workers: list[_Worker] = []
         ctx = mp.get_context("spawn")
@@ -317,15 +347,26 @@ class ProcessShards:
 
     # ------------------------------------------------------------------ session side
     def send(self, row: int, fs: FrameSet) -> None:
-        """Frame ``row`` to every worker (its bodies' planes only)."""
+        """Frame ``row`` to every worker (its bodies' planes only), sent at the next :meth:`flush`."""
         for w in self.workers:
             if w.stand_in is None and w.alive:
-                if not select.select([], [w.conn.fileno()], [], 0)[1] and not self._writable(w):
-                    continue
-                try:
-                    w.conn.send_bytes(b"F" + pack(fs, row, w.b0, w.b1))
-                except OSError:
-                    pass  # the collector reports the death
+                w.outbox.append(pack(fs, row, w.b0, w.b1))
+        self.n_buffered += 1
+
+    def flush(self) -> None:
+        """Send the frames buffered by :meth:`send`: one message per worker (several frames when the session
+        is catching up: fewer wake-ups per frame exactly when the CPU is short)."""
+        for w in self.workers:
+            parts, w.outbox = w.outbox, []
+            if not parts or w.stand_in is not None or not w.alive:
+                continue
+            if not select.select([], [w.conn.fileno()], [], 0)[1] and not self._writable(w):
+                continue
+            try:
+                w.conn.send_bytes(b"F" + _batch(parts))
+            except OSError:
+                pass  # the collector reports the death
+        self.n_buffered = 0
         self._kick.set()
 
     def _writable(self, w: _Worker, hung_s: float = 10.0) -> bool:
@@ -338,6 +379,7 @@ class ProcessShards:
 
     def finish(self, final_updates: int, timeout_s: float = 120.0) -> None:
         """Flush every window and wait for the last rows (a worker that does not answer counts as dead)."""
+        self.flush()
         self.final_updates = int(final_updates)
         self.finishing = True
         for w in self.workers:
@@ -433,8 +475,8 @@ class ProcessShards:
             self._died(w)
             return
         kind = msg[:1]
-        if kind == b"P":
-            w.poses.append(np.frombuffer(msg[1:], float))
+        if kind == b"P":  # [row, poses] of one or more frames
+            w.poses.extend(np.frombuffer(msg[1:], float).reshape(-1, 1 + POSE_WIDTH * (w.b1 - w.b0)))
         elif kind == b"C":
             chunks = pickle.loads(msg[1:])
             w.chunks.append(chunks)
