@@ -2,17 +2,20 @@
 
 A simulated take (12-camera ring, N six-marker plates, 300 Hz, raw readings) is replayed in real time
 by ``graphmocap replay``'s function (one process, the take simulated in memory) into ``graphmocap live``
-(another); this script subscribes to the
-pose stream and stamps every sample's arrival with ``pylsl.local_clock``. The latency of a frame is
-arrival − the sample's timestamp (the frame's measurement time, i.e. when replay sent it).
+(another, with ``--workers`` shard processes of its own); this script subscribes to the pose stream and
+stamps every sample's arrival with ``pylsl.local_clock`` (one ``pull_sample`` per sample). The latency of
+a frame is arrival − the sample's timestamp (the frame's measurement time, i.e. when replay sent it).
 
-Reported per body count: frames sent, pose samples received, frames lost (sent − received; 0 without
-faults; frames still queued when live stops ``--grace`` s after the take's end count as lost), latency
-p50/p99/max, live's own figures (sample taken → pose pushed, tracker update time),
-live's CPU use (process time / wall time of the session; 100 % = one core) and, when live does not keep
-up, how long after the last frame it finished (the backlog).
+Reported per (bodies, workers): frames sent, pose samples received, frames lost (sent − received; 0
+without faults; frames still queued when live stops ``--grace`` s after the take's end count as lost),
+end-to-end latency p50/p99/max, where it goes (replay pushing late after the stamp; stamp → live took
+the sample; live's sample → pose pushed), the tracker update per body, CPU use per process (process time
+/ wall time; 100 % = one core): live's main process, each shard worker, the replay, this script's
+inlets; and, when live does not keep up, how long after the last frame it finished (the backlog).
 
-    python benchmarks/bench_live.py                    # 60 s each, 10 bodies and 1 body
+    python benchmarks/bench_live.py --seconds 60 --bodies 1 10                # live's default workers
+    python benchmarks/bench_live.py --seconds 60 --bodies 10 --workers 1 2     # side by side
+    python benchmarks/bench_live.py --seconds 10 --bodies 1 --pull-chunk-too   # the first version's inlet too
     python benchmarks/bench_live.py --seconds 10 --bodies 1 --json live.json
 
 Every process uses a copy of the repository's machine-scope LSL configuration (loopback only) on
@@ -64,7 +67,7 @@ def readings_of(take) -> np.ndarray:
     return u
 
 
-def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) -> None:
+def listen(name: str, got: list, ready: threading.Event, stop: threading.Event, chunk_timeout: float = 0.0) -> None:
     import pylsl
 
     from graphmocap.live.lsl import resolve
@@ -75,28 +78,45 @@ def listen(name: str, got: list, ready: threading.Event, stop: threading.Event) 
     inlet.open_stream(10.0)
     ready.set()
     while not stop.is_set():
-        chunk, stamps = inlet.pull_chunk(timeout=0.05, max_samples=4096)
-        now = pylsl.local_clock()
-        for x, ts in zip(chunk, stamps, strict=True):
-            got.append((x[0], ts, now))
+        if chunk_timeout > 0:  # the first version of this benchmark (--pull-chunk-too: side by side)
+            chunk, stamps = inlet.pull_chunk(timeout=chunk_timeout, max_samples=4096)
+            now = pylsl.local_clock()
+            got.extend((x[0], ts, now) for x, ts in zip(chunk, stamps, strict=True))
+            continue
+        # one sample at a time, stamped as it arrives: pull_chunk(timeout=T) waits until max_samples came or T
+        # passed, which alone added ~T/2 to every figure (the "27 ms" of the first measurement, T = 50 ms)
+        x, ts = inlet.pull_sample(timeout=0.1)
+        if x is not None:
+            got.append((x[0], ts, pylsl.local_clock()))
     inlet.close_stream()
     del inlet
 
 
-def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: float) -> dict:
+def run_one(
+    n_bodies: int,
+    seconds: float,
+    rate_hz: float,
+    work: Path,
+    grace: float,
+    workers: int | None,
+    chunk_too: bool,
+    covariance: bool = True,
+) -> dict:
     # the take's bodies (and rig) as files for live; the replay process simulates the take in memory (a
     # 10-body minute is 13 million readings: writing and parsing that CSV would dominate the run)
+    work.mkdir(parents=True, exist_ok=True)
     take = make_take(n_bodies, 0.1, rate_hz, seed=n_bodies)
     folder = work / f"take{n_bodies}"
     write_take(take, folder, readings=readings_of(take))
     cfg = work / "solver.yaml"
-    cfg.write_text("smoother:\n  q_rotation: 0.5\n  q_translation: 0.05\n")
+    cfg.write_text(f"smoother:\n  q_rotation: 0.5\n  q_translation: 0.05\n  covariance: {str(covariance).lower()}\n")
     src, pub = f"bench-src-{uuid.uuid4().hex[:6]}", f"bench-poses-{uuid.uuid4().hex[:6]}"
     env = dict(os.environ)
     live = subprocess.Popen(
         [sys.executable, "-c", _ENTRY, "live", "--source", src, "--bodies", str(folder / "bodies.yaml")]
         + ["--config", str(cfg), "--out", str(work / f"live{n_bodies}"), "--publish", pub]
-        + ["--wait-subscribers", "900", "--timeout", "900", "--end-after", "10", "--duration", str(seconds + grace)],
+        + ["--wait-subscribers", "900", "--timeout", "900", "--end-after", "10", "--duration", str(seconds + grace)]
+        + (["--workers", str(workers)] if workers is not None else []),
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -108,6 +128,10 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         threading.Thread(target=listen, args=(pub, got, ready, stop), daemon=True),
         threading.Thread(target=listen, args=(f"{pub}-smoothed", [], ready2, stop), daemon=True),
     ]
+    got_chunk: list = []
+    if chunk_too:
+        args = (pub, got_chunk, threading.Event(), stop, 0.05)
+        threads.append(threading.Thread(target=listen, args=args, daemon=True))
     for t in threads:
         t.start()
     replay = subprocess.Popen(
@@ -117,6 +141,7 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         stderr=subprocess.PIPE,
         text=True,
     )
+    cpu_bench0 = time.process_time()
     replay_out, _ = replay.communicate(timeout=seconds * 3 + 900)
     import pylsl
 
@@ -127,15 +152,21 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
     stop.set()
     for t in threads:
         t.join(10)
+    cpu_bench = time.process_time() - cpu_bench0
     if live.returncode != 0:
         raise SystemExit(f"live failed ({live.returncode}): {live_err.strip()[-500:]}")
     doc = json.loads((work / f"live{n_bodies}" / "result.json").read_text())
     info = doc["info"]
     arr = np.array(got) if got else np.zeros((0, 3))
     lat_ms = (arr[:, 2] - arr[:, 1]) * 1e3
+    chunk_ms = np.diff(np.array(got_chunk)[:, 1:], axis=1)[:, 0] * 1e3 if got_chunk else np.zeros(0)
     n = int(round(seconds * rate_hz))
+    rep = json.loads(replay_out.strip().splitlines()[-1])
+    wall = max(doc["seconds"], 1e-9)
+    workers_cpu = [100.0 * w["cpu_s"] / wall for w in info.get("workers", [])]
     return {
         "bodies": n_bodies,
+        "covariance": covariance,
         "cameras": len(take.rig),
         "rate_hz": rate_hz,
         "seconds": seconds,
@@ -150,11 +181,21 @@ def run_one(n_bodies: int, seconds: float, rate_hz: float, work: Path, grace: fl
         "live_latency_ms_p99": info["latency_ms_p99"],
         "live_update_ms_p50_per_body": info["update_ms_p50"],
         "live_update_ms_p99_per_body": info["update_ms_p99"],
-        "live_cpu_percent": 100.0 * info["cpu_s"] / max(doc["seconds"], 1e-9),
+        "live_workers": len(info.get("workers", [])) or 1,
+        "live_cpu_percent": 100.0 * info["cpu_s"] / wall,
+        "live_workers_cpu_percent": workers_cpu,
+        "replay_cpu_percent": 100.0 * rep["cpu_s"] / max(rep["seconds"], 1e-9),
+        "bench_inlets_cpu_percent": 100.0 * cpu_bench / max(seconds, 1e-9),
+        "replay_push_late_ms_p50": rep["push_late_ms_p50"],
+        "replay_push_late_ms_p99": rep["push_late_ms_p99"],
+        "live_arrival_ms_p50": info["arrival_ms_p50"],
+        "live_arrival_ms_p99": info["arrival_ms_p99"],
         "finished_after_last_frame_s": float(t_done - t_sent),
         "stopped_by": info["stopped_by"],
         "live_frames_per_s": info["frames_out"] / max(doc["seconds"], 1e-9),
-        "replay": replay_out.strip().splitlines()[-1] if replay_out.strip() else "",
+        "replay_frames_sent": rep["frames_sent"],
+        "e2e_ms_p50_pull_chunk_50ms": float(np.percentile(chunk_ms, 50)) if chunk_ms.size else float("nan"),
+        "e2e_ms_p99_pull_chunk_50ms": float(np.percentile(chunk_ms, 99)) if chunk_ms.size else float("nan"),
     }
 
 
@@ -163,9 +204,33 @@ def replay_process(n_bodies: int, seconds: float, rate_hz: float, name: str) -> 
     from graphmocap.live.replay import replay
 
     take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies)
-    rep = replay(take, readings_of(take), name=name, wait_s=120.0)
-    print(f"replay: sent {rep['frames_sent']} frames in {rep['seconds']:.2f} s", flush=True)
+    rep = replay(take, readings_of(take), name=name, wait_s=120.0)  # cpu_s: of the playback only
+    print(json.dumps(rep), flush=True)
     return 0
+
+
+def _line(r: dict) -> str:
+    wcpu = "+".join(f"{c:.0f}" for c in r["live_workers_cpu_percent"])
+    return (
+        f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz, {r['seconds']:g} s, "
+        f"covariance {'on' if r['covariance'] else 'off'}, "
+        f"{r['live_workers']} worker(s): sent {r['frames_sent']}, received {r['poses_received']}, "
+        f"lost {r['frames_lost']}; end-to-end p50 {r['e2e_ms_p50']:.2f} ms, p99 {r['e2e_ms_p99']:.2f} ms, "
+        f"max {r['e2e_ms_max']:.1f} ms; replay push late p50 {r['replay_push_late_ms_p50']:.2f} ms "
+        f"p99 {r['replay_push_late_ms_p99']:.2f}; stamp->live p50 {r['live_arrival_ms_p50']:.2f} ms "
+        f"p99 {r['live_arrival_ms_p99']:.2f}; live: sample->pose p50 {r['live_latency_ms_p50']:.2f} ms "
+        f"p99 {r['live_latency_ms_p99']:.2f}, update p50 {r['live_update_ms_p50_per_body']:.2f} ms/body, "
+        f"{r['live_frames_per_s']:.0f} frames/s; CPU: live {r['live_cpu_percent']:.0f} %"
+        f"{' + workers ' + wcpu + ' %' if wcpu else ''}, replay {r['replay_cpu_percent']:.0f} %, "
+        f"inlets {r['bench_inlets_cpu_percent']:.0f} %; stopped by {r['stopped_by']} "
+        f"{r['finished_after_last_frame_s']:.1f} s after the last frame"
+        + (
+            f"; measured with pull_chunk(timeout=50 ms) instead: p50 {r['e2e_ms_p50_pull_chunk_50ms']:.2f} ms, "
+            f"p99 {r['e2e_ms_p99_pull_chunk_50ms']:.2f} ms"
+            if r["e2e_ms_p50_pull_chunk_50ms"] == r["e2e_ms_p50_pull_chunk_50ms"]
+            else ""
+        )
+    )
 
 
 def main() -> int:
@@ -178,22 +243,31 @@ def main() -> int:
     ap.add_argument(
         "--grace", type=float, default=10.0, help="live stops this long after the take's length (a backlog is lost)"
     )
+    ap.add_argument(
+        "--workers", type=int, nargs="+", default=[None], help="live --workers values to run (default: live's own)"
+    )
+    ap.add_argument(
+        "--no-covariance",
+        action="store_true",
+        help="smoother setting covariance: false (no lagged 6x6 covariance, no std columns; ~35 %% less per body)",
+    )
+    ap.add_argument(
+        "--pull-chunk-too",
+        action="store_true",
+        help="a third inlet measures as the first version did (pull_chunk, 50 ms timeout), side by side",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this file")
     args = ap.parse_args()
     rows = []
     with tempfile.TemporaryDirectory(prefix="bench-live-") as tmp:
         for nb in args.bodies:
-            r = run_one(nb, args.seconds, args.rate, Path(tmp), args.grace)
-            rows.append(r)
-            print(
-                f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz, {r['seconds']:g} s: "
-                f"sent {r['frames_sent']}, received {r['poses_received']}, lost {r['frames_lost']}; "
-                f"end-to-end p50 {r['e2e_ms_p50']:.2f} ms, p99 {r['e2e_ms_p99']:.2f} ms, max {r['e2e_ms_max']:.1f} ms; "
-                f"live: sample->pose p50 {r['live_latency_ms_p50']:.2f} ms, update p50 {r['live_update_ms_p50_per_body']:.2f} "
-                f"ms/body, CPU {r['live_cpu_percent']:.0f} %, {r['live_frames_per_s']:.0f} frames/s; "
-                f"stopped by {r['stopped_by']} {r['finished_after_last_frame_s']:.1f} s after the last frame",
-                flush=True,
-            )
+            for nw in args.workers:
+                work = Path(tmp) / f"b{nb}w{nw}"
+                r = run_one(
+                    nb, args.seconds, args.rate, work, args.grace, nw, args.pull_chunk_too, not args.no_covariance
+                )
+                rows.append(r)
+                print(_line(r), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=2) + "\n")
     return 0
