@@ -125,12 +125,13 @@ def plane_residuals_by_frame(frames: BodyFrames, R: np.ndarray, t: np.ndarray, f
 
 
 def span_poses(values: gtsam.Values, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
-    """(K, 3, 3) rotations and (K, 3) translations (m) of the poses ``X(first..last)``, the only poses in ``values``."""
+    """(K, 3, 3) rotations and (K, 3) translations (m) of the poses ``X(first..last)``, the only poses in ``values``
+    (but for the batch's tail state ``X(last + 1)``, which carries the last frame's strobed planes)."""
     M = gtsam.utilities.extractPose3(values)  # (K, 12): R row by row, then t; keys in order = frames
     K = last - first + 1
-    if M.shape[0] != K:
+    if M.shape[0] not in (K, K + 1):
         raise ValueError(f"values hold {M.shape[0]} poses, the span {first}..{last} has {K} frames")
-    return M[:, :9].reshape(K, 3, 3), M[:, 9:]
+    return M[:K, :9].reshape(K, 3, 3), M[:K, 9:]
 
 
 def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, last: int, cfg: SmootherConfig) -> None:
