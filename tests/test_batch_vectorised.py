@@ -10,6 +10,7 @@ import pytest
 
 from graphmocap.core.result import BodyTrack
 from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem, track_batch
+from graphmocap.engine.compress import is_strobed
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import (
@@ -23,7 +24,9 @@ from graphmocap.engine.graph import (
     strobe_split,
 )
 from graphmocap.engine.init import init_pass
-from graphmocap.engine.output import record_frames, rotation_quaternions
+from graphmocap.engine.noise import variance_of_unit_weight
+from graphmocap.engine.output import record_frames, rotation_quaternions, strobed_frames
+from graphmocap.factors import plane_residuals
 from graphmocap.perframe.start_run import se3_compose_exp, se3_log_between
 from graphmocap.sim.bodies import plate_6
 from graphmocap.sim.rigs import document_rig
@@ -193,3 +196,24 @@ def test_graph_keeps_stacked_factors_where_the_old_rule_did(frames):
             expected += 1
         expected += int(later.any())
     assert problem.custom_factors == expected
+
+
+def test_strobed_frames_and_unit_weight_at_once_equal_per_frame(hard_take, frames):
+    """output.strobed_frames against compress.is_strobed, noise.variance_of_unit_weight against its per-frame sum."""
+    strobed = strobed_frames(frames)
+    np.testing.assert_array_equal(strobed, [is_strobed(frames[k]) for k in range(frames.n_frames)])
+    assert sorted(np.flatnonzero(strobed)) == hard_take.meta["strobed_frames"]
+    ip = init_pass(frames, SmootherConfig(**Q))
+    num, dof = 0.0, 0
+    for k in np.flatnonzero(ip.ok):
+        fp = frames[k]
+        if ip.inits[k] is None or fp.n <= 6 or not strobe_split(fp)[0].all():
+            continue
+        u = plane_residuals(ip.inits[k], fp.normals, fp.offsets, fp.points) / fp.sigmas
+        inl = np.abs(u) < 5.0
+        if inl.sum() > 6:
+            num += float(np.sum(u[inl] ** 2))
+            dof += int(inl.sum()) - 6
+    s2, dof_new = variance_of_unit_weight(frames, ip.inits, ip.ok)
+    assert dof_new == dof > 20000
+    assert s2 == pytest.approx(num / dof, rel=1e-12)

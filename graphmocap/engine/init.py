@@ -18,8 +18,8 @@ from graphmocap.engine.compress import Compressed, compress_from, fast_start, fr
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.gaps import bridge_gap, fix_rates
-from graphmocap.engine.graph import STROBE_TOL_S, X, pose3, predict
-from graphmocap.engine.output import pose_rows
+from graphmocap.engine.graph import X, pose3, predict
+from graphmocap.engine.output import pose_rows, strobed_frames
 from graphmocap.factors.compressed import MAX_INFORMATION_COND
 from graphmocap.factors.kernels import weight as robust_weight
 from graphmocap.perframe.solver import cube_rotations, solve_frame, solve_frames
@@ -329,14 +329,9 @@ def _start_run_for(frames: BodyFrames, cfg: SmootherConfig, fs) -> RunState | No
     if not cfg.newton_init:
         return None
     planes, bounds = frames.all_planes(), frames.bounds
-    counts = np.diff(bounds)
     times = np.asarray(frames.frame_times, float)
     # frames the compiled start takes (as fast_start: enough planes, none measured after the frame time)
-    eligible = counts >= cfg.min_planes
-    nonempty = np.flatnonzero(counts > 0)
-    if nonempty.size:
-        latest = np.maximum.reduceat(planes.times, bounds[nonempty])
-        eligible[nonempty] &= ~(latest > times[nonempty] + STROBE_TOL_S)
+    eligible = (np.diff(bounds) >= cfg.min_planes) & ~strobed_frames(frames)
     return RunState(
         planes.normals, planes.offsets, planes.points, planes.sigmas, bounds, times, eligible, fs,
         cfg.jump_m, cfg.jump_rad, cfg.compress_min_planes, cfg.compress_min_inliers, MAX_INFORMATION_COND,

@@ -21,9 +21,8 @@ import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import strobe_split
 from graphmocap.engine.init import InitPass, init_pass
-from graphmocap.factors import plane_residuals
+from graphmocap.engine.output import frame_inlier_chi2, strobed_frames
 
 __all__ = [
     "variance_of_unit_weight",
@@ -60,18 +59,11 @@ def variance_of_unit_weight(frames: BodyFrames, inits: list, ok: np.ndarray) -> 
         planes with more than six inliers; NaN without any
     dof : int, ``Σ (n − 6)``
     """
-    num, dof = 0.0, 0
-    for k in np.flatnonzero(ok):
-        fp = frames[k]
-        pose = inits[k]
-        if pose is None or fp.n <= 6 or not strobe_split(fp)[0].all():
-            continue
-        u = plane_residuals(pose, fp.normals, fp.offsets, fp.points) / fp.sigmas  # u = r/σ
-        inl = np.abs(u) < 5.0
-        n = int(inl.sum())
-        if n > 6:
-            num += float(np.sum(u[inl] ** 2))
-            dof += n - 6
+    # every frame at once (compiled): Σ u², u = r/σ, over the |u| < 5 planes of each unstrobed fixed frame
+    use = np.asarray(ok, bool) & (frames.counts() > 6) & ~strobed_frames(frames)
+    chi2, n_in = frame_inlier_chi2(frames, inits, use)
+    counted = n_in > 6
+    num, dof = float(np.sum(chi2[counted])), int(np.sum(n_in[counted] - 6))
     return (num / dof if dof else float("nan")), dof
 
 

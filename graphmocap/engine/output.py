@@ -28,6 +28,8 @@ __all__ = [
     "span_poses",
     "record_frames",
     "frame_conflicts",
+    "strobed_frames",
+    "frame_inlier_chi2",
 ]
 
 
@@ -102,6 +104,23 @@ def _conflict_sums(nrm, off, X, sig, times, bounds, frame_times, tol, R, t, R_ow
         n_at[f] = n
         chi2[f] = c
         chi2_own[f] = c_own
+
+
+@njit(cache=True)
+def _inlier_chi2(nrm, off, X, sig, bounds, use, R, t, chi2, n_in):
+    """Per frame ``f`` with ``use[f]``: ``Σ u²`` over its planes with ``|u| < 5`` (``u = r/σ`` at the frame's
+    pose), and their number."""
+    for f in range(bounds.shape[0] - 1):
+        c = 0.0
+        n = 0
+        if use[f]:
+            for p in range(bounds[f], bounds[f + 1]):
+                u = _residual(nrm, off, X, p, R, t, f) / sig[p]
+                if abs(u) < 5.0:
+                    c += u * u
+                    n += 1
+        chi2[f] = c
+        n_in[f] = n
 
 
 def _span_arrays(frames: BodyFrames, first: int, last: int):
@@ -207,3 +226,36 @@ def frame_conflicts(
     tested = (status[first : last + 1] == "solved") & has_own & (n_at >= min_planes)
     out[first : last + 1] = tested & (chi2 - chi2_own > CONFLICT_DELTA_CHI2)  # Δχ² over the own inliers
     return out
+
+
+def strobed_frames(frames: BodyFrames) -> np.ndarray:
+    """(F,) bool: the frame has a plane measured after its frame time (= ``engine.compress.is_strobed`` of each)."""
+    planes, bounds = frames.all_planes(), frames.bounds
+    out = np.zeros(frames.n_frames, bool)
+    nonempty = np.flatnonzero(np.diff(bounds) > 0)
+    if nonempty.size:
+        # (reduceat over the non-empty frames' starts: the empty frames between them have no rows)
+        latest = np.maximum.reduceat(planes.times, bounds[nonempty])
+        out[nonempty] = latest > np.asarray(frames.frame_times, float)[nonempty] + STROBE_TOL_S
+    return out
+
+
+def frame_inlier_chi2(frames: BodyFrames, poses: list, use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame ``k`` with ``use[k]`` (and a pose ``poses[k]``): ``Σ u²`` over its planes within 5 σ of the pose
+    (``u = r/σ``) and their number, every frame in one compiled loop (0 elsewhere).
+
+    Returns
+    -------
+    chi2 : (F,) float; n_inliers : (F,) int
+    """
+    F = frames.n_frames
+    use = np.asarray(use, bool) & np.array([p is not None for p in poses])
+    M = np.tile(np.eye(4), (F, 1, 1))
+    if use.any():
+        M[use] = np.array([poses[k].matrix() for k in np.flatnonzero(use)])
+    nrm, off, X, sig, _, bounds = _span_arrays(frames, 0, F - 1)
+    chi2, n_in = np.zeros(F), np.zeros(F, np.int64)
+    _inlier_chi2(
+        nrm, off, X, sig, bounds, use, np.ascontiguousarray(M[:, :3, :3]), np.ascontiguousarray(M[:, :3, 3]), chi2, n_in
+    )
+    return chi2, n_in

@@ -17,10 +17,10 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 
-from graphmocap.engine.compress import is_strobed
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import pose3, strobe_compensated
 from graphmocap.engine.init import InitPass
+from graphmocap.engine.output import strobed_frames
 from graphmocap.perframe.solver import solve_frame
 
 __all__ = ["strobe_corrected", "STROBE_START_PASSES"]
@@ -60,7 +60,7 @@ def strobed_frame_start(fp, pose: gtsam.Pose3, twist: np.ndarray, reject_k: floa
 def strobe_corrected(frames: BodyFrames, init: InitPass, reject_k: float = 3.0) -> InitPass:
     """``init`` with the starts of its strobed fixed frames re-solved with the strobe timing (module doc);
     the same object when no frame is strobed."""
-    strobed = [int(k) for k in np.flatnonzero(init.ok) if is_strobed(frames[int(k)])]
+    strobed = [int(k) for k in np.flatnonzero(init.ok & strobed_frames(frames))]  # (= is_strobed of each)
     if not strobed:
         return init
     inits = list(init.inits)
