@@ -21,9 +21,8 @@ import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import strobe_split
+from graphmocap.engine.graph import STROBE_TOL_S
 from graphmocap.engine.init import InitPass, init_pass
-from graphmocap.factors import plane_residuals
 
 __all__ = [
     "variance_of_unit_weight",
@@ -60,18 +59,30 @@ def variance_of_unit_weight(frames: BodyFrames, inits: list, ok: np.ndarray) -> 
         planes with more than six inliers; NaN without any
     dof : int, ``Σ (n − 6)``
     """
-    num, dof = 0.0, 0
-    for k in np.flatnonzero(ok):
-        fp = frames[k]
-        pose = inits[k]
-        if pose is None or fp.n <= 6 or not strobe_split(fp)[0].all():
-            continue
-        u = plane_residuals(pose, fp.normals, fp.offsets, fp.points) / fp.sigmas  # u = r/σ
-        inl = np.abs(u) < 5.0
-        n = int(inl.sum())
-        if n > 6:
-            num += float(np.sum(u[inl] ** 2))
-            dof += n - 6
+    counts = frames.counts()
+    planes = frames.all_planes()  # every plane, frame after frame (one pass over the take, not a frame loop)
+    frame_of = np.repeat(np.arange(frames.n_frames), counts)
+    late = planes.times > frames.frame_times[frame_of] + STROBE_TOL_S
+    strobed = np.bincount(frame_of, weights=late, minlength=frames.n_frames) > 0
+    use = np.asarray(ok, bool) & (counts > 6) & ~strobed & np.array([p is not None for p in inits])
+    if not use.any():
+        return float("nan"), 0
+    R = np.zeros((frames.n_frames, 3, 3))
+    t = np.zeros((frames.n_frames, 3))
+    for k in np.flatnonzero(use):
+        M = inits[k].matrix()
+        R[k], t[k] = M[:3, :3], M[:3, 3]
+    rows = use[frame_of]
+    f = frame_of[rows]
+    body = frames.body
+    marker_pos = np.einsum("fab,mb->fma", R, body.points) + t[:, None, :]  # (F, M, 3) p = R X + t per marker
+    p = marker_pos[f, body.index_of(planes.markers[rows])]
+    u = (np.einsum("na,na->n", planes.normals[rows], p) - planes.offsets[rows]) / planes.sigmas[rows]  # u = r/σ
+    inl = np.abs(u) < 5.0
+    n_in = np.bincount(f, weights=inl, minlength=frames.n_frames)
+    sum_u2 = np.bincount(f, weights=np.where(inl, u * u, 0.0), minlength=frames.n_frames)
+    enough = n_in > 6
+    num, dof = float(sum_u2[enough].sum()), int((n_in[enough] - 6).sum())
     return (num / dof if dof else float("nan")), dof
 
 
