@@ -21,8 +21,8 @@ import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import STROBE_TOL_S
 from graphmocap.engine.init import InitPass, init_pass
+from graphmocap.engine.strobe_start import strobed_frames
 
 __all__ = [
     "variance_of_unit_weight",
@@ -62,9 +62,7 @@ def variance_of_unit_weight(frames: BodyFrames, inits: list, ok: np.ndarray) -> 
     counts = frames.counts()
     planes = frames.all_planes()  # every plane, frame after frame (one pass over the take, not a frame loop)
     frame_of = np.repeat(np.arange(frames.n_frames), counts)
-    late = planes.times > frames.frame_times[frame_of] + STROBE_TOL_S
-    strobed = np.bincount(frame_of, weights=late, minlength=frames.n_frames) > 0
-    use = np.asarray(ok, bool) & (counts > 6) & ~strobed & np.array([p is not None for p in inits])
+    use = np.asarray(ok, bool) & (counts > 6) & ~strobed_frames(frames) & np.array([p is not None for p in inits])
     if not use.any():
         return float("nan"), 0
     R = np.zeros((frames.n_frames, 3, 3))

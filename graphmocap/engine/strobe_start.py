@@ -17,13 +17,12 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 
-from graphmocap.engine.compress import is_strobed
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import pose3, strobe_compensated
+from graphmocap.engine.graph import STROBE_TOL_S, pose3, strobe_compensated
 from graphmocap.engine.init import InitPass
 from graphmocap.perframe.solver import solve_frame
 
-__all__ = ["strobe_corrected", "STROBE_START_PASSES"]
+__all__ = ["strobe_corrected", "strobed_frames", "STROBE_START_PASSES"]
 
 #: Re-solves of every strobed frame (the second uses the twist of corrected neighbours).
 STROBE_START_PASSES = 2
@@ -57,10 +56,18 @@ def strobed_frame_start(fp, pose: gtsam.Pose3, twist: np.ndarray, reject_k: floa
     return pose3(sol.R, sol.t) if sol.ok and sol.converged else None
 
 
+def strobed_frames(frames: BodyFrames) -> np.ndarray:
+    """(F,) bool: frames with a plane measured after the frame time (one pass over the take's planes)."""
+    counts = frames.counts()
+    frame_of = np.repeat(np.arange(frames.n_frames), counts)
+    late = frames.all_planes().times > frames.frame_times[frame_of] + STROBE_TOL_S
+    return np.bincount(frame_of, weights=late, minlength=frames.n_frames) > 0
+
+
 def strobe_corrected(frames: BodyFrames, init: InitPass, reject_k: float = 3.0) -> InitPass:
     """``init`` with the starts of its strobed fixed frames re-solved with the strobe timing (module doc);
     the same object when no frame is strobed."""
-    strobed = [int(k) for k in np.flatnonzero(init.ok) if is_strobed(frames[int(k)])]
+    strobed = [int(k) for k in np.flatnonzero(init.ok & strobed_frames(frames))]
     if not strobed:
         return init
     inits = list(init.inits)
