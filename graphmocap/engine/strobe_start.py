@@ -23,7 +23,7 @@ from graphmocap.engine.init import InitPass
 from graphmocap.engine.output import strobed_frames
 from graphmocap.perframe.solver import solve_frame
 
-__all__ = ["strobe_corrected", "STROBE_START_PASSES"]
+__all__ = ["strobe_corrected", "strobed_frames", "STROBE_START_PASSES"]  # (strobed_frames: engine.output's)
 
 #: Re-solves of every strobed frame (the second uses the twist of corrected neighbours).
 STROBE_START_PASSES = 2
