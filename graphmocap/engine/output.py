@@ -249,10 +249,11 @@ def frame_inlier_chi2(frames: BodyFrames, poses: list, use: np.ndarray) -> tuple
     chi2 : (F,) float; n_inliers : (F,) int
     """
     F = frames.n_frames
-    use = np.asarray(use, bool) & np.array([p is not None for p in poses])
+    use = np.asarray(use, bool) & np.array([p is not None for p in poses], dtype=bool)
+    if not use.any():
+        return np.zeros(F), np.zeros(F, np.int64)
     M = np.tile(np.eye(4), (F, 1, 1))
-    if use.any():
-        M[use] = np.array([poses[k].matrix() for k in np.flatnonzero(use)])
+    M[use] = np.array([poses[k].matrix() for k in np.flatnonzero(use)])
     nrm, off, X, sig, _, bounds = _span_arrays(frames, 0, F - 1)
     chi2, n_in = np.zeros(F), np.zeros(F, np.int64)
     _inlier_chi2(
