@@ -112,8 +112,7 @@ def test_one_pass_output_equals_record_frame(hard_take, frames):
     np.testing.assert_array_equal(new.planes_used, ref.planes_used)
     np.testing.assert_array_equal(new.planes_rejected, ref.planes_rejected)
     np.testing.assert_array_equal(new.status, ref.status)
-    # (residuals of ~10 µm from offsets of ~1 m: equal to the rounding of the offsets, 1e-16 m)
-    np.testing.assert_allclose(new.residual_rms_m, ref.residual_rms_m, rtol=0, atol=1e-15)
+    np.testing.assert_array_equal(new.residual_rms_m, ref.residual_rms_m)  # (the same compiled function per frame)
     assert len(ref.flagged) > 50 and new.flagged == ref.flagged  # the wrong IDs, in frame order
 
 

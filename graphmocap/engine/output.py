@@ -1,11 +1,13 @@
-"""Whole-take passes over a smoothed take's values (pure: gtsam + numpy + numba): output and prior conflicts.
+"""Whole-take passes over a body's frames (pure: gtsam + numpy + numba): output, prior conflicts, unit weight.
 
 :func:`record_frames` is the vectorised twin of calling :func:`graphmocap.engine.graph.record_frame` frame
-by frame, :func:`frame_conflicts` of calling :func:`graphmocap.engine.graph.prior_conflict` frame by frame
+by frame, :func:`frame_conflicts` of calling :func:`graphmocap.engine.graph.prior_conflict` frame by frame,
+:func:`frame_inlier_chi2` of the per-frame sums of :func:`graphmocap.engine.noise.variance_of_unit_weight`
 (the references, equal to rounding; tested). Every pose is read from the optimised ``gtsam.Values`` at
 once (``gtsam.utilities.extractPose3``), the quaternions are computed the way GTSAM's ``Rot3.toQuaternion``
-does (Eigen's), and the plane residuals of all frames are computed over the stacked planes in one compiled
-loop. Frames with strobed planes (evaluated at their own times on the body twist) keep the per-frame function
+does (Eigen's), and every frame's planes are visited in one compiled loop over the stacked planes (the
+output's through :func:`graphmocap.perframe.robust.plane_diagnostics`, the function ``record_frame`` calls).
+Frames with strobed planes (evaluated at their own times on the body twist) keep the per-frame function
 in the output.
 """
 
@@ -18,13 +20,12 @@ from numba import njit
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import CONFLICT_DELTA_CHI2, STROBE_TOL_S, V, frame_diagnostics
-from graphmocap.factors.kernels import kernel_split
 from graphmocap.perframe._kernels import quaternion_rows
+from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
 __all__ = [
     "rotation_quaternions",
     "pose_rows",
-    "plane_residuals_by_frame",
     "span_poses",
     "record_frames",
     "frame_conflicts",
@@ -62,26 +63,17 @@ def _residual(nrm, off, X, p, R, t, f):
 
 
 @njit(cache=True)
-def _residuals(nrm, off, X, bounds, R, t, out):
-    """Residuals (m) of every plane, with the pose of its frame ``f`` (rows ``bounds[f]:bounds[f + 1]``)."""
+def _diagnostics(
+    nrm, off, X, sig, times, bounds, frame_times, R, t, kid, k, flag_weight, tol, flagged, used, n_flag, rms
+):
+    """:func:`~graphmocap.perframe.robust.plane_diagnostics` of every frame ``f`` (rows ``bounds[f]:bounds[f + 1]``)
+    at its pose; a strobed frame gets ``used = -1`` (the caller's general path)."""
     for f in range(bounds.shape[0] - 1):
-        for p in range(bounds[f], bounds[f + 1]):
-            out[p] = _residual(nrm, off, X, p, R, t, f)
-
-
-@njit(cache=True)
-def _used_sums(r, flagged, bounds, n_flag, ss):
-    """Per frame: flagged planes, and ``Σ r²`` over the others."""
-    for f in range(bounds.shape[0] - 1):
-        nf = 0
-        acc = 0.0
-        for p in range(bounds[f], bounds[f + 1]):
-            if flagged[p]:
-                nf += 1
-            else:
-                acc += r[p] * r[p]
-        n_flag[f] = nf
-        ss[f] = acc
+        a, b = bounds[f], bounds[f + 1]
+        used[f], n_flag[f], rms[f] = plane_diagnostics(
+            nrm[a:b], off[a:b], X[a:b], sig[a:b], R[f], t[f], kid, k, flag_weight, flagged[a:b], times[a:b],
+            frame_times[f], tol,
+        )  # fmt: skip
 
 
 @njit(cache=True)
@@ -134,15 +126,6 @@ def _span_arrays(frames: BodyFrames, first: int, last: int):
     )  # fmt: skip
 
 
-def plane_residuals_by_frame(frames: BodyFrames, R: np.ndarray, t: np.ndarray, first: int, last: int) -> np.ndarray:
-    """Residuals (m) of the planes of frames ``first..last`` (rows ``bounds[first]:bounds[last + 1]``) at poses
-    ``R`` (K, 3, 3), ``t`` (K, 3), one per frame of the span."""
-    nrm, off, X, _, _, bounds = _span_arrays(frames, first, last)
-    out = np.empty(off.shape[0])
-    _residuals(nrm, off, X, bounds, np.ascontiguousarray(R, float), np.ascontiguousarray(t, float), out)
-    return out
-
-
 def span_poses(values: gtsam.Values, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
     """(K, 3, 3) rotations and (K, 3) translations (m) of the poses ``X(first..last)``, the only poses in ``values``
     (but for the batch's tail state ``X(last + 1)``, which carries the last frame's strobed planes)."""
@@ -167,25 +150,21 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     track.position[span] = rows[:, :3]
     track.quat[span] = rows[:, 3:]
     planes, bounds = frames.all_planes(), frames.bounds
-    a, b = bounds[first], bounds[last + 1]
-    counts = np.diff(bounds[first : last + 2])
-    r = plane_residuals_by_frame(frames, R, t, first, last)
-    sig = planes.sigmas[a:b]
-    weight = kernel_split(cfg.kernel, cfg.kernel_param)[1]  # (the weight alone: no loss evaluated)
-    flagged = weight(r / sig) < cfg.flag_weight
-    n_flag, ss = np.empty(K, np.int64), np.empty(K)
-    _used_sums(r, flagged, np.ascontiguousarray(bounds[first : last + 2] - a, np.int64), n_flag, ss)
-    n_used = counts - n_flag
-    with np.errstate(invalid="ignore", divide="ignore"):
-        rms = np.where(n_used > 0, np.sqrt(ss / np.maximum(n_used, 1)), np.nan)  # RMS of the used planes
-    # strobed frames: their planes are evaluated at their own times on the twist (the per-frame function)
-    off_time = np.abs(planes.times[a:b] - np.repeat(frames.frame_times[span], counts)) > STROBE_TOL_S
-    strobed = np.unique(np.searchsorted(bounds[first : last + 2] - a, np.flatnonzero(off_time), side="right") - 1)
-    for i in strobed:
+    a = bounds[first]
+    nrm, off, X, sig, times, rows_of = _span_arrays(frames, first, last)
+    flagged = np.zeros(off.shape[0], np.bool_)
+    n_used, n_flag, rms = np.empty(K, np.int64), np.empty(K, np.int64), np.empty(K)
+    # every frame through perframe.robust.plane_diagnostics, the compiled function record_frame calls
+    _diagnostics(
+        nrm, off, X, sig, times, rows_of, np.ascontiguousarray(frames.frame_times[span], float),
+        np.ascontiguousarray(R), np.ascontiguousarray(t), KERNEL_IDS[cfg.kernel], float(cfg.kernel_param),
+        float(cfg.flag_weight), STROBE_TOL_S, flagged, n_used, n_flag, rms,
+    )  # fmt: skip
+    # strobed frames (used = -1): their planes are evaluated at their own times on the twist (the per-frame function)
+    for i in np.flatnonzero(n_used < 0):
         k = first + int(i)
-        fp = frames[k]
         pose = gtsam.Pose3(gtsam.Rot3(R[i]), t[i])
-        n_used[i], n_flag[i], rms[i], fl = frame_diagnostics(pose, fp, cfg, values.atVector(V(k)))
+        n_used[i], n_flag[i], rms[i], fl = frame_diagnostics(pose, frames[k], cfg, values.atVector(V(k)))
         flagged[bounds[k] - a : bounds[k + 1] - a] = fl
     track.planes_used[span] = n_used
     track.planes_rejected[span] = n_flag
@@ -194,8 +173,8 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     st[(st == "solved") & (n_flag > n_used)] = "predicted"
     sel = np.flatnonzero(flagged)
     if sel.size:
-        frame_of = first + np.searchsorted(bounds[first : last + 2] - a, sel, side="right") - 1  # frame of each
-        cams, marks = planes.cameras[a:b][sel], planes.markers[a:b][sel]
+        frame_of = first + np.searchsorted(rows_of, sel, side="right") - 1  # the frame of each flagged plane
+        cams, marks = planes.cameras[a + sel], planes.markers[a + sel]
         track.flagged.extend(zip(frame_of.tolist(), cams.tolist(), marks.tolist(), strict=True))
 
 
