@@ -1,4 +1,4 @@
-"""The source stream layout and the frame decoder (pure numpy, no LSL): encode → decode → planes as offline."""
+"""Source layout, frame decoder, body split (pure numpy, no LSL): encode → decode → the offline planes."""
 
 from __future__ import annotations
 
@@ -121,3 +121,17 @@ def test_rig_planes_match_planes_from_readings():
     np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-14)
     np.testing.assert_array_equal(got[2], want[2])
     assert geo.index(np.array([10**6, int(rig.ids[-1])])).tolist() == [-1, len(rig) - 1]
+
+
+def test_default_workers_and_body_split():
+    from graphmocap.live.shards import default_workers, split_bodies
+
+    # one process up to 4 bodies; then one worker per 4 bodies, never more than the cores or the bodies
+    assert [default_workers(n, cores=2) for n in (1, 4, 5, 10, 40)] == [1, 1, 2, 2, 2]
+    assert [default_workers(n, cores=16) for n in (4, 5, 9, 10, 40)] == [1, 2, 3, 3, 10]
+    assert default_workers(10, cores=1) == 1
+    for n, w in ((10, 3), (3, 2), (7, 7), (5, 2)):
+        parts = split_bodies(n, w)
+        sizes = [b - a for a, b in parts]
+        assert len(parts) == w and parts[0][0] == 0 and parts[-1][1] == n
+        assert all(p[1] == q[0] for p, q in zip(parts, parts[1:], strict=False)) and max(sizes) - min(sizes) <= 1
