@@ -35,13 +35,16 @@ from graphmocap.engine.graph import (
     interpolated_plane_factor,
     motion_factor,
     plane_factor,
+    predict,
     reacquired_plane_factors,
     record_frame,
     strobe_split,
 )
 from graphmocap.engine.init import InitPass, init_pass
+from graphmocap.engine.noise import rescaled
 from graphmocap.engine.output import frame_conflicts, record_frames
 from graphmocap.engine.qestimate import resolve_q
+from graphmocap.engine.strobe_start import strobe_corrected
 from graphmocap.engine.window import chain_marginal_covariances
 
 __all__ = [
@@ -76,6 +79,7 @@ class BatchProblem:
     status: np.ndarray
     iterations: np.ndarray
     custom_factors: int = 0  # Python CustomFactors in the graph (0: GTSAM's own optimiser can run it)
+    tail: bool = False  # a state one frame period after ``last`` carries the last frame's strobed planes
 
 
 def build_batch_problem(
@@ -114,16 +118,25 @@ def build_batch_problem(
         graph.add(f)
     compressed = init.compressed or [None] * n
     custom = 0  # Python CustomFactors added
+    tail = False
+    # re-acquired: fixed by its own planes, with a frame not fixed among the REACQUIRE_FRAMES before it
+    fixed_before = np.ones(n, bool)
+    for lag in range(1, REACQUIRE_FRAMES + 1):
+        fixed_before[first + lag :] &= ok[first : n - lag]
+    reacquired_at = ok & ~fixed_before
+    reacquired_at[first] = False
+    psd = cfg.q_psd  # (the motion factors' PSD; × q_scale[k] where the prior is loosened)
+    states = [gtsam.StateData(X(k), V(k), times[k]) for k in range(first, last + 1)]
     for k in range(first, last + 1):
-        fp = frames[k]
-        reacquired = bool(ok[k]) and k > first and not ok[max(first, k - REACQUIRE_FRAMES) : k].all()
+        reacquired = bool(reacquired_at[k])
         comp = compressed[k] if not reacquired else None
         if comp is not None:
             # a well-determined frame: ONE built-in factor, its robust optimum and information
             graph.add(comp.factor)
         else:
+            fp = frames[k]
             at, later = strobe_split(fp)
-            if not cfg.strobe_interpolation or k == last or not later.any():
+            if not cfg.strobe_interpolation or not later.any() or (k == last and k == first):
                 at, later = np.ones(fp.n, bool), np.zeros(fp.n, bool)  # timing ignored (or nothing after)
             if at.any() and reacquired:
                 # re-acquisition after a gap: inliers decided by the frame's own solve, Gaussian (see graph.py)
@@ -134,16 +147,20 @@ def build_batch_problem(
                 graph.add(plane_factor(X(k), fp.subset(at), cfg))
                 custom += 1
             if later.any():
-                # strobed planes: on the WNOA interpolation between this frame's state and the next
-                graph.add(interpolated_plane_factor(k, times[k], k + 1, times[k + 1], fp.subset(later), cfg))
+                # strobed planes: on the WNOA interpolation between this frame's state and the next (after
+                # the last frame: a tail state one frame period on, carried by the motion prior alone)
+                t_next = times[k + 1] if k < last else times[k] + (times[k] - times[k - 1])
+                graph.add(interpolated_plane_factor(k, times[k], k + 1, t_next, fp.subset(later), cfg))
                 custom += 1
+                tail = k == last
         if k > first and not jumps[k]:
-            cfg_k = cfg
+            psd_k = psd
             if q_scale is not None and q_scale[k] != 1.0:
-                cfg_k = replace(
+                psd_k = replace(
                     cfg, q_rotation=cfg.q_rotation * q_scale[k], q_translation=cfg.q_translation * q_scale[k]
-                )
-            graph.add(motion_factor(k - 1, times[k - 1], k, times[k], cfg_k))
+                ).q_psd
+            # = graph.motion_factor(k - 1, times[k - 1], k, times[k], cfg_k), on the states built once
+            graph.add(gtsam.WnoaMotionFactorPose3(states[k - 1 - first], states[k - first], psd_k))
         elif k > first:
             # the body jumped: a new segment with its own weak priors, no motion prior across the jump
             for f in first_state_priors(k, inits[k], np.zeros(6), cfg):
@@ -157,7 +174,12 @@ def build_batch_problem(
         else:
             twist = gtsam.Pose3.Logmap(inits[a].between(inits[b])) / (times[b] - times[a])
         values.insert(V(k), twist)
-    return BatchProblem(graph, values, first, last, status, iterations, custom)
+    if tail:
+        dt = times[last] - times[last - 1]
+        graph.add(motion_factor(last, times[last], last + 1, times[last] + dt, cfg))
+        values.insert(X(last + 1), predict(values.atPose3(X(last)), values.atVector(V(last)), dt))
+        values.insert(V(last + 1), values.atVector(V(last)))
+    return BatchProblem(graph, values, first, last, status, iterations, custom, tail)
 
 
 def gauss_newton(
@@ -185,13 +207,23 @@ def gauss_newton_run(
     max_iterations: int = 20,
     tolerance: float = 1e-9,
     step_tolerance: float = 1e-9,
+    chi2_tolerance: float = 0.0,
 ) -> tuple[gtsam.Values, int, float, bool]:
-    """Gauss–Newton with backtracking, driven from Python.
+    """Gauss–Newton with a line search, driven from Python.
 
-    Stops when the relative decrease of the error is below ``tolerance``, when the largest update of
+    Stops when the decrease of the error is below ``tolerance`` relative to it or below ``chi2_tolerance``
+    (absolute, in the error's ½χ² units; :data:`CONVERGED_CHI2` from :func:`solve_problem`), when the largest update of
     any variable is below ``step_tolerance`` (m, rad, m/s, rad/s: the estimate no longer moves), when no
     step along the Gauss–Newton direction decreases the error (at the optimum to numerical precision) —
     these three are convergence — or after ``max_iterations`` (not converged).
+
+    The line search backtracks (halving) when the full step increases the error. When the full step
+    decreases it and the previous iteration's decrease shows *linear* convergence (this decrease more than
+    :data:`LINEAR_CONVERGENCE_RATIO` of the last one — with a robust kernel the steps are iteratively
+    reweighted least squares, whose weights ``w = ρ'(u)/u`` exceed the curvature ``ρ″(u)`` of the loss, so
+    every step falls short along the slow directions), it also tries doubled steps (up to
+    :data:`MAX_STEP_EXPANSION` ×) while the error keeps falling. Gauss–Newton proper (quadratic convergence)
+    never triggers that.
 
     Returns
     -------
@@ -202,6 +234,7 @@ def gauss_newton_run(
     """
     err = graph.error(values)
     it = 0
+    last_decrease = None
     while it < max_iterations:
         it += 1
         delta = graph.linearize(values).optimize()
@@ -218,11 +251,33 @@ def gauss_newton_run(
             step *= 0.5
         if trial_err > err:
             return values, it, err, True  # no descent along the Gauss–Newton direction: at the optimum
+        if step == 1.0 and last_decrease is not None and err - trial_err > LINEAR_CONVERGENCE_RATIO * last_decrease:
+            while step < MAX_STEP_EXPANSION:
+                longer = values.retract(delta.scale(2.0 * step))
+                longer_err = graph.error(longer)
+                if longer_err >= trial_err:
+                    break
+                trial, trial_err, step = longer, longer_err, 2.0 * step
         decrease = err - trial_err
         values, err = trial, trial_err
-        if decrease <= tolerance * max(err, 1e-300):
+        if decrease <= max(tolerance * err, chi2_tolerance, 1e-300):
             return values, it, err, True
+        last_decrease = decrease
     return values, it, err, False
+
+
+#: Error decrease (½χ² units) below which the estimate no longer moves against its own uncertainty: a step
+#: that lowers ½χ² by Δ moved the state by at most sqrt(2Δ) standard deviations (Mahalanobis, in the joint
+#: posterior) — every pose by less than 0.045 of its own σ at 1e-3. Independent of the take's size, unlike
+#: ``tolerance`` (relative): reweighted least squares with a bounded-loss kernel creeps on at 1e-6 relative
+#: per iteration after the estimate has settled (Tukey on ``optotrak_strobed``: RMSE changes in the fifth
+#: digit over the last ten iterations before the 1e-7 rule stops it).
+CONVERGED_CHI2 = 1e-3
+#: Successive error decreases in this ratio or more (linear convergence, reweighted least squares) make
+#: :func:`gauss_newton_run` try longer steps; Gauss–Newton near its optimum shrinks them far faster.
+LINEAR_CONVERGENCE_RATIO = 0.25
+#: Longest step :func:`gauss_newton_run` tries, in multiples of the Gauss–Newton step.
+MAX_STEP_EXPANSION = 16.0
 
 
 def gtsam_optimize(
@@ -246,11 +301,22 @@ def solve_problem(problem: BatchProblem, values: gtsam.Values, cfg: SmootherConf
     """Optimise ``problem`` from ``values``: GTSAM's LM when every factor is built in, else :func:`gauss_newton_run`."""
     if problem.custom_factors == 0:
         return gtsam_optimize(problem.graph, values, cfg.max_iterations, cfg.tolerance)
-    return gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance)
+    return gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance, chi2_tolerance=CONVERGED_CHI2)
 
 
 #: Kernels whose loss is convex: a single Gauss–Newton stage converges to the one optimum.
 CONVEX_KERNELS = ("none", "huber")
+#: Kernels whose loss is bounded (ρ → const): a plane far off at the start has no pull left, so it can never
+#: be drawn back (``graduated: auto`` starts these from the convex Huber optimum).
+BOUNDED_LOSS_KERNELS = ("tukey", "geman_mcclure")
+
+
+def graduates(cfg: SmootherConfig) -> bool:
+    """Whether :func:`solve_graduated` runs the convex Huber stage first for ``cfg``: ``graduated`` true and
+    a non-convex kernel, or ``graduated: auto`` and a kernel of bounded loss."""
+    if cfg.graduated == "auto":
+        return cfg.kernel in BOUNDED_LOSS_KERNELS
+    return bool(cfg.graduated) and cfg.kernel not in CONVEX_KERNELS
 
 
 def solve_graduated(
@@ -258,12 +324,13 @@ def solve_graduated(
 ) -> tuple[gtsam.Values, int, float, bool]:
     """Optimise ``problem`` with graduated non-convexity: first the convex Huber loss, then ``cfg.kernel``.
 
-    A redescending kernel (Cauchy, Tukey, Geman–McClure) started far from the optimum may discount good
-    planes that merely disagree with a poor start, and converges slowly (reweighted least squares far
-    from its fixed point). The Huber stage (same threshold) is convex: it reaches its single optimum from
-    the initialisation, close to the robust one; the final kernel then starts there and decides the
-    outliers from poses that are already consistent with the good planes. With a convex ``cfg.kernel``
-    (or ``cfg.graduated`` off) there is one stage.
+    A redescending kernel started far from the optimum may discount good planes that merely disagree with
+    a poor start (strobed frames start from per-frame solves that ignore the strobe timing: their late
+    markers sit millimetres off, where Tukey's weight is exactly 0 — measured: 71 mm RMSE, diverging, on
+    ``real_optotrak``), and converges slowly. The Huber stage (same threshold) is convex: it reaches its
+    single optimum from the initialisation, close to the robust one; the final kernel then starts there
+    and decides the outliers from poses that are already consistent with the good planes. One stage when
+    :func:`graduates` says no.
 
     Returns
     -------
@@ -272,7 +339,7 @@ def solve_graduated(
     values, iters, converged = problem.initial, 0, True
     # (a graph of compressed frames only has no robust kernel left to graduate: each frame is its
     # robust optimum's quadratic already)
-    if cfg.graduated and cfg.kernel not in CONVEX_KERNELS and problem.custom_factors:
+    if graduates(cfg) and problem.custom_factors:
         convex = build_batch_problem(frames, replace(cfg, kernel="huber"), init)
         values, it, _, conv = solve_problem(convex, values, cfg)
         iters, converged = iters + it, converged and conv
@@ -337,14 +404,14 @@ def _marginals(problem: BatchProblem, values: gtsam.Values, n_frames: int) -> np
     O(frames)); ``gtsam.Marginals`` (per-key Bayes-tree queries, 3× slower) where that does not apply.
     """
     cov = np.full((n_frames, 6, 6), np.nan)
-    span = range(problem.first, problem.last + 1)
+    span = range(problem.first, problem.last + 1 + int(problem.tail))  # (the tail state: a chain link too)
     try:
         chain = chain_marginal_covariances(problem.graph.linearize(values), [(X(k), V(k)) for k in span])
         if chain is not None:
-            cov[problem.first : problem.last + 1] = chain
+            cov[problem.first : problem.last + 1] = chain[: problem.last + 1 - problem.first]
             return cov
         marginals = gtsam.Marginals(problem.graph, values)
-        for k in span:
+        for k in range(problem.first, problem.last + 1):
             cov[k] = marginals.marginalCovariance(X(k))
     except RuntimeError:
         return None
@@ -383,6 +450,9 @@ def track_batch(
         track = BodyTrack.empty(body.name, take.frame_times)
         ip = init_pass(frames, cfg, compiled_run=whole_take_passes)
         cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
+        frames, ip, info.setdefault("plane_sigma_scale", {})[body.name] = rescaled(frames, cfg, ip)
+        if cfg.strobe_interpolation:
+            ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # strobed frames start on their own timing
         info.setdefault("q", {})[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
         t1 = _time.perf_counter()
         problem = build_batch_problem(frames, cfg_b, ip)

@@ -7,6 +7,7 @@ observations once and hands out cheap per-frame views.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,6 +78,8 @@ class BodyFrames:
         obs = take.observations
         idx = body.index_of(obs.marker)
         sel = np.flatnonzero(idx >= 0)
+        if sel.size and sel[-1] - sel[0] + 1 == sel.size:
+            sel = slice(int(sel[0]), int(sel[-1]) + 1)  # one body's rows in one block: views, not copies
         self.body = body
         self.n_frames = take.n_frames
         self.frame_times = take.frame_times
@@ -92,6 +95,12 @@ class BodyFrames:
         self._markers = obs.marker[sel]
         self._times = obs.time[sel]
         self._bounds = np.searchsorted(obs.frame[sel], np.arange(take.n_frames + 1), side="left")
+
+    def with_sigma_scale(self, scale: float) -> BodyFrames:
+        """A copy whose plane sigmas are ``scale ×`` these (at least 1 fm: ``1/σ²`` stays far from overflow)."""
+        out = copy.copy(self)
+        out._sigmas = np.clip(self._sigmas * float(scale), 1e-15, 1e3)
+        return out
 
     @property
     def bounds(self) -> np.ndarray:
