@@ -534,7 +534,9 @@ class ProcessShards:
                 elif w.poses:
                     blocks.append(w.poses[0])
                 else:
-                    return  # wait for this worker
+                    break  # wait for this worker
+            if len(blocks) < len(self.workers):
+                break
             parts = []
             for w, x in zip(self.workers, blocks, strict=True):
                 if x is None:
