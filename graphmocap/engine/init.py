@@ -87,17 +87,9 @@ def _within(r: np.ndarray, fp: FramePlanes, threshold: float = 5.0) -> float:
 
 
 def _inliers(sol, fp: FramePlanes) -> float:
-    """Fraction of the frame's planes within 5 sigmas of a solve's pose (0 for an unusable solve).
-
-    A solve on a subset of the planes (the deviation filter's re-solve) is judged on every plane of the
-    frame, not on the subset it saw.
-    """
+    """Fraction of planes within 5 sigmas of a solve's pose (0 for an unusable solve or one on a subset)."""
     r = np.asarray(sol.residuals, float)
-    if r.shape[0] != fp.n:
-        if not (np.all(np.isfinite(sol.R)) and np.all(np.isfinite(sol.t))):
-            return 0.0
-        r = _residuals(np.asarray(sol.R, float), np.asarray(sol.t, float), fp)
-    if not np.all(np.isfinite(r)):
+    if r.shape[0] != fp.n or not np.all(np.isfinite(r)):
         return 0.0
     return _within(r, fp)
 
