@@ -22,7 +22,7 @@ import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import FramePlanes
-from graphmocap.engine.graph import STROBE_TOL_S, pose3
+from graphmocap.engine.graph import pose3
 from graphmocap.factors.compressed import MAX_INFORMATION_COND
 from graphmocap.perframe.robust import F_COND, F_INLIERS_SOL, F_ROBUST_INLIERS, F_ROT, F_TRANS, OK, FrameStart
 
@@ -68,7 +68,7 @@ def frame_start_for(cfg: SmootherConfig) -> FrameStart | None:
 
 def is_strobed(fp: FramePlanes) -> bool:
     """Some plane was measured after the frame time (sequential strobing)."""
-    return fp.n > 0 and bool(np.max(fp.times) > fp.time + STROBE_TOL_S)
+    return fp.strobed
 
 
 def _c(a: np.ndarray) -> np.ndarray:

@@ -358,7 +358,7 @@ class FixedLagTracker:
     def _split(self, fp: FramePlanes) -> FramePlanes:
         """Planes to put on this frame's pose now; strobed ones wait for the next state (``_carry``)."""
         self._carry = None
-        if not self.cfg.strobe_interpolation:
+        if not self.cfg.strobe_interpolation or not fp.strobed:
             return fp
         at, later = strobe_split(fp)
         if not later.any():

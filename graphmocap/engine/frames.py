@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
 from graphmocap.core.model import RigidBody, Take
 
-__all__ = ["FramePlanes", "BodyFrames"]
+__all__ = ["STROBE_TOL_S", "FramePlanes", "BodyFrames"]
+
+#: Plane times closer than this to their frame time (s) count as measured at the frame time.
+STROBE_TOL_S = 1e-9
 
 
 @dataclass(frozen=True)
@@ -47,6 +51,14 @@ class FramePlanes:
     @property
     def n(self) -> int:
         return int(self.offsets.shape[0])
+
+    @cached_property
+    def strobed(self) -> bool:
+        """Some plane was measured after the frame time (sequential strobing; tolerance ``STROBE_TOL_S``).
+
+        Cached: the per-frame start, the compression test and the strobe split all ask, once per frame each.
+        """
+        return self.offsets.shape[0] > 0 and bool(self.times.max() > self.time + STROBE_TOL_S)
 
     def subset(self, mask: np.ndarray) -> FramePlanes:
         """The planes where ``mask`` holds."""

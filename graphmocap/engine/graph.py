@@ -14,7 +14,7 @@ from gtsam.symbol_shorthand import V, X
 
 from graphmocap.core.crlb import pose_crlb
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.frames import FramePlanes
+from graphmocap.engine.frames import STROBE_TOL_S, FramePlanes
 from graphmocap.factors import StackedPlaneFactor, plane_residuals
 from graphmocap.factors.interp import InterpolatedPlaneFactor
 from graphmocap.factors.kernels import weight as robust_weight
@@ -110,10 +110,6 @@ def prior_conflict(pose: gtsam.Pose3, fp: FramePlanes, own: gtsam.Pose3) -> bool
     u = plane_residuals(pose, fp.normals, fp.offsets, fp.points) / fp.sigmas
     inl = np.abs(u_own) < 5.0
     return float(np.sum(u[inl] ** 2) - np.sum(u_own[inl] ** 2)) > CONFLICT_DELTA_CHI2
-
-
-#: Plane times closer than this to their frame time (s) count as measured at the frame time.
-STROBE_TOL_S = 1e-9
 
 
 def strobe_split(fp: FramePlanes) -> tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,400 @@
+"""The fixed-lag window's linear system in information form: the lagged covariance without ISAM2's marginal.
+
+``ISAM2.marginalCovariance`` of the oldest state costs 0.3–0.45 ms (the path from the root down to that leaf
+is recomputed after every update). :class:`InformationChain` keeps, beside ISAM2, the *same* linear system
+in information form: each factor is linearised once, at ISAM2's own linearisation point θ, again only when
+ISAM2 re-linearises one of its states (a state whose ``|δ|∞`` reached the threshold before the update), and
+a state leaving the window is eliminated (Schur complement) exactly as ``marginalizeLeaves`` does. The WNOA
+motion factors — most of the re-linearisations — are linearised by a compiled kernel
+(:func:`~graphmocap.engine.wnoa_info.wnoa_information`, tested against GTSAM's ``linearize``); every other
+factor through GTSAM (``factor.linearize(θ).information()``). The system is block-tridiagonal in the
+12-dimensional states ``[X_j, V_j]``; the marginal covariance of the oldest state is one backward recursion
+``Q_j = Λ_jj − Λ_j,j+1 Q_{j+1}⁻¹ Λ_j+1,j`` over the window, compiled (≈ 30 Cholesky steps of 12×12). A test
+checks it against ``gtsam.Marginals`` on ISAM2's factors.
+"""
+
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from numba import njit
+
+from graphmocap.engine.wnoa_info import wnoa_information
+from graphmocap.perframe._kernels import cholesky_lower
+
+__all__ = ["InformationChain", "chain_marginal_covariances"]
+
+_S = 12  # state dimension: X (Pose3, 6) then V (Vector6, 6)
+
+
+@njit(cache=True, fastmath=True)
+def _oldest_marginal(D, E, start, M, cap, out):
+    """(6, 6) pose block of ``[Λ⁻¹]_00`` of the block-tridiagonal window; False if not positive definite.
+
+    ``D[(start + j) % cap]`` (12, 12): unary information of state j (its marginal prior included);
+    ``E[(start + j) % cap]`` (24, 24): information of the factors between states j−1 and j (j ≥ 1).
+    Backward Schur recursion from the newest state: ``Q_j = Λ_jj − C_j Q_{j+1}⁻¹ C_jᵀ``, ``C_j = Λ_j,j+1``.
+    (Three-index element access, not ``D[s][a, b]``, and fastmath: the recursion runs once per body-frame.)
+    """
+    Q = np.empty((_S, _S))
+    L = np.empty((_S, _S))
+    W = np.empty((_S, _S))
+    j = M - 1
+    s = (start + j) % cap
+    for a in range(_S):
+        for b in range(_S):
+            Q[a, b] = D[s, a, b] + (E[s, _S + a, _S + b] if j > 0 else 0.0)
+    while j > 0:
+        # Q_{j−1} = Λ_{j−1,j−1} − C Q_j⁻¹ Cᵀ with C = E_j[:12, 12:]; W = L⁻¹ Cᵀ, C Q⁻¹ Cᵀ = WᵀW
+        if not cholesky_lower(Q, L):
+            return False
+        s = (start + j) % cap
+        for c in range(_S):  # forward substitution, column c of Cᵀ = row c of C
+            for i in range(_S):
+                acc = E[s, c, _S + i]
+                for m in range(i):
+                    acc -= L[i, m] * W[m, c]
+                W[i, c] = acc / L[i, i]
+        j -= 1
+        s0 = (start + j) % cap
+        for a in range(_S):
+            for b in range(a + 1):
+                acc = D[s0, a, b] + E[s, a, b]
+                if j > 0:
+                    acc += E[s0, _S + a, _S + b]
+                for m in range(_S):
+                    acc -= W[m, a] * W[m, b]
+                Q[a, b] = acc
+                Q[b, a] = acc
+    return _pose_block_of_inverse(Q, L, out)
+
+
+@njit(cache=True)
+def _pose_block_of_inverse(A, L, out):
+    """``out = [A⁻¹][:6, :6]`` of a symmetric positive definite (12, 12) ``A`` (Cholesky; False if not PD)."""
+    if not cholesky_lower(A, L):
+        return False
+    Linv = np.zeros((_S, _S))
+    for c in range(_S):
+        for i in range(c, _S):
+            acc = 1.0 if i == c else 0.0
+            for m in range(c, i):
+                acc -= L[i, m] * Linv[m, c]
+            Linv[i, c] = acc / L[i, i]
+    for a in range(6):  # A⁻¹ = L⁻ᵀ L⁻¹
+        for b in range(6):
+            acc = 0.0
+            for m in range(max(a, b), _S):
+                acc += Linv[m, a] * Linv[m, b]
+            out[a, b] = acc
+    return True
+
+
+@njit(cache=True)
+def _schur_step(Pprev, C, transpose, base, L, W, out):
+    """``out = base − Cᵀ Pprev⁻¹ C`` (``transpose``: ``base − C Pprev⁻¹ Cᵀ``); False if Pprev is not PD."""
+    if not cholesky_lower(Pprev, L):
+        return False
+    for c in range(_S):  # W = L⁻¹ C (or L⁻¹ Cᵀ)
+        for i in range(_S):
+            acc = C[c, i] if transpose else C[i, c]
+            for m in range(i):
+                acc -= L[i, m] * W[m, c]
+            W[i, c] = acc / L[i, i]
+    for a in range(_S):
+        for b in range(a + 1):
+            acc = base[a, b]
+            for m in range(_S):
+                acc -= W[m, a] * W[m, b]
+            out[a, b] = acc
+            out[b, a] = acc
+    return True
+
+
+@njit(cache=True)
+def _chain_marginals(D, E, out):
+    """Pose blocks of the diagonal of ``Λ⁻¹`` for a block-tridiagonal chain of F states.
+
+    ``D[j]`` unary information of state j, ``E[j]`` (j ≥ 1) information between states j−1 and j.
+    Forward ``P_j = Λ_jj − C_{j−1}ᵀ P_{j−1}⁻¹ C_{j−1}``, backward ``Q_j = Λ_jj − C_j Q_{j+1}⁻¹ C_jᵀ``
+    (``C_j = Λ_j,j+1``); the marginal information of state j is ``P_j + Q_j − Λ_jj``.
+    """
+    F = D.shape[0]
+    Lam = np.empty((F, _S, _S))
+    for j in range(F):
+        Lam[j] = D[j]
+        if j > 0:
+            Lam[j] += E[j][_S:, _S:]
+        if j + 1 < F:
+            Lam[j] += E[j + 1][:_S, :_S]
+    P = np.empty((F, _S, _S))
+    Q = np.empty((F, _S, _S))
+    L = np.empty((_S, _S))
+    W = np.empty((_S, _S))
+    P[0] = Lam[0]
+    for j in range(1, F):
+        if not _schur_step(P[j - 1], E[j][:_S, _S:], False, Lam[j], L, W, P[j]):
+            return False
+    Q[F - 1] = Lam[F - 1]
+    for j in range(F - 2, -1, -1):
+        if not _schur_step(Q[j + 1], E[j + 1][:_S, _S:], True, Lam[j], L, W, Q[j]):
+            return False
+    for j in range(F):
+        if not _pose_block_of_inverse(P[j] + Q[j] - Lam[j], L, out[j]):
+            return False
+    return True
+
+
+def chain_marginal_covariances(
+    linear_graph: gtsam.GaussianFactorGraph, states: list[tuple[int, int]]
+) -> np.ndarray | None:
+    """(F, 6, 6) marginal covariances of the poses of a chain of states from its linearised graph.
+
+    ``states``: (X key, V key) of each state in time order. Every factor must touch one state or two
+    consecutive ones (the batch graph: frame factors, WNOA priors, strobe interpolation); else None.
+    Equal to ``gtsam.Marginals(graph, values).marginalCovariance(X(k))`` (a test checks), in O(F).
+    """
+    F = len(states)
+    slot = {}
+    offset = {}
+    for j, (xk, vk) in enumerate(states):
+        slot[xk], slot[vk] = j, j
+        offset[xk], offset[vk] = 0, 6
+    D = np.zeros((F, _S, _S))
+    E = np.zeros((F, 2 * _S, 2 * _S))
+    for i in range(linear_graph.size()):
+        f = linear_graph.at(i)
+        if f is None:
+            continue
+        keys = list(f.keys())
+        try:
+            js = [slot[key] for key in keys]
+        except KeyError:
+            return None
+        lo, hi = min(js), max(js)
+        if hi - lo > 1:
+            return None
+        offs = np.array([offset[key] + (_S if j > lo else 0) for key, j in zip(keys, js, strict=True)], np.int64)
+        _scatter_add(D[lo] if hi == lo else E[hi], f.information(), offs)
+    out = np.empty((F, 6, 6))
+    return out if _chain_marginals(D, E, out) else None
+
+
+@njit(cache=True)
+def _scatter_add(dst, info, offs):
+    """``dst[o_a:o_a+6, o_b:o_b+6] += info[6a:6a+6, 6b:6b+6]`` for the factor's keys' offsets ``offs``."""
+    n = offs.shape[0]
+    for a in range(n):
+        for b in range(n):
+            oa, ob = offs[a], offs[b]
+            for i in range(6):
+                for j in range(6):
+                    dst[oa + i, ob + j] += info[6 * a + i, 6 * b + j]
+
+
+@njit(cache=True)
+def _eliminate_oldest(D, E, s0, s1, prior):
+    """Schur complement of the oldest state onto the next: ``prior = E₁₁ − C ᵀ (D₀ + E₀₀)⁻¹ C``; D[s1] += prior."""
+    A = np.empty((_S, _S))
+    for a in range(_S):
+        for b in range(_S):
+            A[a, b] = D[s0, a, b] + E[s1, a, b]
+    L = np.empty((_S, _S))
+    if not cholesky_lower(A, L):
+        return False
+    W = np.empty((_S, _S))
+    for c in range(_S):  # W = L⁻¹ C, C = E[s1][:12, 12:]
+        for i in range(_S):
+            acc = E[s1, i, _S + c]
+            for m in range(i):
+                acc -= L[i, m] * W[m, c]
+            W[i, c] = acc / L[i, i]
+    for a in range(_S):
+        for b in range(a + 1):
+            acc = E[s1, _S + a, _S + b]
+            for m in range(_S):
+                acc -= W[m, a] * W[m, b]
+            prior[a, b] = acc
+            prior[b, a] = acc
+    for a in range(_S):
+        for b in range(_S):
+            D[s1, a, b] += prior[a, b]
+    for a in range(2 * _S):
+        for b in range(2 * _S):
+            E[s1, a, b] = 0.0
+    return True
+
+
+class InformationChain:
+    """The window's linear system in information form, beside ISAM2 (module docstring).
+
+    Slots hold consecutive states ``[X_j, V_j]``; each factor is *unary* (keys of one state) or an
+    *edge* (keys of two consecutive states). Anything else (a factor across non-adjacent states) makes
+    the chain invalid, and :meth:`ChainWindow.marginalCovariance` falls back to ISAM2.
+    """
+
+    def __init__(self, capacity: int = 64) -> None:
+        self.cap = int(capacity)
+        self.D = np.zeros((self.cap, _S, _S))
+        self.E = np.zeros((self.cap, 2 * _S, 2 * _S))
+        self.start = 0
+        self.M = 0
+        self.valid = True
+        self.slot_of: dict[int, int] = {}  # key → absolute slot number
+        self.part_of: dict[int, int] = {}  # key → offset of its block within the state (X: 0, V: 6)
+        self.base = 0  # absolute slot number of the oldest slot
+        self.keys: list[tuple[int, int]] = []  # (X key, V key) per slot, oldest first
+        self.unary: list[list] = []  # factors per slot
+        self.edge: list[list] = []  # factors between slot j−1 and j, per slot j
+        self.prior = np.zeros((_S, _S))  # marginal prior on the oldest slot (from eliminated states)
+        self._out = np.empty((6, 6))
+        # each slot's linearisation point and time (the compiled WNOA linearisation reads them)
+        self.pose = np.zeros((self.cap, 4, 4))
+        self.vel = np.zeros((self.cap, 6))
+        self.time = np.zeros(self.cap)
+
+    def _grow(self) -> None:
+        idx = [(self.start + j) % self.cap for j in range(self.M)]
+        old = [a[idx] for a in (self.D, self.E, self.pose, self.vel, self.time)]
+        self.cap *= 2
+        self.D = np.zeros((self.cap, _S, _S))
+        self.E = np.zeros((self.cap, 2 * _S, 2 * _S))
+        self.pose = np.zeros((self.cap, 4, 4))
+        self.vel = np.zeros((self.cap, 6))
+        self.time = np.zeros(self.cap)
+        for dst, src in zip((self.D, self.E, self.pose, self.vel, self.time), old, strict=True):
+            dst[: self.M] = src
+        self.start = 0
+
+    def add_state(self, x_key: int, v_key: int, pose: np.ndarray, velocity: np.ndarray, t: float) -> None:
+        """A new newest state: its keys, linearisation point (``pose`` (4, 4), ``velocity`` (6,)) and time (s)."""
+        if self.M == self.cap:
+            self._grow()
+        a = self.base + self.M
+        self.slot_of[x_key] = a
+        self.slot_of[v_key] = a
+        self.part_of[x_key] = 0
+        self.part_of[v_key] = 6
+        self.keys.append((x_key, v_key))
+        self.unary.append([])
+        self.edge.append([])
+        s = (self.start + self.M) % self.cap
+        self.D[s] = 0.0
+        self.E[s] = 0.0
+        self.pose[s] = pose
+        self.vel[s] = velocity
+        self.time[s] = t
+        self.M += 1
+
+    def _add_edge_info(self, s: int, entry: tuple, theta: gtsam.Values, first: int) -> None:
+        """``E[s] +=`` the information of edge factor ``entry`` = (factor, its noise information if WNOA)."""
+        factor, W = entry
+        if W is not None:
+            s0 = (s - 1) % self.cap  # the edge's older state
+            dt = self.time[s] - self.time[s0]
+            if wnoa_information(self.pose[s0], self.vel[s0], self.pose[s], self.vel[s], dt, W, self.E[s]):
+                return
+        self._add_info(self.E[s], factor, theta, first)
+
+    def update_points(self, slots: set[int], theta: gtsam.Values, poses: set[int]) -> None:
+        """Read ISAM2's new linearisation point of the (absolute) ``slots`` (velocities; poses of ``poses``)."""
+        for a in slots:
+            j = a - self.base
+            if 0 <= j < self.M:
+                s = (self.start + j) % self.cap
+                x_key, v_key = self.keys[j]
+                self.vel[s] = theta.atVector(v_key)
+                if a in poses:
+                    self.pose[s] = theta.atPose3(x_key).matrix()
+
+    def _add_info(self, dst: np.ndarray, factor, theta: gtsam.Values, first: int) -> None:
+        """``dst += `` the factor's information at θ, its keys' blocks placed at their state offsets."""
+        lin = factor.linearize(theta)
+        slot_of, part_of = self.slot_of, self.part_of
+        # offset of a key's block: 12 per state after slot ``first``, then 0 (X) or 6 (V) within the state
+        offs = np.array([_S * (slot_of[key] - first) + part_of[key] for key in lin.keys()], np.int64)
+        _scatter_add(dst, lin.information(), offs)
+
+    def add_factors(self, graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values) -> None:
+        """Linearise the new factors at θ and add them to their slot (unary) or edge."""
+        for i in range(graph.size()):
+            f = graph.at(i)
+            if f is None:
+                continue
+            try:
+                slots = [self.slot_of[key] for key in f.keys()]
+            except KeyError:
+                self.valid = False
+                return
+            lo, hi = min(slots), max(slots)
+            if hi - lo > 1 or lo < self.base:
+                self.valid = False
+                return
+            j = hi - self.base
+            s = (self.start + j) % self.cap
+            if hi == lo:
+                self.unary[j].append(f)
+                self._add_info(self.D[s], f, theta, hi)
+            else:
+                # a WNOA factor between the two states: compiled linearisation from its noise information
+                W = f.noiseModel().information() if isinstance(f, gtsam.WnoaMotionFactorPose3) else None
+                entry = (f, W)
+                self.edge[j].append(entry)
+                self._add_edge_info(s, entry, theta, lo)
+
+    def relinearize(self, slots: set[int], theta: gtsam.Values, poses: set[int] | None = None) -> None:
+        """Re-linearise the factors touching the given (absolute) slots at ISAM2's new θ.
+
+        ``poses``: the slots whose *pose* moved (their unary factors too); ``None``: all of ``slots``.
+        A slot whose velocity alone moved only needs its edges (no unary factor depends on a velocity
+        but the first-state prior, which is linear).
+        """
+        poses = slots if poses is None else poses
+        self.update_points(slots, theta, poses)
+        redo_u, redo_e = set(), set()
+        for a in slots:
+            j = a - self.base
+            if 0 <= j < self.M:
+                if a in poses:
+                    redo_u.add(j)
+                redo_e.add(j)
+                if j + 1 < self.M:
+                    redo_e.add(j + 1)
+        for j in redo_u:
+            s = (self.start + j) % self.cap
+            self.D[s] = self.prior if j == 0 else 0.0
+            for f in self.unary[j]:
+                self._add_info(self.D[s], f, theta, self.base + j)
+        for j in redo_e:
+            if j == 0:
+                continue  # (the oldest slot has no edge: its past is in the prior)
+            s = (self.start + j) % self.cap
+            self.E[s] = 0.0
+            for entry in self.edge[j]:
+                self._add_edge_info(s, entry, theta, self.base + j - 1)
+
+    def marginalise_oldest(self) -> None:
+        """Eliminate the oldest state (Schur complement onto the next): what ``marginalizeLeaves`` keeps."""
+        if self.M > 1:
+            # the edge's information now lives in the prior (D of the new oldest = its unary + prior)
+            s1 = (self.start + 1) % self.cap
+            if not _eliminate_oldest(self.D, self.E, self.start, s1, self.prior):
+                self.valid = False
+            self.edge[1] = []
+        for key in self.keys[0]:
+            self.slot_of.pop(key, None)
+            self.part_of.pop(key, None)
+        self.keys.pop(0)
+        self.unary.pop(0)
+        self.edge.pop(0)
+        self.start = (self.start + 1) % self.cap
+        self.base += 1
+        self.M -= 1
+
+    def oldest_covariance(self) -> np.ndarray | None:
+        """(6, 6) marginal covariance of the oldest state's pose (``[ω, v]``), None if not available."""
+        if not self.valid or self.M == 0:
+            return None
+        if not _oldest_marginal(self.D, self.E, self.start, self.M, self.cap, self._out):
+            return None
+        return self._out.copy()
