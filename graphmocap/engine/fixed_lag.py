@@ -131,9 +131,8 @@ class FixedLagTracker:
         # lag_frames frames even when lag_s is shorter than one frame interval (lag_frames >= 1)
         lag = max(self.cfg.lag_s, self.lag_frames / self.rate_hz)
         if self.cfg.chain_window:
-            # per-variable thresholds (poses, velocities). A velocity moves by acceleration × Δt each frame
-            # (0.03–0.08 m/s, rad/s measured); 0.1 for them was measured +2.5 % rotation RMSE on the default
-            # scenario, so the default keeps 0.01 for both, as before
+            # per-variable thresholds (poses, velocities; SmootherConfig.relinearize_threshold_velocity says
+            # why the velocities' is looser). A velocity moves by acceleration × Δt each frame
             thresholds = gtsam.ISAM2ThresholdMap()
             thresholds.insert(("x", np.full(6, self.cfg.relinearize_threshold)))
             thresholds.insert(("v", np.full(6, self.cfg.relinearize_threshold_velocity)))
