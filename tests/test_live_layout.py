@@ -107,6 +107,38 @@ def test_frame_decoder_gives_the_offline_planes(scenario, form):
     assert n_planes > 5 * take.n_frames  # the comparison saw planes
 
 
+def test_compiled_readings_pass_equals_the_numpy_path():
+    """The readings form's compiled pass (the live default) gives the numpy path's FrameSet bit for bit,
+    with readings of cameras not in the rig, markers on no body and non-finite readings mixed in."""
+    from graphmocap.live.layout import DecodedFrame
+
+    take = scenario_take("wrong_ids", 20, seed=5)
+    u = readings_of(take)
+    layout = layout_for_take(take, u)
+    samples = take_samples(take, u, layout, 0, take.n_frames)
+    sigmas = np.array([1e-4 * (j + 1) for j in range(len(take.bodies))])
+    fast = FrameDecoder(layout, take.bodies, sigmas, take.rig)
+    slow = FrameDecoder(layout, take.bodies, sigmas, take.rig)
+    slow._compiled = None  # the numpy path
+    rng = np.random.default_rng(11)
+    for k in range(take.n_frames):
+        d = fast.decode(samples[k])
+        m = 6  # hostile extras: unknown camera, unknown marker, ±inf and NaN readings
+        cam = np.r_[d.camera, 10**6, rng.choice(take.rig.ids, m - 1)]
+        ids = np.concatenate([b.marker_ids for b in take.bodies])
+        mark = np.r_[d.marker, rng.choice(ids, 1), 10**7, rng.choice(ids, m - 2)]
+        vals = np.r_[d.values[:, 0], rng.uniform(0, 2048, 2), np.inf, -np.inf, np.nan, 1e300]
+        dt = np.r_[d.dt, np.zeros(m)]
+        d2 = DecodedFrame(d.frame, cam, mark, vals[:, None], dt)
+        for dec in (d, d2):
+            a, bad_a = fast.planes(dec, layout.frame_time(k))
+            b, bad_b = slow.planes(dec, layout.frame_time(k))
+            assert bad_a == bad_b
+            for name in ("bounds", "normals", "offsets", "points", "sigmas", "times", "cameras", "markers"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+            assert a.time == b.time
+
+
 def test_rig_planes_match_planes_from_readings():
     rig = ring_rig(3)
     rng = np.random.default_rng(7)

@@ -110,6 +110,11 @@ class RigPlanes:
             [c.noise_px / c.focal_length_px * nominal_range_for(nominal_range_m, c.id) for c in cams], float
         )
 
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The gathered geometry: sorted camera IDs, their position in ``rig.cameras``, rotations (C, 3, 3),
+        positions (C, 3) m, principal points and focal lengths (C,) px, plane sigmas (C,) m."""
+        return self._sorted_ids, self._order, self._rotation, self._position, self._u0, self._f, self._sigma
+
     def index(self, camera: np.ndarray) -> np.ndarray:
         """(N,) position in ``rig.cameras`` of each camera ID (−1: not in the rig)."""
         camera = np.asarray(camera, np.int64).reshape(-1)

@@ -17,6 +17,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from llvmlite import ir
+from numba import njit, types
+from numba.extending import intrinsic
 
 from graphmocap.core.model import Rig, RigidBody
 from graphmocap.core.readings import RigPlanes
@@ -29,6 +32,86 @@ _NORMAL_MIN = 1e-9  # |n| below this is no plane (as the take reader)
 _NORMAL_RENORM_TOL = 1e-12  # | |n| - 1 | above this: rescale (n, d), as the take reader
 _SIGMA_MIN, _SIGMA_MAX = 1e-9, 1e3  # BodyFrames' clip: weights 1/σ² outside would underflow or overflow
 _HEADER = 3  # packed: row, time, number of bodies; then the bodies' plane counts, then the columns
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):
+    """``a·b + c`` rounded once (LLVM's ``fma``): the arithmetic of the BLAS kernel behind ``n_c @ Rᵀ``."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        d = ir.DoubleType()
+        return builder.call(builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d])), args)
+
+    return sig, codegen
+
+
+@njit(cache=True)
+def _readings_frame(
+    camera, marker, u, dt, time, cam_sorted, cam_order, rotation, position, u0, f, cam_sigma,
+    ids, owner, points, default_sigma, n_bodies,
+):  # fmt: skip
+    """The readings form of :meth:`FrameDecoder.planes` in one compiled pass (same arithmetic, same order).
+
+    Per reading of a rig camera: ``n_c = (1, 0, −(u−u0)/f)/‖·‖``, ``n = R n_c``, ``d = n·c``, ``σ`` of the
+    camera; kept when finite and its marker is on a tracked body; then grouped by body (stable: decode
+    order within a body). Returns the plane count per body, the columns and the number of non-finite planes.
+    """
+    N = camera.shape[0]
+    cidx = np.full(N, -1, np.int64)
+    body = np.full(N, -1, np.int64)
+    bpos = np.zeros(N, np.int64)
+    nrm = np.empty((N, 3))
+    off = np.empty(N)
+    counts = np.zeros(n_bodies, np.int64)
+    bad = 0
+    C, K = cam_sorted.shape[0], ids.shape[0]
+    for i in range(N):
+        j = np.searchsorted(cam_sorted, camera[i]) if C else 0
+        if C == 0 or j >= C or cam_sorted[j] != camera[i]:
+            continue  # a camera not in the rig: no plane, not counted
+        c = cam_order[j]
+        cidx[i] = c
+        a = -(u[i] - u0[c]) / f[c]
+        norm = np.sqrt(1.0 + 0.0 + a * a)  # = np.linalg.norm of (1, 0, a)
+        n0, n1, n2 = 1.0 / norm, 0.0 / norm, a / norm
+        # n = R n_c, each row summed as BLAS sums n_c @ Rᵀ (fused, in index order): bit-identical to plane_of
+        nx = _fma(n2, rotation[c, 0, 2], _fma(n1, rotation[c, 0, 1], n0 * rotation[c, 0, 0]))
+        ny = _fma(n2, rotation[c, 1, 2], _fma(n1, rotation[c, 1, 1], n0 * rotation[c, 1, 0]))
+        nz = _fma(n2, rotation[c, 2, 2], _fma(n1, rotation[c, 2, 1], n0 * rotation[c, 2, 0]))
+        d = _fma(nz, position[c, 2], _fma(ny, position[c, 1], nx * position[c, 0]))  # d = n·c
+        nrm[i, 0], nrm[i, 1], nrm[i, 2], off[i] = nx, ny, nz, d
+        if not (np.isfinite(nx) and np.isfinite(ny) and np.isfinite(nz) and np.isfinite(d)):
+            bad += 1
+            continue
+        k = np.searchsorted(ids, marker[i]) if K else 0
+        if K and k < K and ids[k] == marker[i]:
+            body[i] = owner[k]
+            bpos[i] = k
+            counts[owner[k]] += 1
+    start = np.zeros(n_bodies + 1, np.int64)
+    for b in range(n_bodies):
+        start[b + 1] = start[b] + counts[b]
+    n = start[n_bodies]
+    o_n, o_d, o_p = np.empty((n, 3)), np.empty(n), np.empty((n, 3))
+    o_s, o_t = np.empty(n), np.empty(n)
+    o_c, o_m = np.empty(n, np.int64), np.empty(n, np.int64)
+    at = start[:n_bodies].copy()
+    for i in range(N):
+        b = body[i]
+        if b < 0:
+            continue
+        r = at[b]
+        at[b] += 1
+        o_n[r, 0], o_n[r, 1], o_n[r, 2], o_d[r] = nrm[i, 0], nrm[i, 1], nrm[i, 2], off[i]
+        o_p[r, 0], o_p[r, 1], o_p[r, 2] = points[bpos[i], 0], points[bpos[i], 1], points[bpos[i], 2]
+        sig = cam_sigma[cidx[i]]
+        if not (np.isfinite(sig) and sig > 0):  # a missing or non-positive sigma: the body's default
+            sig = default_sigma[b]
+        o_s[r] = min(max(sig, _SIGMA_MIN), _SIGMA_MAX)
+        o_t[r] = time + dt[i]
+        o_c[r], o_m[r] = camera[i], marker[i]
+    return start, o_n, o_d, o_p, o_s, o_t, o_c, o_m, bad
 
 
 @dataclass
@@ -159,6 +242,17 @@ class FrameDecoder:
         self._owner = owner[order]  # their body
         self._points = (np.concatenate([b.points for b in bodies]) if bodies else np.zeros((0, 3)))[order]
         self._default_sigma = np.asarray(default_sigma_m, float).reshape(len(bodies))
+        # the readings form's arrays for the compiled pass (:func:`_readings_frame`)
+        self._compiled = None
+        if self.geometry is not None:
+            self._compiled = (
+                *self.geometry.arrays(),
+                self._ids,
+                self._owner,
+                self._points,
+                self._default_sigma,
+                len(bodies),
+            )
 
     def decode(self, sample: np.ndarray) -> DecodedFrame:
         """The readings of one sample (:meth:`SourceLayout.decode`)."""
@@ -170,6 +264,17 @@ class FrameDecoder:
         Readings of cameras not in the rig are left out (not counted); a reading whose plane is not
         finite is left out and counted (``non-finite reading``).
         """
+        if self.layout.form == "readings" and self._compiled is not None:
+            start, *cols, bad = _readings_frame(
+                np.ascontiguousarray(d.camera, np.int64),
+                np.ascontiguousarray(d.marker, np.int64),
+                np.ascontiguousarray(d.values[:, 0], float),
+                np.ascontiguousarray(d.dt, float),
+                float(time),
+                *self._compiled,
+            )
+            normal, offset, points, sigma, times, camera, marker = cols
+            return FrameSet(float(time), start, normal, offset, points, sigma, times, camera, marker), int(bad)
         if self.layout.form == "readings":
             cam_index = self.geometry.index(d.camera)
             keep = np.flatnonzero(cam_index >= 0)
