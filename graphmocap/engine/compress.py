@@ -35,6 +35,7 @@ class Compressed:
 
     factor: gtsam.PriorFactorPose3
     pose: gtsam.Pose3
+    information: np.ndarray  # (6, 6) H of the factor's noise model (its information at ``pose``)
 
 
 @dataclass
@@ -80,7 +81,8 @@ def _compressed(key: int, fs: FrameStart, fp: FramePlanes, cfg: SmootherConfig, 
         return None
     pose = pose3(fs.R, fs.t)
     # = factors.compressed.CompressedFrameFactor(key, pose, H), whose eigen-check the kernel's cond(H) did
-    return Compressed(gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Information(fs.H)), pose)
+    H = fs.H.copy()  # (the kernel's buffer is reused by the next frame)
+    return Compressed(gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Information(H)), pose, H)
 
 
 def fast_start(key: int, fs: FrameStart, fp: FramePlanes, pred: gtsam.Pose3, cfg: SmootherConfig) -> FastStart | None:

@@ -244,7 +244,11 @@ class FixedLagTracker:
         self.last_split[1] = t_update - t_built
         info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
-            self.smoother.update(graph, values, {X(k): t, V(k): t})
+            if comp is not None and not reacquiring and isinstance(self.smoother, ChainWindow):
+                # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there is H
+                self.smoother.update(graph, values, {X(k): t, V(k): t}, known_information={0: comp.information})
+            else:
+                self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
             vel = self.smoother.calculateEstimateVector(V(k))
         except RuntimeError:
@@ -268,9 +272,8 @@ class FixedLagTracker:
         """:func:`~graphmocap.engine.graph.prior_conflict` of the newest frame; for a compressed frame from its
         factor (Δχ² = 2·error = ξᵀHξ about its robust optimum: a few µs instead of the planes' residuals)."""
         if comp is not None:
-            values = gtsam.Values()
-            values.insert(X(k), pose)
-            return 2.0 * comp.factor.error(values) > CONFLICT_DELTA_CHI2
+            xi = gtsam.Pose3.Logmap(comp.pose.between(pose))  # the factor's error vector Log(T̂⁻¹T)
+            return float(xi @ comp.information @ xi) > CONFLICT_DELTA_CHI2  # Δχ² = ξᵀHξ
         return prior_conflict(pose, fp, own)
 
     def _loosen_newest_motion(

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -52,13 +51,18 @@ class FramePlanes:
     def n(self) -> int:
         return int(self.offsets.shape[0])
 
-    @cached_property
+    @property
     def strobed(self) -> bool:
         """Some plane was measured after the frame time (sequential strobing; tolerance ``STROBE_TOL_S``).
 
         Cached: the per-frame start, the compression test and the strobe split all ask, once per frame each.
+        (By hand, not ``functools.cached_property``: its lock costs more than the test.)
         """
-        return self.offsets.shape[0] > 0 and bool(self.times.max() > self.time + STROBE_TOL_S)
+        got = self.__dict__.get("_strobed")
+        if got is None:
+            got = self.offsets.shape[0] > 0 and bool(self.times.max() > self.time + STROBE_TOL_S)
+            self.__dict__["_strobed"] = got  # (frozen dataclass: not through __setattr__)
+        return got
 
     def subset(self, mask: np.ndarray) -> FramePlanes:
         """The planes where ``mask`` holds."""

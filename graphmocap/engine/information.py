@@ -315,8 +315,14 @@ class InformationChain:
         offs = np.array([_S * (slot_of[key] - first) + part_of[key] for key in lin.keys()], np.int64)
         _scatter_add(dst, lin.information(), offs)
 
-    def add_factors(self, graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values) -> None:
-        """Linearise the new factors at θ and add them to their slot (unary) or edge."""
+    def add_factors(
+        self, graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values, known: dict[int, np.ndarray] | None = None
+    ) -> None:
+        """Linearise the new factors at θ and add them to their slot (unary) or edge.
+
+        ``known``: graph index → the (6, 6) information of a unary pose factor at θ (a compressed frame prior
+        whose state was inserted at the prior itself: its information there is its noise model's ``H``).
+        """
         for i in range(graph.size()):
             f = graph.at(i)
             if f is None:
@@ -332,6 +338,11 @@ class InformationChain:
                 return
             j = hi - self.base
             s = (self.start + j) % self.cap
+            if known is not None and i in known and hi == lo:
+                self.unary[j].append(f)
+                o = self.part_of[f.keys()[0]]
+                self.D[s, o : o + 6, o : o + 6] += known[i]
+                continue
             if hi == lo:
                 self.unary[j].append(f)
                 self._add_info(self.D[s], f, theta, hi)

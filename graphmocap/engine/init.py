@@ -342,5 +342,5 @@ def _take_run(run: RunState, a: int, b: int, inits: list, ok, jumps, iterations,
         if comp[j]:
             # = factors.compressed.CompressedFrameFactor(X(j), pose, H), whose eigen-check the kernel's cond(H) did
             compressed[j] = Compressed(
-                gtsam.PriorFactorPose3(X(j), pose, gtsam.noiseModel.Gaussian.Information(Hs[j])), pose
+                gtsam.PriorFactorPose3(X(j), pose, gtsam.noiseModel.Gaussian.Information(Hs[j])), pose, Hs[j]
             )

@@ -100,8 +100,11 @@ class ChainWindow:
         values: gtsam.Values | None = None,
         timestamps: dict[int, float] | None = None,
         factors_to_remove: list[int] | None = None,
+        known_information: dict[int, np.ndarray] | None = None,
     ) -> None:
         """Add factors and new states (``timestamps``: key → time, s), update, marginalise the old states.
+
+        ``known_information``: see :meth:`InformationChain.add_factors` (the mirror skips linearising those).
 
         ``factors_to_remove``: ISAM2 indices of factors to drop in this update (a motion factor swapped for a
         looser one); the information-form mirror cannot drop a factor, so it is switched off (the lagged
@@ -137,7 +140,7 @@ class ChainWindow:
             if relin:
                 chain.relinearize(relin, theta, relin_poses)
             if chain.valid:
-                chain.add_factors(graph, theta)
+                chain.add_factors(graph, theta, known_information)
         self.information_seconds += time.perf_counter() - t0
         if timestamps:
             t = max(timestamps.values())
