@@ -38,7 +38,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
     """
     Q = np.empty((_S, _S))
     L = np.empty((_S, _S))
-    W = np.empty((_S, _S))
+    Wt = np.empty((_S, _S))  # Wᵀ: row c = column c of W, so every inner loop runs over contiguous memory
     j = M - 1
     s = (start + j) % cap
     for a in range(_S):
@@ -53,8 +53,8 @@ def _oldest_marginal(D, E, start, M, cap, out):
             for i in range(_S):
                 acc = E[s, c, _S + i]
                 for m in range(i):
-                    acc -= L[i, m] * W[m, c]
-                W[i, c] = acc / L[i, i]
+                    acc -= L[i, m] * Wt[c, m]
+                Wt[c, i] = acc / L[i, i]
         j -= 1
         s0 = (start + j) % cap
         for a in range(_S):
@@ -63,7 +63,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
                 if j > 0:
                     acc += E[s0, _S + a, _S + b]
                 for m in range(_S):
-                    acc -= W[m, a] * W[m, b]
+                    acc -= Wt[a, m] * Wt[b, m]
                 Q[a, b] = acc
                 Q[b, a] = acc
     return _pose_block_of_inverse(Q, L, out)
