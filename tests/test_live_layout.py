@@ -139,6 +139,53 @@ def test_compiled_readings_pass_equals_the_numpy_path():
             assert a.time == b.time
 
 
+def test_decoder_applies_the_plane_sigma_scale_as_offline():
+    """A numeric ``plane_sigma_scale`` per body scales the decoded sigmas exactly as ``BodyFrames.with_sigma_scale``
+    (compiled and numpy paths), and ``live_configs`` carries an offline run's estimate through ``--q-from``."""
+    take = scenario_take("default", 20, seed=2)
+    u = readings_of(take)
+    normal, offset, sigma = planes_from_readings(take.rig, take.observations.camera, u)
+    take = dataclasses.replace(
+        take, observations=dataclasses.replace(take.observations, normal=normal, offset=offset, sigma=sigma)
+    )
+    layout = layout_for_take(take, u)
+    samples = take_samples(take, u, layout, 0, take.n_frames)
+    n_b = len(take.bodies)
+    defaults, scale = np.full(n_b, 1e-4), np.linspace(1e-8, 3.0, n_b)  # down to the 1e-15 floor
+    fast = FrameDecoder(layout, take.bodies, defaults, take.rig, sigma_scale=scale)
+    slow = FrameDecoder(layout, take.bodies, defaults, take.rig, sigma_scale=scale)
+    slow._compiled = None
+    offline = [BodyFrames(take, b, 1e-4).with_sigma_scale(scale[j]) for j, b in enumerate(take.bodies)]
+    for k in range(take.n_frames):
+        a, _ = fast.planes(fast.decode(samples[k]), layout.frame_time(k))
+        b, _ = slow.planes(slow.decode(samples[k]), layout.frame_time(k))
+        np.testing.assert_array_equal(a.sigmas, b.sigmas)
+        for j in range(n_b):
+            want, got = offline[j][k], a.body(j, k)
+            np.testing.assert_array_equal(np.sort(got.sigmas), np.sort(want.sigmas))
+    with pytest.raises(ValueError, match="plane_sigma_scale"):
+        FrameDecoder(layout, take.bodies, defaults, take.rig, sigma_scale=np.zeros(n_b))
+
+
+def test_live_configs_take_the_offline_noise_scale(tmp_path):
+    import json
+
+    from graphmocap.cli.live import live_configs
+    from graphmocap.sim import offset_marker_ids, plate_6
+
+    bodies = tuple(
+        type(b)(f"plate{k}", b.marker_ids, b.points) for k, b in enumerate(offset_marker_ids([plate_6()] * 3))
+    )
+    info = {"q": {b.name: [0.3, 0.02] for b in bodies}, "plane_sigma_scale": {bodies[0].name: 1e-7}}
+    (tmp_path / "result.json").write_text(json.dumps({"info": info}))
+    cfgs, _ = live_configs({}, bodies, None, str(tmp_path), config_given=False)
+    assert cfgs[bodies[0].name].plane_sigma_scale == 1e-7  # the default settings say auto: the estimate
+    assert all(cfgs[b.name].plane_sigma_scale == "auto" for b in bodies[1:])  # none recorded: declared noise
+    assert cfgs[bodies[0].name].q_rotation == 0.3
+    fixed, _ = live_configs({"smoother": {"plane_sigma_scale": 2.0}}, bodies, None, str(tmp_path), config_given=True)
+    assert fixed[bodies[0].name].plane_sigma_scale == 2.0  # a number in the settings wins
+
+
 def test_rig_planes_match_planes_from_readings():
     rig = ring_rig(3)
     rng = np.random.default_rng(7)

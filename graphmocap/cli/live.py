@@ -48,7 +48,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def live_configs(settings: dict, bodies, lag_s: float | None, q_from: str | None, config_given: bool):
     """Per-body :class:`SmootherConfig` with numeric q, and a note line (or None).
 
-    ``q_from``: q per body from an offline result folder's ``result.json`` (``info.q``). Otherwise the
+    ``q_from``: q per body from an offline result folder's ``result.json`` (``info.q``), and the plane-noise
+    scale that run applied (``info.plane_sigma_scale``, when the settings leave it ``auto``). Otherwise the
     settings must give numbers; without ``--config`` the shipped default's ``auto`` becomes the
     tracker's defaults (0.5, 0.05) with a note. Raises ValueError with one line.
     """
@@ -69,12 +70,16 @@ def live_configs(settings: dict, bodies, lag_s: float | None, q_from: str | None
             raise ValueError(f"{path}: file not found (--q-from needs a result folder of `graphmocap track`)") from None
         except (KeyError, TypeError, json.JSONDecodeError):
             raise ValueError(f"{path}: no info.q (q per body) in this result") from None
+        scales = json.loads(path.read_text(encoding="utf-8"))["info"].get("plane_sigma_scale") or {}
         out = {}
         for b in bodies:
             if b.name not in q:
                 raise ValueError(f"{path}: no q for body {b.name!r} (it has {', '.join(q) or 'none'})")
             qr, qt = q[b.name]
             out[b.name] = dataclasses.replace(cfg, q_rotation=float(qr), q_translation=float(qt))
+            if cfg.plane_sigma_scale == "auto" and b.name in scales:
+                # the offline run's estimate of the plane noise (auto needs a whole take)
+                out[b.name] = dataclasses.replace(out[b.name], plane_sigma_scale=float(scales[b.name]))
         return out, f"q from {path}"
     if cfg.q_is_auto:
         if config_given:

@@ -31,6 +31,7 @@ __all__ = ["FrameSet", "FrameDecoder", "pack", "unpack"]
 _NORMAL_MIN = 1e-9  # |n| below this is no plane (as the take reader)
 _NORMAL_RENORM_TOL = 1e-12  # | |n| - 1 | above this: rescale (n, d), as the take reader
 _SIGMA_MIN, _SIGMA_MAX = 1e-9, 1e3  # BodyFrames' clip: weights 1/σ² outside would underflow or overflow
+_SCALED_SIGMA_MIN = 1e-15  # BodyFrames.with_sigma_scale's floor
 _HEADER = 3  # packed: row, time, number of bodies; then the bodies' plane counts, then the columns
 
 
@@ -49,7 +50,7 @@ def _fma(typingctx, a, b, c):
 @njit(cache=True)
 def _readings_frame(
     camera, marker, u, dt, time, cam_sorted, cam_order, rotation, position, u0, f, cam_sigma,
-    ids, owner, points, default_sigma, n_bodies,
+    ids, owner, points, default_sigma, sigma_scale, n_bodies,
 ):  # fmt: skip
     """The readings form of :meth:`FrameDecoder.planes` in one compiled pass (same arithmetic, same order).
 
@@ -108,7 +109,10 @@ def _readings_frame(
         sig = cam_sigma[cidx[i]]
         if not (np.isfinite(sig) and sig > 0):  # a missing or non-positive sigma: the body's default
             sig = default_sigma[b]
-        o_s[r] = min(max(sig, _SIGMA_MIN), _SIGMA_MAX)
+        sig = min(max(sig, _SIGMA_MIN), _SIGMA_MAX)
+        if sigma_scale[b] != 1.0:  # BodyFrames.with_sigma_scale
+            sig = min(max(sig * sigma_scale[b], _SCALED_SIGMA_MIN), _SIGMA_MAX)
+        o_s[r] = sig
         o_t[r] = time + dt[i]
         o_c[r], o_m[r] = camera[i], marker[i]
     return start, o_n, o_d, o_p, o_s, o_t, o_c, o_m, bad
@@ -219,6 +223,8 @@ class FrameDecoder:
     bodies : the tracked bodies (marker IDs unique across them, as ``bodies.yaml`` guarantees)
     default_sigma_m : (B,) per body, the plane sigma where the source gives none (``SmootherConfig``)
     rig, nominal_range_m : the cameras (readings form only) and their nominal ranges
+    sigma_scale : (B,) per body, the factor on every plane sigma (``SmootherConfig.plane_sigma_scale``, numeric;
+        as :meth:`~graphmocap.engine.frames.BodyFrames.with_sigma_scale` offline); None: 1
     """
 
     def __init__(
@@ -228,6 +234,7 @@ class FrameDecoder:
         default_sigma_m: np.ndarray,
         rig: Rig | None = None,
         nominal_range_m: dict[int, float] | None = None,
+        sigma_scale: np.ndarray | None = None,
     ) -> None:
         self.layout = layout
         self.n_bodies = len(bodies)
@@ -242,6 +249,10 @@ class FrameDecoder:
         self._owner = owner[order]  # their body
         self._points = (np.concatenate([b.points for b in bodies]) if bodies else np.zeros((0, 3)))[order]
         self._default_sigma = np.asarray(default_sigma_m, float).reshape(len(bodies))
+        scale = np.ones(len(bodies)) if sigma_scale is None else np.asarray(sigma_scale, float).reshape(len(bodies))
+        if not (np.all(np.isfinite(scale)) and np.all(scale > 0)):
+            raise ValueError(f"plane_sigma_scale must be positive numbers, got {scale.tolist()}")
+        self._sigma_scale = scale
         # the readings form's arrays for the compiled pass (:func:`_readings_frame`)
         self._compiled = None
         if self.geometry is not None:
@@ -251,6 +262,7 @@ class FrameDecoder:
                 self._owner,
                 self._points,
                 self._default_sigma,
+                self._sigma_scale,
                 len(bodies),
             )
 
@@ -306,6 +318,9 @@ class FrameDecoder:
         sig = sigma[sel]
         # a missing or non-positive sigma falls back to the body's default (as BodyFrames)
         sig = np.clip(np.where(np.isfinite(sig) & (sig > 0), sig, self._default_sigma[owner]), _SIGMA_MIN, _SIGMA_MAX)
+        if np.any(self._sigma_scale != 1.0):  # BodyFrames.with_sigma_scale
+            scale = self._sigma_scale[owner]
+            sig = np.where(scale != 1.0, np.clip(sig * scale, _SCALED_SIGMA_MIN, _SIGMA_MAX), sig)
         fs = FrameSet(
             float(time),
             bounds,

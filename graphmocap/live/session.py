@@ -160,7 +160,7 @@ class LiveSession:
             raise LiveError(f"no smoother settings for body {missing[0]!r}")
         sigmas = np.array([o.configs[b.name].default_plane_sigma_m for b in o.bodies], float)
         try:
-            self.decoder = FrameDecoder(self.layout, o.bodies, sigmas, rig, nominal)
+            self.decoder = FrameDecoder(self.layout, o.bodies, sigmas, rig, nominal, self._sigma_scales())
         except ValueError as exc:
             raise LiveError(str(exc)) from None
         from graphmocap.engine.fixed_lag import FixedLagTracker
@@ -319,6 +319,15 @@ class LiveSession:
             )
 
     # ------------------------------------------------------------------ info / status
+    def _sigma_scales(self) -> np.ndarray:
+        """(B,) numeric ``plane_sigma_scale`` per body; ``auto`` (it needs a whole take) is the declared noise, 1."""
+        return np.array(
+            [
+                1.0 if isinstance(c.plane_sigma_scale, str) else float(c.plane_sigma_scale)
+                for c in (self.o.configs[b.name] for b in self.o.bodies)
+            ]
+        )
+
     def info(self, last: int | None = None) -> dict:
         """``result.json``'s info; ``last``: latency figures of the last ``last`` frames only (while running)."""
         cfg = next(iter(self.o.configs.values())) if self.o.configs else SmootherConfig()
@@ -326,6 +335,9 @@ class LiveSession:
         upd = out.update_s.last(last * len(self.o.bodies) if last else None)
         info = fixed_lag_info(cfg, [upd], self.shards.resets(), {})
         info["q"] = {n: [c.q_rotation, c.q_translation] for n, c in self.o.configs.items()}
+        info["plane_sigma_scale"] = dict(
+            zip((b.name for b in self.o.bodies), self._sigma_scales().tolist(), strict=True)
+        )
         # offline's latency_ms_* is the update time; live reports arrival → pose pushed under those names
         info["update_ms_p50"] = info.pop("latency_ms_p50")
         info["update_ms_p99"] = info.pop("latency_ms_p99")
