@@ -266,6 +266,12 @@ class FrameDecoder:
                 len(bodies),
             )
 
+    def warm_up(self) -> None:
+        """Load (first run: compile) the compiled pass, on a frame without readings."""
+        if self._compiled is not None:
+            z = np.zeros(0)
+            self.planes(DecodedFrame(0, z.astype(np.int64), z.astype(np.int64), np.zeros((0, 1)), z), 0.0)
+
     def decode(self, sample: np.ndarray) -> DecodedFrame:
         """The readings of one sample (:meth:`SourceLayout.decode`)."""
         return self.layout.decode(sample, self.known_cameras)

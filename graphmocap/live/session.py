@@ -174,6 +174,7 @@ class LiveSession:
         self.output = LiveOutput(self.pylsl, o.bodies, self.pose_outlet, self.smoothed_outlet, self.info)
         self.output.flush_last = int(60 * self.layout.rate_hz)  # while running: the last minute (cheap to recompute)
         emit_every = max(1, int(round(0.03 * self.layout.rate_hz)))  # final rows leave in chunks of ~30 ms
+        self.decoder.warm_up()  # (its compiled pass loads, or compiles, now: not on the first frame)
         n_workers = o.workers if o.workers is not None else default_workers(len(o.bodies))
         n_workers = max(1, min(int(n_workers), len(o.bodies)))
         if n_workers == 1:
