@@ -6,11 +6,12 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphmocap.engine.batch import _marginals, build_batch_problem, gtsam_optimize, track_batch
+from graphmocap.engine.batch import build_batch_problem, gtsam_optimize, track_batch
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.fixed_lag import FixedLagTracker
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import V, X
+from graphmocap.engine.output import batch_marginals
 from graphmocap.factors.compressed import frame_information, robust_frame_optimum
 from graphmocap.perframe.robust import FrameStart
 from graphmocap.sim.ring import ring_take
@@ -128,7 +129,7 @@ def test_batch_chain_marginals_match_gtsam(ring):
         cfg = SmootherConfig(compressed_factors=compressed, **Q)
         problem = build_batch_problem(BodyFrames(ring, ring.bodies[0]), cfg)
         values, _, _, _ = gtsam_optimize(problem.graph, problem.initial)
-        cov = _marginals(problem, values, ring.n_frames)
+        cov = batch_marginals(problem, values, ring.n_frames)
         m = gtsam.Marginals(problem.graph, values)
         for k in (0, 1, 57, ring.n_frames - 1):
             ref = m.marginalCovariance(X(k))

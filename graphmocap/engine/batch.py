@@ -42,10 +42,10 @@ from graphmocap.engine.graph import (
 )
 from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.noise import rescaled
-from graphmocap.engine.output import frame_conflicts, record_frames
+from graphmocap.engine.output import batch_marginals, frame_conflicts, record_frames
 from graphmocap.engine.qestimate import resolve_q
+from graphmocap.engine.snooping import add_rejected, failed_planes, snooping_threshold, started_from
 from graphmocap.engine.strobe_start import strobe_corrected
-from graphmocap.engine.window import chain_marginal_covariances
 
 __all__ = [
     "solve_graduated",
@@ -320,7 +320,7 @@ def graduates(cfg: SmootherConfig) -> bool:
 
 
 def solve_graduated(
-    frames: BodyFrames, cfg: SmootherConfig, init: InitPass, problem: BatchProblem
+    frames: BodyFrames, cfg: SmootherConfig, init: InitPass, problem: BatchProblem, start: gtsam.Values | None = None
 ) -> tuple[gtsam.Values, int, float, bool]:
     """Optimise ``problem`` with graduated non-convexity: first the convex Huber loss, then ``cfg.kernel``.
 
@@ -330,13 +330,13 @@ def solve_graduated(
     ``real_optotrak``), and converges slowly. The Huber stage (same threshold) is convex: it reaches its
     single optimum from the initialisation, close to the robust one; the final kernel then starts there
     and decides the outliers from poses that are already consistent with the good planes. One stage when
-    :func:`graduates` says no.
+    :func:`graduates` says no. ``start``: the values to start from (default ``problem.initial``).
 
     Returns
     -------
     values, iterations (all stages), final error, converged (every stage stopped by the convergence rule)
     """
-    values, iters, converged = problem.initial, 0, True
+    values, iters, converged = (problem.initial if start is None else start), 0, True
     # (a graph of compressed frames only has no robust kernel left to graduate: each frame is its
     # robust optimum's quadratic already)
     if graduates(cfg) and problem.custom_factors:
@@ -396,26 +396,102 @@ def loosen_where_the_prior_conflicts(
     return problem, values, iters, converged, int(np.count_nonzero(q_scale > 1.0))
 
 
-def _marginals(problem: BatchProblem, values: gtsam.Values, n_frames: int) -> np.ndarray | None:
-    """(n_frames, 6, 6) marginal pose covariances (NaN outside the span), None if not computable.
+@dataclass
+class BodySolve:
+    """One stage of a body's batch solve (:func:`solve_body`): its frames (sigmas as solved), start, graph, optimum."""
 
-    The batch graph is a chain of states, so the marginals come from one forward and one backward
-    recursion over its linearisation (:func:`~graphmocap.engine.window.chain_marginal_covariances`,
-    O(frames)); ``gtsam.Marginals`` (per-key Bayes-tree queries, 3× slower) where that does not apply.
-    """
-    cov = np.full((n_frames, 6, 6), np.nan)
-    span = range(problem.first, problem.last + 1 + int(problem.tail))  # (the tail state: a chain link too)
-    try:
-        chain = chain_marginal_covariances(problem.graph.linearize(values), [(X(k), V(k)) for k in span])
-        if chain is not None:
-            cov[problem.first : problem.last + 1] = chain[: problem.last + 1 - problem.first]
-            return cov
-        marginals = gtsam.Marginals(problem.graph, values)
-        for k in range(problem.first, problem.last + 1):
-            cov[k] = marginals.marginalCovariance(X(k))
-    except RuntimeError:
+    frames: BodyFrames
+    init: InitPass
+    cfg: SmootherConfig  # with the body's numeric PSDs
+    problem: BatchProblem
+    values: gtsam.Values
+    iterations: int
+    error: float
+    converged: bool
+    sigma_scale: float
+    loosened: int | None  # frames whose motion prior was loosened (None: adaptive_prior off or no solve)
+
+
+def solve_body(
+    raw: BodyFrames,
+    cfg: SmootherConfig,
+    whole_take_passes: bool = True,
+    start: gtsam.Values | None = None,
+    secs: dict | None = None,
+) -> BodySolve | None:
+    """Initialise, build and solve one body's graph over the take (``start``: values to start the solve from,
+    where they hold the key; default the initialisation). None when no frame fixes the pose."""
+    secs = secs if secs is not None else {}
+    t0 = _time.perf_counter()
+    ip = init_pass(raw, cfg, compiled_run=whole_take_passes)
+    cfg_b = resolve_q(cfg, raw.frame_times, ip.poses(), ip.ok)
+    frames, ip, scale = rescaled(raw, cfg, ip)
+    if cfg.strobe_interpolation:
+        ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # strobed frames start on their own timing
+    t1 = _time.perf_counter()
+    problem = build_batch_problem(frames, cfg_b, ip)
+    t2 = _time.perf_counter()
+    secs["init"] = secs.get("init", 0.0) + t1 - t0
+    secs["graph"] = secs.get("graph", 0.0) + t2 - t1
+    if problem is None:
         return None
-    return cov
+    values0 = problem.initial if start is None else started_from(problem.initial, start)
+    try:
+        values, iters, err, converged = solve_graduated(frames, cfg_b, ip, problem, values0)
+    except RuntimeError:
+        # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
+        values, iters, err, converged = values0, 0, float("nan"), False
+    loosened = None
+    if cfg.adaptive_prior and np.isfinite(err):
+        problem, values, extra, conv2, loosened = loosen_where_the_prior_conflicts(frames, cfg_b, ip, problem, values)
+        iters, converged = iters + extra, converged and conv2
+    secs["solve"] = secs.get("solve", 0.0) + _time.perf_counter() - t2
+    return BodySolve(frames, ip, cfg_b, problem, values, iters, err, converged, scale, loosened)
+
+
+def final_least_squares(
+    raw: BodyFrames, cfg: SmootherConfig, robust: BodySolve, threshold: float, whole_take_passes: bool, secs: dict
+) -> tuple[BodySolve | None, np.ndarray, int]:
+    """The final stage (:mod:`graphmocap.engine.snooping`): the planes of ``robust``'s solution over ``threshold``
+    fail; least squares on the others from ``robust.values``: the ``kernel: none`` pipeline of ``cfg`` (its PSD
+    and sigma scale estimated the same way) on the accepted planes, so that where no plane fails it is the
+    ``kernel: none`` solution.
+
+    Every plane is then tested again at the least-squares solution and the stage repeated (from its last
+    solution) while the set that passes changes, up to :data:`SNOOPING_ROUNDS` solves: a good plane that a
+    poor robust solution put over the threshold (Tukey's on ``real_optotrak``) passes at the least-squares one
+    and is restored. On exit the output is least squares on exactly the planes that pass at it (unless the
+    round cap stopped it).
+
+    Returns
+    -------
+    solve : BodySolve of the last least-squares solve, or None when it has no solution (then ``robust`` stands)
+    rejected : (P,) bool, the planes it left out (rows of ``raw.all_planes()``)
+    rounds : int, least-squares solves run
+    """
+    plain = replace(cfg, kernel="none")
+    prev, ls, rounds = robust, None, 0  # (``used``: the planes the last least-squares solve left out)
+    rejected, _ = failed_planes(prev.frames, prev.values, prev.problem.first, prev.problem.last, threshold, prev.cfg)
+    while rounds < SNOOPING_ROUNDS:
+        solve = solve_body(raw.with_planes(~rejected), plain, whole_take_passes, prev.values, secs)
+        rounds += 1
+        if solve is None or not np.isfinite(solve.error):
+            break
+        if ls is not None:
+            solve.iterations += ls.iterations
+            solve.converged = solve.converged and ls.converged
+        ls, prev, used = solve, solve, rejected
+        # every plane (the rejected too) at the least-squares solution, at its sigmas
+        every = raw if solve.sigma_scale == 1.0 else raw.with_sigma_scale(solve.sigma_scale)
+        again, _ = failed_planes(every, solve.values, solve.problem.first, solve.problem.last, threshold, solve.cfg)
+        if np.array_equal(again, rejected):
+            break
+        rejected = again
+    return ls, (used if ls is not None else rejected), rounds
+
+
+#: Least-squares solves of the final stage at most (the first, and re-solves while the accepted set changes).
+SNOOPING_ROUNDS = 3
 
 
 def track_batch(
@@ -427,13 +503,19 @@ def track_batch(
 ) -> TrackResult:
     """Smooth every body of ``take`` over the whole take (offline, highest accuracy).
 
+    Stages per body: the robust solve (:func:`solve_body`: graduated where configured, the prior loosened
+    where the frames contradict it), then — with ``final_least_squares`` and a robust kernel — the data
+    snooping test and least squares on the planes that pass (:mod:`graphmocap.engine.snooping`).
+
     ``whole_take_passes`` off: the initialisation and the output run frame by frame from Python (the
     reference of the compiled run and the one-pass output, equal to rounding; benchmarks time both).
 
     Returns
     -------
     TrackResult with method ``batch``; ``std``/``covariance`` hold the marginal covariances when
-    ``config.covariance`` is set.
+    ``config.covariance`` is set. ``info`` (written to result.json) holds per body the iterations (all
+    stages), converged (every stage), ``final_stage`` (``least_squares_on_inliers`` or ``robust``), the
+    robust stage's own iterations/convergence and the planes the test rejected.
     """
     cfg = config or SmootherConfig()
     t_start = _time.perf_counter()
@@ -444,52 +526,58 @@ def track_batch(
     secs = timings if timings is not None else {}
     for stage in ("init", "graph", "solve", "marginals", "output"):
         secs[stage] = 0.0
+    snooping = cfg.final_least_squares and cfg.kernel != "none"
+    if snooping:
+        # Bonferroni over every plane of the take (every body's: the family the user reads is the take)
+        threshold = snooping_threshold(take.observations.offset.shape[0])
+        info["snooping_threshold_sigma"] = threshold
     for body in take.bodies:
-        t0 = _time.perf_counter()
-        frames = BodyFrames(take, body, cfg.default_plane_sigma_m)
+        raw = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
-        ip = init_pass(frames, cfg, compiled_run=whole_take_passes)
-        cfg_b = resolve_q(cfg, take.frame_times, ip.poses(), ip.ok)
-        frames, ip, info.setdefault("plane_sigma_scale", {})[body.name] = rescaled(frames, cfg, ip)
-        if cfg.strobe_interpolation:
-            ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # strobed frames start on their own timing
-        info.setdefault("q", {})[body.name] = [cfg_b.q_rotation, cfg_b.q_translation]
-        t1 = _time.perf_counter()
-        problem = build_batch_problem(frames, cfg_b, ip)
-        t2 = _time.perf_counter()
-        secs["init"] += t1 - t0
-        secs["graph"] += t2 - t1
-        if problem is None:
+        solve = solve_body(raw, cfg, whole_take_passes, secs=secs)
+        if solve is None:
             tracks[body.name] = track
             continue
+        rejected = None
+        info.setdefault("final_stage", {})[body.name] = "robust"
+        if snooping and np.isfinite(solve.error):
+            info.setdefault("robust_stage", {})[body.name] = {
+                "iterations": solve.iterations, "converged": bool(solve.converged), "final_error": solve.error,
+            }  # fmt: skip
+            ls, rejected, rounds = final_least_squares(raw, cfg, solve, threshold, whole_take_passes, secs)
+            info.setdefault("planes_rejected_by_test", {})[body.name] = int(np.count_nonzero(rejected))
+            info.setdefault("least_squares_rounds", {})[body.name] = rounds
+            if ls is not None:
+                ls.iterations += solve.iterations
+                ls.converged = ls.converged and solve.converged
+                solve = ls
+                info["final_stage"][body.name] = "least_squares_on_inliers"
+            else:
+                rejected = None
+        problem, values = solve.problem, solve.values
         info["solver"][body.name] = "gtsam-lm" if problem.custom_factors == 0 else "python-gn"
-        try:
-            values, iters, err, converged = solve_graduated(frames, cfg_b, ip, problem)
-        except RuntimeError:
-            # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
-            values, iters, err, converged = problem.initial, 0, float("nan"), False
-        if cfg.adaptive_prior and np.isfinite(err):
-            problem, values, extra, conv2, loosened = loosen_where_the_prior_conflicts(
-                frames, cfg_b, ip, problem, values
-            )
-            iters, converged = iters + extra, converged and conv2
-            info.setdefault("prior_loosened_frames", {})[body.name] = loosened
-        info["iterations"][body.name] = iters
-        info["converged"][body.name] = bool(converged)
-        info["final_error"][body.name] = err
+        info.setdefault("plane_sigma_scale", {})[body.name] = solve.sigma_scale
+        info.setdefault("q", {})[body.name] = [solve.cfg.q_rotation, solve.cfg.q_translation]
+        if solve.loosened is not None:
+            info.setdefault("prior_loosened_frames", {})[body.name] = solve.loosened
+        info["iterations"][body.name] = solve.iterations
+        info["converged"][body.name] = bool(solve.converged)
+        info["final_error"][body.name] = solve.error
         track.status = problem.status
         track.iterations = problem.iterations
         t3 = _time.perf_counter()
-        secs["solve"] += t3 - t2
-        cov = _marginals(problem, values, take.n_frames) if cfg.covariance else None
+        cov = batch_marginals(problem, values, take.n_frames) if cfg.covariance else None
         t4 = _time.perf_counter()
         secs["marginals"] += t4 - t3
+        frames, cfg_b = solve.frames, solve.cfg
         if whole_take_passes:
             # every frame's pose and plane diagnostics in one pass (= graph.record_frame frame by frame)
             record_frames(track, frames, values, problem.first, problem.last, cfg_b)
         else:
             for k in range(problem.first, problem.last + 1):
                 record_frame(track, k, values.atPose3(X(k)), frames[k], cfg_b, values.atVector(V(k)))
+        if rejected is not None:
+            add_rejected(track, raw, rejected, problem.first, problem.last)
         if progress is not None:
             progress(problem.last - problem.first + 1)
         if cov is not None:

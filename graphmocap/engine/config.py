@@ -76,6 +76,11 @@ class SmootherConfig:
         (robust convergence from a poor start; see :func:`graphmocap.engine.batch.solve_graduated`).
         ``auto``: for the kernels of bounded loss (tukey, geman_mcclure), whose far-off planes have no pull
         left; ``true``: for every non-convex kernel (cauchy too).
+    final_least_squares : bool
+        Batch: after the robust solve, test every plane's whitened residual against a Bonferroni threshold
+        over the take's planes (Baarda's data snooping) and solve the take once more by least squares
+        (``kernel: none``) on the planes that pass, from the robust solution
+        (:func:`graphmocap.engine.batch.track_batch`); off: the robust M-estimate is the output.
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
     jump_m, jump_rad : float
@@ -122,6 +127,7 @@ class SmootherConfig:
     tolerance: float = 1e-7
     adaptive_prior: bool = True
     graduated: bool | str = "auto"
+    final_least_squares: bool = True
     strobe_interpolation: bool = True
     jump_m: float = 0.05
     jump_rad: float = 0.5

@@ -102,6 +102,16 @@ class BodyFrames:
         out._sigmas = np.clip(self._sigmas * float(scale), 1e-15, 1e3)
         return out
 
+    def with_planes(self, keep: np.ndarray) -> BodyFrames:
+        """A copy holding only the planes where ``keep`` (P,) holds (rows of :meth:`all_planes`), frames unchanged."""
+        keep = np.asarray(keep, bool)
+        out = copy.copy(self)
+        for name in ("_normals", "_offsets", "_points", "_sigmas", "_cameras", "_markers", "_times"):
+            setattr(out, name, getattr(self, name)[keep])
+        # bounds of the kept rows: frame k keeps Σ keep[bounds[k]:bounds[k + 1]] of its planes
+        out._bounds = np.concatenate(([0], np.cumsum(keep)))[self._bounds]
+        return out
+
     @property
     def bounds(self) -> np.ndarray:
         """(n_frames + 1,) row bounds: frame ``k``'s planes are rows ``bounds[k]:bounds[k + 1]`` of :meth:`all_planes`."""

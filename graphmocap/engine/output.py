@@ -13,13 +13,24 @@ in the output.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import gtsam
 import numpy as np
 from numba import njit
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import CONFLICT_DELTA_CHI2, STROBE_TOL_S, V, frame_diagnostics
+from graphmocap.engine.graph import (
+    CONFLICT_DELTA_CHI2,
+    STROBE_TOL_S,
+    V,
+    frame_diagnostics,
+    interpolated_plane_factor,
+    strobe_split,
+)
+from graphmocap.engine.graph import X as X_KEY
+from graphmocap.engine.window import chain_marginal_covariances
 from graphmocap.perframe._kernels import quaternion_rows
 from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
@@ -31,6 +42,8 @@ __all__ = [
     "frame_conflicts",
     "strobed_frames",
     "frame_inlier_chi2",
+    "whitened_residuals",
+    "batch_marginals",
 ]
 
 
@@ -113,6 +126,45 @@ def _inlier_chi2(nrm, off, X, sig, bounds, use, R, t, chi2, n_in):
                     n += 1
         chi2[f] = c
         n_in[f] = n
+
+
+@njit(cache=True)
+def _whitened(nrm, off, X, sig, bounds, R, t, u):
+    """``u = r/σ`` of every plane of every frame ``f`` (rows ``bounds[f]:bounds[f + 1]``) at the frame's pose."""
+    for f in range(bounds.shape[0] - 1):
+        for p in range(bounds[f], bounds[f + 1]):
+            u[p] = _residual(nrm, off, X, p, R, t, f) / sig[p]
+
+
+def whitened_residuals(
+    frames: BodyFrames, values: gtsam.Values, first: int, last: int, cfg: SmootherConfig
+) -> np.ndarray:
+    """(P,) whitened residuals ``u = r/σ`` of every plane (rows of ``frames.all_planes()``) at the solution ``values``.
+
+    Planes of frames outside ``first..last`` get NaN. A strobed plane (with ``cfg.strobe_interpolation``) is
+    evaluated where the batch graph puts it: on the WNOA interpolation between its frame's state and the next
+    (after the last frame: the tail state ``X(last + 1)``), through the graph's own factor
+    (:func:`graphmocap.engine.graph.interpolated_plane_factor`, unweighted).
+    """
+    R, t = span_poses(values, first, last)
+    nrm, off, X, sig, _, rows_of = _span_arrays(frames, first, last)
+    u_span = np.empty(off.shape[0])
+    _whitened(nrm, off, X, sig, rows_of, np.ascontiguousarray(R), np.ascontiguousarray(t), u_span)
+    bounds, times = frames.bounds, frames.frame_times
+    plain = replace(cfg, kernel="none")
+    strobed = first + np.flatnonzero(strobed_frames(frames)[first : last + 1]) if cfg.strobe_interpolation else []
+    for k in strobed:
+        fp = frames[k]
+        _, later = strobe_split(fp)
+        if k == last and (k == first or not values.exists(X_KEY(k + 1))):
+            continue  # timing ignored by the graph (a one-frame span), or no tail state: on the frame's pose
+        t_next = times[k + 1] if k < last else times[k] + (times[k] - times[k - 1])
+        factor = interpolated_plane_factor(k, times[k], k + 1, t_next, fp.subset(later), plain)
+        # (kernel none: the stacked factor's residuals are u = r/σ, in plane order)
+        u_span[bounds[k] - bounds[first] + np.flatnonzero(later)] = factor.unwhitenedError(values)
+    u = np.full(bounds[-1], np.nan)
+    u[bounds[first] : bounds[last + 1]] = u_span
+    return u
 
 
 def _span_arrays(frames: BodyFrames, first: int, last: int):
@@ -239,3 +291,27 @@ def frame_inlier_chi2(frames: BodyFrames, poses: list, use: np.ndarray) -> tuple
         nrm, off, X, sig, bounds, use, np.ascontiguousarray(M[:, :3, :3]), np.ascontiguousarray(M[:, :3, 3]), chi2, n_in
     )
     return chi2, n_in
+
+
+def batch_marginals(problem, values: gtsam.Values, n_frames: int) -> np.ndarray | None:
+    """(n_frames, 6, 6) marginal pose covariances of a batch solution (NaN outside the span), None if not computable.
+
+    ``problem``: the :class:`~graphmocap.engine.batch.BatchProblem` solved (its graph, span and tail state).
+
+    The batch graph is a chain of states, so the marginals come from one forward and one backward
+    recursion over its linearisation (:func:`~graphmocap.engine.window.chain_marginal_covariances`,
+    O(frames)); ``gtsam.Marginals`` (per-key Bayes-tree queries, 3× slower) where that does not apply.
+    """
+    cov = np.full((n_frames, 6, 6), np.nan)
+    span = range(problem.first, problem.last + 1 + int(problem.tail))  # (the tail state: a chain link too)
+    try:
+        chain = chain_marginal_covariances(problem.graph.linearize(values), [(X_KEY(k), V(k)) for k in span])
+        if chain is not None:
+            cov[problem.first : problem.last + 1] = chain[: problem.last + 1 - problem.first]
+            return cov
+        marginals = gtsam.Marginals(problem.graph, values)
+        for k in range(problem.first, problem.last + 1):
+            cov[k] = marginals.marginalCovariance(X_KEY(k))
+    except RuntimeError:
+        return None
+    return cov

@@ -125,7 +125,9 @@ def compare(
             else:
                 row["failed_frames"] = int(np.sum(track.status == "failed"))
             row["frames_per_second"] = take.n_frames / res.seconds if res.seconds > 0 else float("nan")
-            for key in ("iterations", "converged"):  # batch: Gauss–Newton iterations and the stopping rule
+            # batch: Gauss–Newton iterations, the stopping rule, the stage whose solution is output and the planes
+            # its outlier test rejected
+            for key in ("iterations", "converged", "final_stage", "planes_rejected_by_test"):
                 if body.name in (res.info.get(key) or {}):
                     row[key] = res.info[key][body.name]
             if m.startswith("fixed-lag"):
