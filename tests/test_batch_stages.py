@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from graphmocap.engine.batch import CONVERGED_CHI2, track_batch
+from graphmocap.engine.batch import CONVERGED_CHI2, solve_body, track_batch
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.snooping import snooping_threshold
+from graphmocap.engine.output import strobed_frames
+from graphmocap.engine.snooping import failed_planes, snooping_threshold
 from graphmocap.sim import document_rig, plate_6, simulate
 
 
@@ -110,3 +113,21 @@ def test_with_planes_keeps_the_frames_and_drops_the_rows(clean_take) -> None:
         a, b = frames[k], sub[k]
         m = keep[frames.bounds[k] : frames.bounds[k + 1]]
         assert np.array_equal(a.offsets[m], b.offsets) and np.array_equal(a.cameras[m], b.cameras)
+
+
+def test_strobed_planes_are_tested_where_the_graph_puts_them() -> None:
+    # sequential strobing: at the batch solution the test's residuals (the graph's WNOA interpolation) look like
+    # the reading noise; the same planes evaluated on their frame's pose alone would fail by the hundred
+    take = _take(150, seed=25, strobe=True)
+    frames = BodyFrames(take, take.bodies[0])
+    assert strobed_frames(frames).mean() > 0.9  # (the take is what it claims)
+    solve = solve_body(frames, SmootherConfig(covariance=False))
+    k = snooping_threshold(take.observations.offset.shape[0])
+    last = take.n_frames - 1
+    rejected, u = failed_planes(solve.frames, solve.values, 0, last, k, solve.cfg)
+    assert not rejected.any() and np.sqrt(np.mean(u**2)) < 1.2
+    on_frame_pose, _ = failed_planes(
+        solve.frames, solve.values, 0, last, k, dataclasses.replace(solve.cfg, strobe_interpolation=False)
+    )
+    assert on_frame_pose.sum() > 100
+    assert track_batch(take, SmootherConfig(covariance=False)).info["planes_rejected_by_test"]["plate"] == 0

@@ -72,7 +72,8 @@ def test_fixed_lag_with_lag_longer_than_take_equals_batch():
         lag_s=10.0, covariance=False, relinearize_threshold=1e-12, relinearize_threshold_velocity=1e-12, tolerance=1e-15
     )
     fl = track_fixed_lag(take, cfg, final_updates=10).tracks["plate"]
-    bt = track_batch(take, cfg).tracks["plate"]
+    # (the same cost function: the robust one, without batch's final least-squares stage, which fixed-lag lacks)
+    bt = track_batch(take, dataclasses.replace(cfg, final_least_squares=False)).tracks["plate"]
     assert np.abs(fl.position - bt.position).max() < 1e-8
     dq = np.minimum(np.abs(fl.quat - bt.quat).max(axis=1), np.abs(fl.quat + bt.quat).max(axis=1))
     assert dq.max() < 1e-8
