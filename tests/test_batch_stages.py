@@ -38,15 +38,14 @@ def test_final_stage_is_the_kernel_none_solution_on_a_clean_take(clean_take) -> 
     robust = track_batch(clean_take, SmootherConfig(kernel="cauchy", covariance=True, final_least_squares=False))
     assert final.info["final_stage"]["plate"] == "least_squares_on_inliers"
     assert final.info["planes_rejected_by_test"]["plate"] == 0  # Gaussian noise: no plane fails at 1 % per take
-    assert final.info["converged"]["plate"] and final.info["robust_stage"]["plate"]["converged"]
+    assert final.info["converged"]["plate"]
+    assert "robust_stage" not in final.info  # nothing failed at the least-squares solution: one solve
     a, b, r = final.tracks["plate"], none.tracks["plate"], robust.tracks["plate"]
-    std = b.std
-    # the stopping rule leaves each solution within sqrt(2·CONVERGED_CHI2) joint standard deviations of the
-    # optimum (a pose within that of its own σ): the two solutions are within twice that of each other
-    tol = 2.0 * np.sqrt(2.0 * CONVERGED_CHI2)
-    assert _whitened_offsets(a, b, std).max() < tol
-    # ... while the pure M-estimate is a different estimate (the test could fail): farther on some frame
-    assert _whitened_offsets(r, b, std).max() > 2 * tol
+    # the kernel-none pipeline itself (the same calls): bit-identical
+    assert np.array_equal(a.position, b.position) and np.array_equal(a.quat, b.quat)
+    # ... while the pure M-estimate is a different estimate (the test could fail): farther than the stopping
+    # rule allows (it leaves each solution within sqrt(2·CONVERGED_CHI2) joint standard deviations of the optimum)
+    assert _whitened_offsets(r, b, b.std).max() > 4.0 * np.sqrt(2.0 * CONVERGED_CHI2)
     assert (a.planes_rejected == 0).all() and a.flagged == []
     assert (a.status == b.status).all()
 
@@ -55,6 +54,7 @@ def test_final_stage_rejects_injected_wrong_ids_and_refits_without_them() -> Non
     take = _take(300, seed=23, wrong_id_rate=0.1)
     result = track_batch(take, SmootherConfig(covariance=False))
     track = result.tracks["plate"]
+    assert result.info["robust_stage"]["plate"]["converged"]  # least squares on every plane failed the test
     obs = take.observations
     wrong_rows = np.asarray(take.meta["wrong_id_rows"], int)
     injected = {(int(obs.frame[i]), int(obs.camera[i]), int(obs.marker[i])) for i in wrong_rows}

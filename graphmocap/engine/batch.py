@@ -44,7 +44,7 @@ from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.noise import rescaled
 from graphmocap.engine.output import batch_marginals, frame_conflicts, record_frames
 from graphmocap.engine.qestimate import resolve_q
-from graphmocap.engine.snooping import add_rejected, failed_planes, snooping_threshold, started_from
+from graphmocap.engine.snooping import add_rejected, snooping_threshold, solve_snooped, started_from
 from graphmocap.engine.strobe_start import strobe_corrected
 
 __all__ = [
@@ -449,51 +449,6 @@ def solve_body(
     return BodySolve(frames, ip, cfg_b, problem, values, iters, err, converged, scale, loosened)
 
 
-def final_least_squares(
-    raw: BodyFrames, cfg: SmootherConfig, robust: BodySolve, threshold: float, whole_take_passes: bool, secs: dict
-) -> tuple[BodySolve | None, np.ndarray, int]:
-    """The final stage (:mod:`graphmocap.engine.snooping`): the planes of ``robust``'s solution over ``threshold``
-    fail; least squares on the others from ``robust.values``: the ``kernel: none`` pipeline of ``cfg`` (its PSD
-    and sigma scale estimated the same way) on the accepted planes, so that where no plane fails it is the
-    ``kernel: none`` solution.
-
-    Every plane is then tested again at the least-squares solution and the stage repeated (from its last
-    solution) while the set that passes changes, up to :data:`SNOOPING_ROUNDS` solves: a good plane that a
-    poor robust solution put over the threshold (Tukey's on ``real_optotrak``) passes at the least-squares one
-    and is restored. On exit the output is least squares on exactly the planes that pass at it (unless the
-    round cap stopped it).
-
-    Returns
-    -------
-    solve : BodySolve of the last least-squares solve, or None when it has no solution (then ``robust`` stands)
-    rejected : (P,) bool, the planes it left out (rows of ``raw.all_planes()``)
-    rounds : int, least-squares solves run
-    """
-    plain = replace(cfg, kernel="none")
-    prev, ls, rounds = robust, None, 0  # (``used``: the planes the last least-squares solve left out)
-    rejected, _ = failed_planes(prev.frames, prev.values, prev.problem.first, prev.problem.last, threshold, prev.cfg)
-    while rounds < SNOOPING_ROUNDS:
-        solve = solve_body(raw.with_planes(~rejected), plain, whole_take_passes, prev.values, secs)
-        rounds += 1
-        if solve is None or not np.isfinite(solve.error):
-            break
-        if ls is not None:
-            solve.iterations += ls.iterations
-            solve.converged = solve.converged and ls.converged
-        ls, prev, used = solve, solve, rejected
-        # every plane (the rejected too) at the least-squares solution, at its sigmas
-        every = raw if solve.sigma_scale == 1.0 else raw.with_sigma_scale(solve.sigma_scale)
-        again, _ = failed_planes(every, solve.values, solve.problem.first, solve.problem.last, threshold, solve.cfg)
-        if np.array_equal(again, rejected):
-            break
-        rejected = again
-    return ls, (used if ls is not None else rejected), rounds
-
-
-#: Least-squares solves of the final stage at most (the first, and re-solves while the accepted set changes).
-SNOOPING_ROUNDS = 3
-
-
 def track_batch(
     take: Take,
     config: SmootherConfig | None = None,
@@ -534,26 +489,16 @@ def track_batch(
     for body in take.bodies:
         raw = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
-        solve = solve_body(raw, cfg, whole_take_passes, secs=secs)
+        if snooping:
+            solve, rejected, stages = solve_snooped(raw, cfg, threshold, whole_take_passes, secs)
+            for key, value in stages.items():
+                info.setdefault(key, {})[body.name] = value
+        else:
+            solve, rejected = solve_body(raw, cfg, whole_take_passes, secs=secs), None
+            info.setdefault("final_stage", {})[body.name] = "robust" if cfg.kernel != "none" else "least_squares"
         if solve is None:
             tracks[body.name] = track
             continue
-        rejected = None
-        info.setdefault("final_stage", {})[body.name] = "robust"
-        if snooping and np.isfinite(solve.error):
-            info.setdefault("robust_stage", {})[body.name] = {
-                "iterations": solve.iterations, "converged": bool(solve.converged), "final_error": solve.error,
-            }  # fmt: skip
-            ls, rejected, rounds = final_least_squares(raw, cfg, solve, threshold, whole_take_passes, secs)
-            info.setdefault("planes_rejected_by_test", {})[body.name] = int(np.count_nonzero(rejected))
-            info.setdefault("least_squares_rounds", {})[body.name] = rounds
-            if ls is not None:
-                ls.iterations += solve.iterations
-                ls.converged = ls.converged and solve.converged
-                solve = ls
-                info["final_stage"][body.name] = "least_squares_on_inliers"
-            else:
-                rejected = None
         problem, values = solve.problem, solve.values
         info["solver"][body.name] = "gtsam-lm" if problem.custom_factors == 0 else "python-gn"
         info.setdefault("plane_sigma_scale", {})[body.name] = solve.sigma_scale
