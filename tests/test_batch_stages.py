@@ -11,7 +11,7 @@ from graphmocap.engine.batch import CONVERGED_CHI2, solve_body, track_batch
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.output import strobed_frames
-from graphmocap.engine.snooping import failed_planes, snooping_threshold
+from graphmocap.engine.snooping import failed_planes, snooping_threshold, solve_snooped
 from graphmocap.sim import document_rig, plate_6, simulate
 
 
@@ -131,3 +131,21 @@ def test_strobed_planes_are_tested_where_the_graph_puts_them() -> None:
     )
     assert on_frame_pose.sum() > 100
     assert track_batch(take, SmootherConfig(covariance=False)).info["planes_rejected_by_test"]["plate"] == 0
+
+
+def test_after_rejections_the_output_is_kernel_none_on_the_accepted_planes() -> None:
+    # the robust → least-squares path: its output is the kernel-none solution of the take without the rejected
+    # planes, to the stopping rule (each solution within sqrt(2·CONVERGED_CHI2) joint σ of the optimum)
+    take = _take(200, seed=27, wrong_id_rate=0.05)
+    cfg = SmootherConfig(covariance=True)
+    frames = BodyFrames(take, take.bodies[0])
+    threshold = snooping_threshold(take.observations.offset.shape[0])
+    solve, rejected, stages = solve_snooped(frames, cfg, threshold, True, {})
+    assert stages["final_stage"] == "least_squares_on_inliers" and rejected.sum() > 100
+    body_rows = np.flatnonzero(take.bodies[0].index_of(take.observations.marker) >= 0)  # = the rows of frames
+    keep = np.ones(take.observations.offset.shape[0], bool)
+    keep[body_rows[rejected]] = False
+    accepted = dataclasses.replace(take, observations=take.observations.select(keep))
+    out = track_batch(take, cfg).tracks["plate"]
+    none = track_batch(accepted, dataclasses.replace(cfg, kernel="none")).tracks["plate"]
+    assert _whitened_offsets(out, none, none.std).max() < 2.0 * np.sqrt(2.0 * CONVERGED_CHI2)

@@ -77,10 +77,10 @@ class SmootherConfig:
         ``auto``: for the kernels of bounded loss (tukey, geman_mcclure), whose far-off planes have no pull
         left; ``true``: for every non-convex kernel (cauchy too).
     final_least_squares : bool
-        Batch: after the robust solve, test every plane's whitened residual against a Bonferroni threshold
-        over the take's planes (Baarda's data snooping) and solve the take once more by least squares
-        (``kernel: none``) on the planes that pass, from the robust solution
-        (:func:`graphmocap.engine.batch.track_batch`); off: the robust M-estimate is the output.
+        Batch: Baarda's data snooping (:mod:`graphmocap.engine.snooping`) — least squares on every plane, each
+        plane's whitened residual tested against a Bonferroni threshold over the take's planes; when one fails,
+        the robust solve with ``kernel`` decides the outliers and least squares on the planes that pass is the
+        output. Off: the robust M-estimate is the output.
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
     jump_m, jump_rad : float
