@@ -22,7 +22,7 @@ import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import FramePlanes
-from graphmocap.engine.graph import STROBE_TOL_S, pose3
+from graphmocap.engine.graph import pose3
 from graphmocap.factors.compressed import MAX_INFORMATION_COND
 from graphmocap.perframe.robust import F_COND, F_INLIERS_SOL, F_ROBUST_INLIERS, F_ROT, F_TRANS, OK, FrameStart
 
@@ -35,6 +35,7 @@ class Compressed:
 
     factor: gtsam.PriorFactorPose3
     pose: gtsam.Pose3
+    information: np.ndarray  # (6, 6) H of the factor's noise model (its information at ``pose``)
 
 
 @dataclass
@@ -68,7 +69,7 @@ def frame_start_for(cfg: SmootherConfig) -> FrameStart | None:
 
 def is_strobed(fp: FramePlanes) -> bool:
     """Some plane was measured after the frame time (sequential strobing)."""
-    return fp.n > 0 and bool(np.max(fp.times) > fp.time + STROBE_TOL_S)
+    return fp.strobed
 
 
 def _c(a: np.ndarray) -> np.ndarray:
@@ -80,7 +81,8 @@ def _compressed(key: int, fs: FrameStart, fp: FramePlanes, cfg: SmootherConfig, 
         return None
     pose = pose3(fs.R, fs.t)
     # = factors.compressed.CompressedFrameFactor(key, pose, H), whose eigen-check the kernel's cond(H) did
-    return Compressed(gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Information(fs.H)), pose)
+    H = fs.H.copy()  # (the kernel's buffer is reused by the next frame)
+    return Compressed(gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Information(H)), pose, H)
 
 
 def fast_start(key: int, fs: FrameStart, fp: FramePlanes, pred: gtsam.Pose3, cfg: SmootherConfig) -> FastStart | None:

@@ -131,9 +131,8 @@ class FixedLagTracker:
         # lag_frames frames even when lag_s is shorter than one frame interval (lag_frames >= 1)
         lag = max(self.cfg.lag_s, self.lag_frames / self.rate_hz)
         if self.cfg.chain_window:
-            # per-variable thresholds (poses, velocities). A velocity moves by acceleration × Δt each frame
-            # (0.03–0.08 m/s, rad/s measured); 0.1 for them was measured +2.5 % rotation RMSE on the default
-            # scenario, so the default keeps 0.01 for both, as before
+            # per-variable thresholds (poses, velocities; SmootherConfig.relinearize_threshold_velocity says
+            # why the velocities' is looser). A velocity moves by acceleration × Δt each frame
             thresholds = gtsam.ISAM2ThresholdMap()
             thresholds.insert(("x", np.full(6, self.cfg.relinearize_threshold)))
             thresholds.insert(("v", np.full(6, self.cfg.relinearize_threshold_velocity)))
@@ -245,7 +244,11 @@ class FixedLagTracker:
         self.last_split[1] = t_update - t_built
         info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
-            self.smoother.update(graph, values, {X(k): t, V(k): t})
+            if comp is not None and not reacquiring and isinstance(self.smoother, ChainWindow):
+                # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there is H
+                self.smoother.update(graph, values, {X(k): t, V(k): t}, known_information={0: comp.information})
+            else:
+                self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
             vel = self.smoother.calculateEstimateVector(V(k))
         except RuntimeError:
@@ -269,9 +272,8 @@ class FixedLagTracker:
         """:func:`~graphmocap.engine.graph.prior_conflict` of the newest frame; for a compressed frame from its
         factor (Δχ² = 2·error = ξᵀHξ about its robust optimum: a few µs instead of the planes' residuals)."""
         if comp is not None:
-            values = gtsam.Values()
-            values.insert(X(k), pose)
-            return 2.0 * comp.factor.error(values) > CONFLICT_DELTA_CHI2
+            xi = gtsam.Pose3.Logmap(comp.pose.between(pose))  # the factor's error vector Log(T̂⁻¹T)
+            return float(xi @ comp.information @ xi) > CONFLICT_DELTA_CHI2  # Δχ² = ξᵀHξ
         return prior_conflict(pose, fp, own)
 
     def _loosen_newest_motion(
@@ -358,7 +360,7 @@ class FixedLagTracker:
     def _split(self, fp: FramePlanes) -> FramePlanes:
         """Planes to put on this frame's pose now; strobed ones wait for the next state (``_carry``)."""
         self._carry = None
-        if not self.cfg.strobe_interpolation:
+        if not self.cfg.strobe_interpolation or not fp.strobed:
             return fp
         at, later = strobe_split(fp)
         if not later.any():
