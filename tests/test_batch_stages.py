@@ -61,11 +61,11 @@ def test_final_stage_rejects_injected_wrong_ids_and_refits_without_them() -> Non
     rejected = set(track.flagged)
     assert result.info["final_stage"]["plate"] == "least_squares_on_inliers"
     assert result.info["planes_rejected_by_test"]["plate"] == len(track.flagged) == int(track.planes_rejected.sum())
-    k = snooping_threshold(obs.offset.shape[0])
-    assert result.info["snooping_threshold_sigma"] == pytest.approx(k)
+    frames = BodyFrames(take, take.bodies[0])
+    k = snooping_threshold(frames.bounds[-1])
+    assert result.info["snooping_threshold_sigma"]["plate"] == pytest.approx(k)
     # every wrong ID far off its plane at the truth is rejected (one that lands near its plane by chance
     # cannot be told apart); a good plane is rejected rarely (α = 1 % per take, at the robust solution)
-    frames = BodyFrames(take, take.bodies[0])
     far = _far_wrong_ids(take, frames, wrong_rows, 2.0 * k)
     assert far and far <= rejected
     assert len(rejected - injected) <= 0.001 * obs.offset.shape[0]
@@ -122,7 +122,7 @@ def test_strobed_planes_are_tested_where_the_graph_puts_them() -> None:
     frames = BodyFrames(take, take.bodies[0])
     assert strobed_frames(frames).mean() > 0.9  # (the take is what it claims)
     solve = solve_body(frames, SmootherConfig(covariance=False))
-    k = snooping_threshold(take.observations.offset.shape[0])
+    k = snooping_threshold(frames.bounds[-1])
     last = take.n_frames - 1
     rejected, u = failed_planes(solve.frames, solve.values, 0, last, k, solve.cfg)
     assert not rejected.any() and np.sqrt(np.mean(u**2)) < 1.2
@@ -139,7 +139,7 @@ def test_after_rejections_the_output_is_kernel_none_on_the_accepted_planes() -> 
     take = _take(200, seed=27, wrong_id_rate=0.05)
     cfg = SmootherConfig(covariance=True)
     frames = BodyFrames(take, take.bodies[0])
-    threshold = snooping_threshold(take.observations.offset.shape[0])
+    threshold = snooping_threshold(frames.bounds[-1])
     solve, rejected, stages = solve_snooped(frames, cfg, threshold, True, {})
     assert stages["final_stage"] == "least_squares_on_inliers" and rejected.sum() > 100
     body_rows = np.flatnonzero(take.bodies[0].index_of(take.observations.marker) >= 0)  # = the rows of frames

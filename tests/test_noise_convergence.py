@@ -101,7 +101,10 @@ def test_bounded_kernels_converge_on_a_strobed_take(strobed_take):
     take = strobed_take
     rmse = {}
     for kernel, graduated in (("none", "auto"), ("tukey", "auto"), ("geman_mcclure", "auto"), ("tukey", False)):
-        res = track_batch(take, SmootherConfig(kernel=kernel, graduated=graduated, covariance=False))
+        # (the robust stage itself: without data snooping's least squares, which makes every kernel's output the
+        # kernel-none one on this clean take)
+        cfg = SmootherConfig(kernel=kernel, graduated=graduated, covariance=False, final_least_squares=False)
+        res = track_batch(take, cfg)
         rmse[kernel, graduated] = summarize(res.tracks["tool"], take.truth["tool"])["rmse_translation_mm"]
         if graduated == "auto":
             assert res.info["converged"]["tool"], (kernel, res.info["iterations"])

@@ -482,14 +482,14 @@ def track_batch(
     for stage in ("init", "graph", "solve", "marginals", "output"):
         secs[stage] = 0.0
     snooping = cfg.final_least_squares and cfg.kernel != "none"
-    if snooping:
-        # Bonferroni over every plane of the take (every body's: the family the user reads is the take)
-        threshold = snooping_threshold(take.observations.offset.shape[0])
-        info["snooping_threshold_sigma"] = threshold
     for body in take.bodies:
         raw = BodyFrames(take, body, cfg.default_plane_sigma_m)
         track = BodyTrack.empty(body.name, take.frame_times)
         if snooping:
+            # Bonferroni over the body's planes of the take (each body is its own adjustment: a body's result
+            # does not depend on which other bodies the take holds, and a study shards the take by body)
+            threshold = snooping_threshold(raw.bounds[-1])
+            info.setdefault("snooping_threshold_sigma", {})[body.name] = threshold
             solve, rejected, stages = solve_snooped(raw, cfg, threshold, whole_take_passes, secs)
             for key, value in stages.items():
                 info.setdefault(key, {})[body.name] = value

@@ -80,7 +80,7 @@ class SmootherConfig:
         left; ``true``: for every non-convex kernel (cauchy too).
     final_least_squares : bool
         Batch: Baarda's data snooping (:mod:`graphmocap.engine.snooping`) — least squares on every plane, each
-        plane's whitened residual tested against a Bonferroni threshold over the take's planes; when one fails,
+        plane's whitened residual tested against a Bonferroni threshold over the body's planes; when one fails,
         the robust solve with ``kernel`` decides the outliers and least squares on the planes that pass is the
         output. Off: the robust M-estimate is the output.
     strobe_interpolation : bool

@@ -30,7 +30,7 @@ from graphmocap.engine.graph import (
     strobe_split,
 )
 from graphmocap.engine.graph import X as X_KEY
-from graphmocap.engine.window import chain_marginal_covariances
+from graphmocap.engine.information import chain_marginal_covariances
 from graphmocap.perframe._kernels import quaternion_rows
 from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
@@ -299,7 +299,7 @@ def batch_marginals(problem, values: gtsam.Values, n_frames: int) -> np.ndarray 
     ``problem``: the :class:`~graphmocap.engine.batch.BatchProblem` solved (its graph, span and tail state).
 
     The batch graph is a chain of states, so the marginals come from one forward and one backward
-    recursion over its linearisation (:func:`~graphmocap.engine.window.chain_marginal_covariances`,
+    recursion over its linearisation (:func:`~graphmocap.engine.information.chain_marginal_covariances`,
     O(frames)); ``gtsam.Marginals`` (per-key Bayes-tree queries, 3× slower) where that does not apply.
     """
     cov = np.full((n_frames, 6, 6), np.nan)

@@ -11,7 +11,7 @@ poses already consistent with the good planes, so a wrong ID cannot pull the tes
 1. the robust batch solve converges (:func:`graphmocap.engine.batch.solve_body` with the configured kernel);
 2. every plane's whitened residual ``u = r/σ`` at that solution (a strobed plane on the graph's WNOA
    interpolation) is tested, two-sided, against the
-   Bonferroni threshold over the take's planes ``k = Φ⁻¹(1 − α/(2N))`` (:func:`snooping_threshold`), at the
+   Bonferroni threshold over the body's N planes in the take ``k = Φ⁻¹(1 − α/(2N))`` (:func:`snooping_threshold`), at the
    sigmas the solve used (declared × the variance of unit weight where ``plane_sigma_scale`` rescaled
    them); ``|u| > k`` fails;
 3. the take is solved once more by least squares on the planes that pass, started from the robust solution
@@ -50,7 +50,7 @@ __all__ = [
     "solve_snooped",
 ]
 
-#: Family-wise probability that the test rejects one or more good planes of a take (Gaussian noise at the
+#: Family-wise probability that the test rejects one or more good planes of a body in a take (Gaussian noise at the
 #: sigmas the solve used): 1 % — at 10⁶ planes the threshold is 5.6 σ, at 10⁴ 4.9 σ.
 SNOOPING_ALPHA = 0.01
 
