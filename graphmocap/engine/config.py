@@ -78,6 +78,11 @@ class SmootherConfig:
         (robust convergence from a poor start; see :func:`graphmocap.engine.batch.solve_graduated`).
         ``auto``: for the kernels of bounded loss (tukey, geman_mcclure), whose far-off planes have no pull
         left; ``true``: for every non-convex kernel (cauchy too).
+    final_least_squares : bool
+        Batch: Baarda's data snooping (:mod:`graphmocap.engine.snooping`) — least squares on every plane, each
+        plane's whitened residual tested against a Bonferroni threshold over the body's planes; when one fails,
+        the robust solve with ``kernel`` decides the outliers and least squares on the planes that pass is the
+        output. Off: the robust M-estimate is the output.
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
     jump_m, jump_rad : float
@@ -124,6 +129,7 @@ class SmootherConfig:
     tolerance: float = 1e-7
     adaptive_prior: bool = True
     graduated: bool | str = "auto"
+    final_least_squares: bool = True
     strobe_interpolation: bool = True
     jump_m: float = 0.05
     jump_rad: float = 0.5
