@@ -212,3 +212,19 @@ def test_fixed_lag_loosens_the_prior_where_the_newest_frame_contradicts_it():
         tr = track_fixed_lag(take, cfg).tracks["tool"]
         out[adaptive] = np.nanmax(crlb_ratios(tr, take.truth["tool"], bound))
     assert out[True] <= 5.0 < out[False]
+
+
+def test_fixed_lag_judges_strobed_planes_where_the_graph_puts_them():
+    """A strobed frame's planes are diagnosed on the WNOA interpolation to the next state (where the window's
+    graph has them), not at the frame pose moved by the zero-latency twist: on a clean strobed take no plane is
+    flagged and the residual RMS is that of the same take measured without strobing (1.4× with the twist)."""
+    rms = {}
+    for strobe in (True, False):
+        sc = load_scenario("scenarios/optotrak_strobed.yaml")
+        sc["duration_s"], sc["frames"], sc["strobe"] = None, 300, strobe
+        take = simulate_scenario(sc, 3)
+        track = track_fixed_lag(take, SmootherConfig(q_rotation=0.5, q_translation=0.05)).tracks[take.bodies[0].name]
+        inner = slice(5, take.n_frames - 40)  # (frames that left the window with the next state in it)
+        assert int(track.planes_rejected[inner].sum()) == 0
+        rms[strobe] = np.nanmedian(track.residual_rms_m[inner])
+    assert abs(rms[True] / rms[False] - 1.0) < 0.15

@@ -405,6 +405,30 @@ class FixedLagTracker:
                 self.last_split[3] += _time.perf_counter() - t_cov
         return est
 
+    def strobed_residuals(self, k: int, fp: FramePlanes) -> np.ndarray | None:
+        """Whitened residuals of frame ``k``'s strobed planes where the window's graph puts them — the WNOA
+        interpolation between frame ``k``'s state and the next frame's — at the current estimate.
+
+        For the plane diagnostics of the frame leaving the window (call right after :meth:`push` returned it as
+        ``lagged_frame``, while both states are in the window); None when ``fp`` has no strobed plane, strobe
+        interpolation is off, or a state is gone.
+        """
+        if not (self.cfg.strobe_interpolation and fp.strobed) or not self._window:
+            return None
+        k1, t1 = self._window[0]  # the next frame's state: the strobed planes sit between the two
+        try:
+            values = gtsam.Values()
+            values.insert(X(k), self.smoother.calculateEstimatePose3(X(k)))
+            values.insert(V(k), self.smoother.calculateEstimateVector(V(k)))
+            values.insert(X(k1), self.smoother.calculateEstimatePose3(X(k1)))
+            values.insert(V(k1), self.smoother.calculateEstimateVector(V(k1)))
+        except (RuntimeError, IndexError):
+            return None
+        _, later = strobe_split(fp)
+        # (kernel none: the stacked factor's unwhitened error is u = r/σ, in plane order)
+        factor = interpolated_plane_factor(k, fp.time, k1, t1, fp.subset(later), replace(self.cfg, kernel="none"))
+        return np.asarray(factor.unwhitenedError(values), float)
+
     def _covariance(self, key: int) -> np.ndarray | None:
         try:
             return np.asarray(self.smoother.marginalCovariance(key))

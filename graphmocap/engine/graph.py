@@ -184,15 +184,26 @@ def frame_covariance(pose: gtsam.Pose3, fp: FramePlanes) -> np.ndarray | None:
 
 
 def frame_diagnostics(
-    pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig, twist: np.ndarray | None = None
+    pose: gtsam.Pose3,
+    fp: FramePlanes,
+    cfg: SmootherConfig,
+    twist: np.ndarray | None = None,
+    strobed_u: np.ndarray | None = None,
 ) -> tuple[int, int, float, np.ndarray]:
     """Planes used, planes flagged, residual RMS (m) of the used planes, and the flagged mask.
 
     A plane is flagged when its final robust weight is below ``cfg.flag_weight``. With ``twist``
     (the frame's body twist), strobed planes are evaluated at ``T·Exp((τ − t)·ξ)``, their own time.
+    ``strobed_u``: the whitened residuals of the strobed planes (in plane order) where the graph puts them
+    (the WNOA interpolation to the next state, :func:`interpolated_plane_factor`); they replace the twist's.
     """
     if fp.n == 0:
         return 0, 0, float("nan"), np.zeros(0, bool)
+    if strobed_u is not None:
+        _, later = strobe_split(fp)
+        r = plane_residuals(pose, fp.normals, fp.offsets, fp.points)
+        r[later] = np.asarray(strobed_u, float) * fp.sigmas[later]  # r = u·σ
+        return _diagnostics_of(r, fp, cfg)
     # one compiled pass (residuals, weights, flags, RMS): this runs for every frame of every body. With a
     # twist, a strobed frame (a plane off the frame time) comes back as used = -1 for the path below
     M = pose.matrix()  # (the frame's arrays are validated already: no plane_residuals re-check)
@@ -210,6 +221,11 @@ def frame_diagnostics(
         m = dts == dt
         p = pose.compose(gtsam.Pose3.Expmap(np.asarray(twist, float) * dt)) if dt != 0 else pose
         r[m] = plane_residuals(p, fp.normals[m], fp.offsets[m], fp.points[m])
+    return _diagnostics_of(r, fp, cfg)
+
+
+def _diagnostics_of(r: np.ndarray, fp: FramePlanes, cfg: SmootherConfig) -> tuple[int, int, float, np.ndarray]:
+    """:func:`frame_diagnostics` from the planes' residuals ``r`` (N,) m."""
     w = robust_weight(r / fp.sigmas, cfg.kernel, cfg.kernel_param)
     flagged = w < cfg.flag_weight
     used = ~flagged
@@ -219,7 +235,13 @@ def frame_diagnostics(
 
 
 def record_frame(
-    track, k: int, pose: gtsam.Pose3, fp: FramePlanes, cfg: SmootherConfig, twist: np.ndarray | None = None
+    track,
+    k: int,
+    pose: gtsam.Pose3,
+    fp: FramePlanes,
+    cfg: SmootherConfig,
+    twist: np.ndarray | None = None,
+    strobed_u: np.ndarray | None = None,
 ) -> None:
     """Write frame ``k``'s pose and plane diagnostics into a :class:`~graphmocap.core.result.BodyTrack`.
 
@@ -229,7 +251,7 @@ def record_frame(
     row = pose_to_row(pose)
     track.position[k] = row[:3]
     track.quat[k] = row[3:]
-    used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, twist)
+    used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, twist, strobed_u)
     track.planes_used[k] = used
     track.planes_rejected[k] = flagged_n
     track.residual_rms_m[k] = rms

@@ -110,17 +110,20 @@ class FixedLagRecorder:
             buf.extra["realtime_std"][i] = _std_from_cov(est.covariance)
             self._open[k] = (fp, est.pose, est.velocity)
         if est.lagged_frame is not None and est.lagged_frame in self._open:
-            self._record(est.lagged_frame, est.lagged_pose, _std_from_cov(est.lagged_covariance))
+            kl = est.lagged_frame
+            # a strobed frame's planes are judged where the graph put them (its interpolation to the next state)
+            u = self.tracker.strobed_residuals(kl, self._open[kl][0])
+            self._record(kl, est.lagged_pose, _std_from_cov(est.lagged_covariance), u)
         self.n_pushed = k + 1
         # the frame leaving the window now is lag_frames older than this one: older frames are done
         self._close_upto(self.n_pushed - self.tracker.lag_frames)
         return est
 
-    def _record(self, k: int, pose: gtsam.Pose3, std: np.ndarray) -> None:
+    def _record(self, k: int, pose: gtsam.Pose3, std: np.ndarray, strobed_u: np.ndarray | None = None) -> None:
         fp, _, twist = self._open.pop(k)
         tw = twist if twist is not None and np.isfinite(twist).all() else None
         i = k - self.first_frame
-        record_frame(self._buf, i, pose, fp, self.cfg, tw)
+        record_frame(self._buf, i, pose, fp, self.cfg, tw, strobed_u)
         self._buf.std[i] = std
 
     def _close_upto(self, stop: int) -> None:
