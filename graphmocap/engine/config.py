@@ -52,9 +52,9 @@ class SmootherConfig:
     relinearize_threshold_velocity : float
         Fixed-lag with ``chain_window``: iSAM2 relinearisation threshold of the velocity states (m/s,
         rad/s); ``relinearize_threshold`` then applies to the poses only. The newest velocities move by
-        0.01–0.05 per frame, so 0.01 re-linearised four states on almost every frame; 0.05 measured −16 %
-        CPU per body-frame with lagged and zero-latency RMSE within ±0.1 % on default, clean, wrong_ids,
-        optotrak_strobed and real_optotrak (0.1: −24 %, up to +0.16 %).
+        0.01–0.05 per frame, so 0.01 re-linearised four states on almost every frame; 0.1 measured −24 %
+        CPU per body-frame with lagged and zero-latency RMSE within +0.2 % on the twelve shipped scenarios
+        (0.05: −16 %, within ±0.1 %).
     relinearize_skip : int
         iSAM2 relinearisation interval (updates).
     covariance : bool
@@ -120,7 +120,7 @@ class SmootherConfig:
     newton_init: bool = True
     init_reject_k: float = 3.0
     relinearize_threshold: float = 0.01
-    relinearize_threshold_velocity: float = 0.05
+    relinearize_threshold_velocity: float = 0.1
     relinearize_skip: int = 1
     covariance: bool = True
     realtime_covariance: bool = False
