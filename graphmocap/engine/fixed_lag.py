@@ -35,6 +35,7 @@ from graphmocap.engine.graph import (
     reacquired_plane_factors,
     strobe_compensated,
     strobe_split,
+    strobed_whitened_residuals,
 )
 from graphmocap.engine.init import FrameInit, better_start, is_jump, newton_init
 from graphmocap.engine.window import ChainWindow
@@ -424,10 +425,7 @@ class FixedLagTracker:
             values.insert(V(k1), self.smoother.calculateEstimateVector(V(k1)))
         except (RuntimeError, IndexError):
             return None
-        _, later = strobe_split(fp)
-        # (kernel none: the stacked factor's unwhitened error is u = r/σ, in plane order)
-        factor = interpolated_plane_factor(k, fp.time, k1, t1, fp.subset(later), replace(self.cfg, kernel="none"))
-        return np.asarray(factor.unwhitenedError(values), float)
+        return strobed_whitened_residuals(k, k1, t1, fp, values, self.cfg)
 
     def _covariance(self, key: int) -> np.ndarray | None:
         try:

@@ -14,10 +14,13 @@ import numpy as np
 
 from graphmocap.core.model import RigidBody, Take
 
-__all__ = ["STROBE_TOL_S", "FramePlanes", "BodyFrames"]
+__all__ = ["STROBE_TOL_S", "SIGMA_MIN_M", "SIGMA_MAX_M", "SCALED_SIGMA_MIN_M", "FramePlanes", "BodyFrames"]
 
 #: Plane times closer than this to their frame time (s) count as measured at the frame time.
 STROBE_TOL_S = 1e-9
+#: Plane sigmas are clipped to [SIGMA_MIN_M, SIGMA_MAX_M] (weights 1/σ² outside would underflow or overflow);
+#: a rescaled sigma (:meth:`BodyFrames.with_sigma_scale`) may go down to SCALED_SIGMA_MIN_M.
+SIGMA_MIN_M, SIGMA_MAX_M, SCALED_SIGMA_MIN_M = 1e-9, 1e3, 1e-15
 
 
 @dataclass(frozen=True)
@@ -106,7 +109,7 @@ class BodyFrames:
         # a missing or non-positive sigma falls back to the configured default
         sig = np.where(np.isfinite(sig) & (sig > 0), sig, default_sigma_m)
         # clipped to [1 nm, 1 km]: weights 1/σ² outside would underflow or overflow
-        self._sigmas = np.clip(sig, 1e-9, 1e3)
+        self._sigmas = np.clip(sig, SIGMA_MIN_M, SIGMA_MAX_M)
         self._cameras = obs.camera[sel]
         self._markers = obs.marker[sel]
         self._times = obs.time[sel]
@@ -115,7 +118,7 @@ class BodyFrames:
     def with_sigma_scale(self, scale: float) -> BodyFrames:
         """A copy whose plane sigmas are ``scale ×`` these (at least 1 fm: ``1/σ²`` stays far from overflow)."""
         out = copy.copy(self)
-        out._sigmas = np.clip(self._sigmas * float(scale), 1e-15, 1e3)
+        out._sigmas = np.clip(self._sigmas * float(scale), SCALED_SIGMA_MIN_M, SIGMA_MAX_M)
         return out
 
     def with_planes(self, keep: np.ndarray) -> BodyFrames:

@@ -34,6 +34,7 @@ __all__ = [
     "strobe_split",
     "strobe_compensated",
     "interpolated_plane_factor",
+    "strobed_whitened_residuals",
     "STROBE_TOL_S",
     "CONFLICT_DELTA_CHI2",
     "CONFLICT_Q_FACTOR",
@@ -156,6 +157,16 @@ def interpolated_plane_factor(
         cfg.kernel_param,
         cfg.q_psd,
     )
+
+
+def strobed_whitened_residuals(
+    k0: int, k1: int, t1: float, fp: FramePlanes, values: gtsam.Values, cfg: SmootherConfig
+) -> np.ndarray:
+    """Whitened residuals ``u = r/σ`` of frame ``k0``'s strobed planes (in plane order) where the graph puts them:
+    on the WNOA interpolation between its state and state ``k1`` (time ``t1``), at ``values`` (no kernel)."""
+    _, later = strobe_split(fp)
+    factor = interpolated_plane_factor(k0, fp.time, k1, t1, fp.subset(later), replace(cfg, kernel="none"))
+    return np.asarray(factor.unwhitenedError(values), float)  # (kernel none: the stacked factor's u, in order)
 
 
 def motion_factor(k0: int, t0: float, k1: int, t1: float, cfg: SmootherConfig) -> gtsam.NonlinearFactor:

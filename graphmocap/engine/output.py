@@ -13,8 +13,6 @@ in the output.
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import gtsam
 import numpy as np
 from numba import njit
@@ -26,8 +24,8 @@ from graphmocap.engine.graph import (
     STROBE_TOL_S,
     V,
     frame_diagnostics,
-    interpolated_plane_factor,
     strobe_split,
+    strobed_whitened_residuals,
 )
 from graphmocap.engine.graph import X as X_KEY
 from graphmocap.engine.information import chain_marginal_covariances
@@ -151,7 +149,6 @@ def whitened_residuals(
     u_span = np.empty(off.shape[0])
     _whitened(nrm, off, X, sig, rows_of, np.ascontiguousarray(R), np.ascontiguousarray(t), u_span)
     bounds, times = frames.bounds, frames.frame_times
-    plain = replace(cfg, kernel="none")
     strobed = first + np.flatnonzero(strobed_frames(frames)[first : last + 1]) if cfg.strobe_interpolation else []
     for k in strobed:
         fp = frames[k]
@@ -159,9 +156,9 @@ def whitened_residuals(
         if k == last and (k == first or not values.exists(X_KEY(k + 1))):
             continue  # timing ignored by the graph (a one-frame span), or no tail state: on the frame's pose
         t_next = times[k + 1] if k < last else times[k] + (times[k] - times[k - 1])
-        factor = interpolated_plane_factor(k, times[k], k + 1, t_next, fp.subset(later), plain)
-        # (kernel none: the stacked factor's residuals are u = r/σ, in plane order)
-        u_span[bounds[k] - bounds[first] + np.flatnonzero(later)] = factor.unwhitenedError(values)
+        u_span[bounds[k] - bounds[first] + np.flatnonzero(later)] = strobed_whitened_residuals(
+            k, k + 1, t_next, fp, values, cfg
+        )
     u = np.full(bounds[-1], np.nan)
     u[bounds[first] : bounds[last + 1]] = u_span
     return u

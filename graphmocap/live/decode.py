@@ -23,15 +23,15 @@ from numba.extending import intrinsic
 
 from graphmocap.core.model import Rig, RigidBody
 from graphmocap.core.readings import RigPlanes
-from graphmocap.engine.frames import FramePlanes
+from graphmocap.engine.frames import SCALED_SIGMA_MIN_M, SIGMA_MAX_M, SIGMA_MIN_M, FramePlanes
 from graphmocap.live.layout import DecodedFrame, SourceLayout
 
 __all__ = ["FrameSet", "FrameDecoder", "pack", "unpack"]
 
 _NORMAL_MIN = 1e-9  # |n| below this is no plane (as the take reader)
 _NORMAL_RENORM_TOL = 1e-12  # | |n| - 1 | above this: rescale (n, d), as the take reader
-_SIGMA_MIN, _SIGMA_MAX = 1e-9, 1e3  # BodyFrames' clip: weights 1/σ² outside would underflow or overflow
-_SCALED_SIGMA_MIN = 1e-15  # BodyFrames.with_sigma_scale's floor
+# BodyFrames' clip (and with_sigma_scale's floor), as compile-time constants of the compiled pass
+_SIGMA_MIN, _SIGMA_MAX, _SCALED_SIGMA_MIN = SIGMA_MIN_M, SIGMA_MAX_M, SCALED_SIGMA_MIN_M
 _HEADER = 3  # packed: row, time, number of bodies; then the bodies' plane counts, then the columns
 
 
