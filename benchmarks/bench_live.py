@@ -186,7 +186,8 @@ def run_one(
         "live_workers_cpu_percent": workers_cpu,
         # per worker: CPU, waiting for frames and sending answers (s): a worker that keeps up mostly waits
         "live_workers_time_s": [
-            {k: w.get(k) for k in ("cpu_s", "wait_s", "send_s", "bodies")} for w in info.get("workers", [])
+            {k: w.get(k) for k in ("cpu_s", "wait_s", "send_s", "track_split_s", "bodies")}
+            for w in info.get("workers", [])
         ],
         "replay_cpu_percent": 100.0 * rep["cpu_s"] / max(rep["seconds"], 1e-9),
         "bench_inlets_cpu_percent": 100.0 * cpu_bench / max(seconds, 1e-9),

@@ -88,21 +88,48 @@ def test_compiled_plane_diagnostics_match_numpy(kernel):
     assert rms == pytest.approx(np.sqrt(np.mean(r[~flagged_ref] ** 2)), rel=1e-12)
 
 
-def test_lagged_covariance_matches_gtsam_marginals(ring):
-    """The information-form mirror gives ISAM2's own marginal of the lagged pose, also across a gap."""
-    tracker = FixedLagTracker(SmootherConfig(covariance=True, **Q), rate_hz=300.0)
+@pytest.mark.parametrize("threshold", [None, 1e-2, 1e-4], ids=["default", "newest-relinearising", "relinearising"])
+def test_lagged_covariance_matches_gtsam_marginals(ring, threshold, monkeypatch):
+    """The information-form mirror gives ISAM2's own marginal of the lagged pose, also across a gap.
+
+    With small re-linearisation thresholds ISAM2 re-linearises states all along the window on most
+    updates (1e-2: now and then the newest alone, which ISAM2's count of marked keys does not reveal):
+    the mirror must find every one of them (:meth:`ChainWindow._relinearized_slots`).
+    """
+    from graphmocap.engine.information import InformationChain
+
+    relinearized = []
+    original = InformationChain.relinearize
+
+    def counting(self, slots, theta, poses=None):
+        relinearized.append((len(slots), min(slots) - self.base < self.M - 3))  # (how many, one deep inside)
+        return original(self, slots, theta, poses)
+
+    monkeypatch.setattr(InformationChain, "relinearize", counting)
+    thresholds = (
+        {} if threshold is None else {"relinearize_threshold": threshold, "relinearize_threshold_velocity": threshold}
+    )
+    tracker = FixedLagTracker(SmootherConfig(covariance=True, **thresholds, **Q), rate_hz=300.0)
     checked = 0
     for fp in _frames_with_gap(ring):
         est = tracker.push(fp)
+        window = tracker.smoother
+        # every state's linearisation point in the mirror is ISAM2's (a re-linearisation it missed breaks this)
+        chain, theta = window.chain, window.getLinearizationPoint()
+        for j, (x_key, v_key) in enumerate(chain.keys):
+            s = (chain.start + j) % chain.cap
+            assert np.array_equal(chain.pose[s], theta.atPose3(x_key).matrix())
+            assert np.array_equal(chain.vel[s], theta.atVector(v_key))
         if est.lagged_frame is None or est.lagged_frame % 7:
             continue
         key = X(est.lagged_frame)
-        window = tracker.smoother
         ref = gtsam.Marginals(window.getFactors(), window.getLinearizationPoint()).marginalCovariance(key)
         assert window.chain.valid
         np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
         checked += 1
     assert checked >= 15
+    if threshold is not None:
+        assert len(relinearized) > 100 and any(deep for _, deep in relinearized)
 
 
 def test_chain_window_reeliminates_only_the_top(ring):

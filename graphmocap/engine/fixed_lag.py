@@ -145,9 +145,6 @@ class FixedLagTracker:
             self.smoother = ChainWindow(
                 lag + 0.5 / self.rate_hz,
                 params,
-                self.cfg.relinearize_threshold,
-                self.cfg.relinearize_threshold_velocity,
-                self.cfg.relinearize_skip,
                 track_information=self.cfg.covariance,  # the lagged covariance without ISAM2's marginal
                 states_hint=self.lag_frames + 4,  # (the window holds lag_frames + 1 states, + margin)
             )

@@ -26,32 +26,14 @@ from collections import deque
 
 import gtsam
 import numpy as np
-from numba import njit
 
 from graphmocap.engine.information import InformationChain, chain_marginal_covariances
 
 __all__ = ["ChainWindow", "InformationChain", "chain_marginal_covariances"]
 
 _X_CHR = ord("x")
-
-
-@njit(cache=True)
-def _relinearized_rows(d, M, thr_x, thr_v, out):
-    """Rows (r < M: V of slot r, else X of slot r − M) with ``|δ| > threshold`` in some component.
-
-    ``d`` = ISAM2's δ vector, keys sorted (all V, then all X).
-    """
-    n = 0
-    for r in range(2 * M):
-        thr = thr_v if r < M else thr_x
-        big = False
-        for i in range(6):
-            if abs(d[6 * r + i]) > thr:
-                big = True
-        if big:
-            out[n] = r  # r < M: V of slot r, else X of slot r − M
-            n += 1
-    return n
+#: keys of the two newest states (X, V each): the most that new factors of the chain touch
+_NEWEST_TWO_STATES_KEYS = 4
 
 
 class ChainWindow:
@@ -63,7 +45,6 @@ class ChainWindow:
         States whose timestamp is older than the newest timestamp minus ``lag_s`` are marginalised
         after each update (the rule of ``IncrementalFixedLagSmoother``).
     params : gtsam.ISAM2Params
-    relinearize_threshold, relinearize_threshold_velocity, relinearize_skip : as set in ``params``
     track_information : keep the :class:`InformationChain` mirror (the lagged covariance)
     states_hint : states the window holds at most (the mirror's initial capacity; it grows if needed)
     """
@@ -72,20 +53,12 @@ class ChainWindow:
         self,
         lag_s: float,
         params: gtsam.ISAM2Params,
-        relinearize_threshold: float = 0.1,
-        relinearize_threshold_velocity: float = 0.1,
-        relinearize_skip: int = 1,
         track_information: bool = False,
         states_hint: int = 64,
     ) -> None:
         self.lag_s = float(lag_s)
         self.isam = gtsam.ISAM2(params)
         self._states: deque[tuple[float, tuple[int, ...]]] = deque()  # (timestamp, keys), oldest first
-        # as set in params (ISAM2Params does not read it back): poses, velocities
-        self._thr = (float(relinearize_threshold), float(relinearize_threshold_velocity))
-        self._rows = np.empty(256, np.int64)
-        self._skip = max(1, int(relinearize_skip))
-        self._updates = 0
         self.last_result: gtsam.ISAM2Result | None = None  # of the last update (variables re-eliminated, ...)
         self.information_seconds = 0.0  # time spent keeping the information-form mirror (benchmarks)
         # the same linear system in information form, for a cheap lagged covariance (module docstring)
@@ -113,14 +86,6 @@ class ChainWindow:
         if factors_to_remove and self.chain is not None:
             self.chain.valid = False
         chain = self.chain if self.chain is not None and self.chain.valid else None
-        relin: set[int] = set()
-        relin_poses: set[int] = set()
-        self._updates += 1
-        t0 = time.perf_counter()
-        if chain is not None and self._updates % self._skip == 0:
-            # the states ISAM2 will re-linearise in this update: |δ| > threshold now (ISAM2's own test)
-            relin, relin_poses = self._relinearized_slots(chain)
-        self.information_seconds += time.perf_counter() - t0
         if graph is None:
             self.last_result = self.isam.update()
             if chain is not None:
@@ -129,6 +94,9 @@ class ChainWindow:
         self.last_result = self.isam.update(graph, values, list(factors_to_remove or []))
         t0 = time.perf_counter()
         if chain is not None:
+            theta = self.isam.getLinearizationPoint()
+            # the states ISAM2 re-linearised in this update (before the new state enters the mirror)
+            relin, relin_poses = self._relinearized_slots(chain, theta)
             new = [key for key in (timestamps or {}) if key not in chain.slot_of]
             if len(new) == 2:
                 xk, vk = new if new[0] >> 56 == _X_CHR else new[::-1]  # (a Symbol's character: its top byte)
@@ -136,7 +104,6 @@ class ChainWindow:
                 chain.add_state(xk, vk, values.atPose3(xk).matrix(), values.atVector(vk), timestamps[xk])
             elif new:
                 chain.valid = False
-            theta = self.isam.getLinearizationPoint()
             if relin:
                 chain.relinearize(relin, theta, relin_poses)
             if chain.valid:
@@ -174,23 +141,30 @@ class ChainWindow:
                 chain.marginalise_oldest()
             self.information_seconds += time.perf_counter() - t0
 
-    def _relinearized_slots(self, chain: InformationChain) -> tuple[set[int], set[int]]:
-        """Slots with a state whose ``|δ|`` passes the threshold, and those among them whose pose does.
+    def _relinearized_slots(self, chain: InformationChain, theta: gtsam.Values) -> tuple[set[int], set[int]]:
+        """Slots whose linearisation point ISAM2 moved in the last update, and those among them whose pose moved.
 
-        ISAM2's δ vector has the keys sorted: all V, then all X (symbol characters 'v' < 'x').
+        Called after the update, before the new state enters the mirror. ISAM2 reports ``|markedKeys|``: the
+        new factors' keys — the new state's and at most the previous newest state's (the chain's rule) —
+        plus every re-linearised key with the keys of its clique and of the cliques above it, up to the root
+        (which holds the previous newest state). More than those 4 keys means a state below the newest was
+        re-linearised: every slot's point is compared with θ. Otherwise only the newest slot can have been,
+        and its point alone is compared (a few µs instead of the whole window).
         """
-        if chain.M == 0:
+        marked = self.last_result.getVariablesRelinearized()  # |markedKeys|; 0 when ISAM2 skipped the check
+        if chain.M == 0 or marked == 0:
             return set(), set()
-        d = self.isam.getDelta().vector()
-        if d.shape[0] != 12 * chain.M:
-            chain.valid = False
-            return set(), set()
-        if self._rows.shape[0] < 2 * chain.M:
-            self._rows = np.empty(2 * chain.M, np.int64)
-        n = _relinearized_rows(d, chain.M, self._thr[0], self._thr[1], self._rows)
-        rows = self._rows[:n]
-        slots = {chain.base + int(r % chain.M) for r in rows}
-        poses = {chain.base + int(r - chain.M) for r in rows if r >= chain.M}
+        slots: set[int] = set()
+        poses: set[int] = set()
+        for j in range(0 if marked > _NEWEST_TWO_STATES_KEYS else chain.M - 1, chain.M):
+            s = (chain.start + j) % chain.cap
+            x_key, v_key = chain.keys[j]
+            # (bytes equality: exact, and far cheaper than np.array_equal on a 4×4)
+            pose_moved = theta.atPose3(x_key).matrix().tobytes() != chain.pose[s].tobytes()
+            if pose_moved or theta.atVector(v_key).tobytes() != chain.vel[s].tobytes():
+                slots.add(chain.base + j)
+                if pose_moved:
+                    poses.add(chain.base + j)
         return slots, poses
 
     def _reorder_by_time(self, old: list[int]) -> None:

@@ -133,6 +133,10 @@ class ShardCore:
     def resets(self) -> dict[str, int]:
         return {rec.body: int(rec.tracker.resets) for rec in self.recorders}
 
+    def split(self) -> np.ndarray:
+        """(4,) seconds these bodies' trackers spent so far: start, factors, update, lagged covariance."""
+        return np.sum([rec.tracker.split for rec in self.recorders], axis=0)
+
 
 class LocalShards:
     """Every body in this process (``--workers 1``): each frame is tracked and published at once."""
@@ -225,6 +229,7 @@ def _worker_main(conn, bodies, configs, rate_hz: float, emit_every: int) -> None
             elif msg[:1] == b"X":
                 send(b"C" + pickle.dumps(core.finish(int(msg[1:])), protocol=pickle.HIGHEST_PROTOCOL))
                 done = {"resets": core.resets(), "cpu_s": time.process_time(), "wait_s": wait_s, "send_s": send_s}
+                done["track_split_s"] = core.split().tolist()
                 send(b"D" + pickle.dumps(done))
                 return
     except _SessionGone:
@@ -255,6 +260,7 @@ class _Worker:
     stand_in_from: int = 0
     resets: dict = dataclasses.field(default_factory=dict)
     cpu_s: float = float("nan")
+    track_split_s: list = dataclasses.field(default_factory=list)  # trackers' time: start, factors, update, cov
     start_s: float = float("nan")  # spawn → ready (imports, warm-up)
     wait_s: float = float("nan")  # waiting for frames (s)
     send_s: float = float("nan")  # sending answers (s)
@@ -414,6 +420,7 @@ class ProcessShards:
                 "start_s": w.start_s,
                 "wait_s": w.wait_s,
                 "send_s": w.send_s,
+                "track_split_s": w.track_split_s,
                 "warm_up_s": w.warm_up_s,
             }
             for w in self.workers
@@ -485,6 +492,7 @@ class ProcessShards:
         elif kind == b"D":
             done = pickle.loads(msg[1:])
             w.resets, w.cpu_s, w.wait_s, w.send_s = done["resets"], done["cpu_s"], done["wait_s"], done["send_s"]
+            w.track_split_s = done.get("track_split_s", [])
             w.alive, w.done = False, True
         elif kind == b"E":
             w.error = msg[1:].decode(errors="replace")
