@@ -119,8 +119,18 @@ class FixedLagTracker:
         #: seconds spent so far in the per-frame start (Newton), building factors, the GTSAM update
         #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only);
         #: ``last_split``: the same for the last frame pushed
-        self.split = np.zeros(4)
-        self.last_split = np.zeros(4)
+        self._split_total = [0.0, 0.0, 0.0, 0.0]
+        self._split_last = [0.0, 0.0, 0.0, 0.0]  # (Python floats: numpy scalar writes cost µs per frame)
+
+    @property
+    def split(self) -> np.ndarray:
+        """(4,) seconds spent so far in the start, building factors, the update, the lagged covariance."""
+        return np.array(self._split_total)
+
+    @property
+    def last_split(self) -> np.ndarray:
+        """(4,) the same for the last frame pushed."""
+        return np.array(self._split_last)
 
     def _new_smoother(self) -> None:
         params = gtsam.ISAM2Params()
@@ -155,8 +165,9 @@ class FixedLagTracker:
     def push(self, fp: FramePlanes) -> FixedLagEstimate:
         """Insert one frame and update; never raises on a GTSAM failure (the frame is marked ``reset``)."""
         k, t = fp.frame, fp.time
+        xk, vk = X(k), V(k)
         t_in = _time.perf_counter()  # time split (self.split): start, factors, update, covariance
-        self.last_split[:] = 0.0
+        last = self._split_last = [0.0, 0.0, 0.0, 0.0]
         if self._last_in is not None and (k <= self._last_in[0] or t <= self._last_in[1]):
             raise ValueError(f"frames must arrive in order: got frame {k} at {t} s after frame {self._last_in[0]}")
         self._last_in = (k, t)
@@ -166,7 +177,7 @@ class FixedLagTracker:
             pred = self._pending[1] if self._pending is not None else None
         # compiled start of an ordinary frame (one numba call; None: the general path below decides —
         # always for strobed frames, whose start moves each strobed marker to the frame time first)
-        fast = fast_start(X(k), self._fs, fp, pred, self.cfg) if self.started else None
+        fast = fast_start(xk, self._fs, fp, pred, self.cfg) if self.started else None
         fp_init = fp
         if fast is not None:
             init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))
@@ -212,7 +223,7 @@ class FixedLagTracker:
             return FixedLagEstimate(k, "failed", iterations=init.iterations, reset=True)
         pose0 = init.pose if init.ok else pred
         t_built = _time.perf_counter()
-        self.last_split[0] = t_built - t_in
+        last[0] = t_built - t_in
         graph = gtsam.NonlinearFactorGraph()
         carried = self._carry
         now = self._split(fp)
@@ -220,35 +231,35 @@ class FixedLagTracker:
         # a well-determined frame enters as ONE compressed factor (engine/compress.py), else stacked
         comp = None
         if init.ok and now.n == fp.n and not reacquiring:
-            comp = fast.compressed if fast is not None else compress_from(X(k), self._fs, fp, init.pose, self.cfg)
+            comp = fast.compressed if fast is not None else compress_from(xk, self._fs, fp, init.pose, self.cfg)
         if reacquiring:
             # re-acquisition after a gap: the frame's own solve decides its inliers, the prior enters after
-            for f in reacquired_plane_factors(X(k), now, init.pose, self.cfg):
+            for f in reacquired_plane_factors(xk, now, init.pose, self.cfg):
                 graph.add(f)
         elif comp is not None:
             graph.add(comp.factor)
             pose0 = comp.pose  # the robust optimum: the graph starts where the frame's cost is least
         elif now.n:
-            graph.add(plane_factor(X(k), now, self.cfg))
+            graph.add(plane_factor(xk, now, self.cfg))
         if carried is not None:
             # strobed planes of the previous frame lie between its state and this one
             graph.add(interpolated_plane_factor(self.k_last, self.t_last, k, t, carried, self.cfg))
         graph.add(motion_factor(self.k_last, self.t_last, k, t, self.cfg))
         values = gtsam.Values()
-        values.insert(X(k), pose0)
-        values.insert(V(k), self.vel_last)
+        values.insert(xk, pose0)
+        values.insert(vk, self.vel_last)
         status = "solved" if init.ok else "predicted"
         t_update = _time.perf_counter()
-        self.last_split[1] = t_update - t_built
+        last[1] = t_update - t_built
         info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
             if comp is not None and not reacquiring and isinstance(self.smoother, ChainWindow):
                 # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there is H
-                self.smoother.update(graph, values, {X(k): t, V(k): t}, known_information={0: comp.information})
+                self.smoother.update(graph, values, {xk: t, vk: t}, known_information={0: comp.information})
             else:
-                self.smoother.update(graph, values, {X(k): t, V(k): t})
-            pose = self.smoother.calculateEstimatePose3(X(k))
-            vel = self.smoother.calculateEstimateVector(V(k))
+                self.smoother.update(graph, values, {xk: t, vk: t})
+            pose = self.smoother.calculateEstimatePose3(xk)
+            vel = self.smoother.calculateEstimateVector(vk)
         except RuntimeError:
             # indeterminate linear system or similar: restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
@@ -257,10 +268,12 @@ class FixedLagTracker:
         if init.ok and self.cfg.adaptive_prior and fp_init is fp and self._conflicts(k, comp, pose, fp, init.pose):
             pose, vel = self._loosen_newest_motion(graph.size() - 1, k, t, pose, vel, fp_init, init.pose)
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
-        self.last_split[2] = _time.perf_counter() - t_update - mirror
-        self.last_split[3] = mirror
+        last[2] = _time.perf_counter() - t_update - mirror
+        last[3] = mirror
         est = self._after_update(k, t, pose, vel, status, init.iterations)
-        self.split += self.last_split
+        total = self._split_total
+        for i in range(4):  # (the covariance's share of _after_update is in last[3] already)
+            total[i] += last[i]
         if fp.n == 0:
             self._extrapolate_output(est, t)
         return est
@@ -400,7 +413,7 @@ class FixedLagTracker:
             if self.cfg.covariance:
                 t_cov = _time.perf_counter()
                 est.lagged_covariance = self._covariance(X(kl))
-                self.last_split[3] += _time.perf_counter() - t_cov
+                self._split_last[3] += _time.perf_counter() - t_cov
         return est
 
     def strobed_residuals(self, k: int, fp: FramePlanes) -> np.ndarray | None:

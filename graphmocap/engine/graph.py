@@ -11,6 +11,7 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import V, X
+from numba import njit
 
 from graphmocap.core.crlb import pose_crlb
 from graphmocap.engine.config import SmootherConfig
@@ -58,6 +59,37 @@ def pose_to_row(pose: gtsam.Pose3) -> np.ndarray:
     out = np.empty(7)
     pose_row(pose.matrix(), out)  # (one compiled call: this runs two or three times per body-frame)
     return out
+
+
+@njit(cache=True)
+def _pose_into(M, position, quat, i):
+    """``position[i]``, ``quat[i]`` = the :func:`pose_to_row` of the (4, 4) pose matrix ``M``."""
+    row = np.empty(7)
+    pose_row(M, row)
+    for j in range(3):
+        position[i, j] = row[j]
+    for j in range(4):
+        quat[i, j] = row[3 + j]
+
+
+def pose_into(pose: gtsam.Pose3, position: np.ndarray, quat: np.ndarray, i: int) -> None:
+    """Row ``i`` of a track's ``position`` (F, 3) and ``quat`` (F, 4) from ``pose`` (one compiled call)."""
+    _pose_into(pose.matrix(), position, quat, i)
+
+
+@njit(cache=True)
+def _std_into(cov, std, i):
+    """``std[i] = √max(diag Σ, 0)`` of a (6, 6) covariance."""
+    for j in range(6):
+        std[i, j] = np.sqrt(max(cov[j, j], 0.0))
+
+
+def std_into(cov: np.ndarray | None, std: np.ndarray, i: int) -> None:
+    """Row ``i`` of a track's (F, 6) standard deviations from the (6, 6) covariance ``cov`` (NaN without one)."""
+    if cov is None:
+        std[i] = np.nan
+    else:
+        _std_into(np.ascontiguousarray(cov, float), std, i)
 
 
 def predict(pose: gtsam.Pose3, twist: np.ndarray, dt: float) -> gtsam.Pose3:
@@ -259,9 +291,7 @@ def record_frame(
     A ``solved`` frame whose flagged planes outnumber its used ones becomes ``predicted``: its own
     planes disagree with the pose, so they did not fix it.
     """
-    row = pose_to_row(pose)
-    track.position[k] = row[:3]
-    track.quat[k] = row[3:]
+    pose_into(pose, track.position, track.quat, k)
     used, flagged_n, rms, flagged = frame_diagnostics(pose, fp, cfg, twist, strobed_u)
     track.planes_used[k] = used
     track.planes_rejected[k] = flagged_n

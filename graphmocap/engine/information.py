@@ -225,6 +225,25 @@ def _eliminate_oldest(D, E, s0, s1, prior):
     return True
 
 
+@njit(cache=True)
+def _init_slot(D, E, P, Vel, T, s, pose, vel, t):
+    """Slot ``s`` empty (no information), at linearisation point ``pose`` (4, 4), ``vel`` (6,), time ``t``
+    (one compiled call: five numpy slice writes cost more, once per body-frame)."""
+    D[s] = 0.0
+    E[s] = 0.0
+    P[s] = pose
+    Vel[s] = vel
+    T[s] = t
+
+
+@njit(cache=True)
+def _add_block(D, s, o, H):
+    """``D[s, o:o+6, o:o+6] += H`` (6, 6)."""
+    for a in range(6):
+        for b in range(6):
+            D[s, o + a, o + b] += H[a, b]
+
+
 class InformationChain:
     """The window's linear system in information form, beside ISAM2 (module docstring).
 
@@ -278,12 +297,7 @@ class InformationChain:
         self.keys.append((x_key, v_key))
         self.unary.append([])
         self.edge.append([])
-        s = (self.start + self.M) % self.cap
-        self.D[s] = 0.0
-        self.E[s] = 0.0
-        self.pose[s] = pose
-        self.vel[s] = velocity
-        self.time[s] = t
+        _init_slot(self.D, self.E, self.pose, self.vel, self.time, (self.start + self.M) % self.cap, pose, velocity, t)
         self.M += 1
 
     def _add_edge_info(self, s: int, entry: tuple, theta: gtsam.Values, first: int) -> None:
@@ -340,8 +354,7 @@ class InformationChain:
             s = (self.start + j) % self.cap
             if known is not None and i in known and hi == lo:
                 self.unary[j].append(f)
-                o = self.part_of[f.keys()[0]]
-                self.D[s, o : o + 6, o : o + 6] += known[i]
+                _add_block(self.D, s, self.part_of[f.keys()[0]], known[i])
                 continue
             if hi == lo:
                 self.unary[j].append(f)

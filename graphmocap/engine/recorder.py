@@ -17,22 +17,12 @@ from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.fixed_lag import FixedLagEstimate, FixedLagTracker
 from graphmocap.engine.frames import BodyFrames, FramePlanes
-from graphmocap.engine.graph import pose_to_row, record_frame
+from graphmocap.engine.graph import pose_into, record_frame, std_into
 from graphmocap.engine.init import init_pass
 from graphmocap.engine.noise import rescaled
 from graphmocap.engine.qestimate import resolve_q
 
 __all__ = ["FixedLagRecorder", "track_fixed_lag", "fixed_lag_info"]
-
-
-_NO_STD = np.full(6, np.nan)
-
-
-def _std_from_cov(cov: np.ndarray | None) -> np.ndarray:
-    """(6,) standard deviations ``√max(diag Σ, 0)`` (NaN without a covariance)."""
-    if cov is None:
-        return _NO_STD  # (callers copy it into their rows)
-    return np.sqrt(np.maximum(cov.diagonal(), 0.0))
 
 
 class FixedLagRecorder:
@@ -104,33 +94,43 @@ class FixedLagRecorder:
         buf.iterations[i] = est.iterations
         buf.extra["reset"][i] = est.reset
         if est.pose is not None:
-            row = pose_to_row(est.pose)
-            buf.extra["realtime_position"][i] = row[:3]
-            buf.extra["realtime_quat"][i] = row[3:]
-            buf.extra["realtime_std"][i] = _std_from_cov(est.covariance)
+            extra = buf.extra
+            pose_into(est.pose, extra["realtime_position"], extra["realtime_quat"], i)
+            std_into(est.covariance, extra["realtime_std"], i)
             self._open[k] = (fp, est.pose, est.velocity)
         if est.lagged_frame is not None and est.lagged_frame in self._open:
             kl = est.lagged_frame
             # a strobed frame's planes are judged where the graph put them (its interpolation to the next state)
             u = self.tracker.strobed_residuals(kl, self._open[kl][0])
-            self._record(kl, est.lagged_pose, _std_from_cov(est.lagged_covariance), u)
+            self._record(kl, est.lagged_pose, est.lagged_covariance, u)
         self.n_pushed = k + 1
         # the frame leaving the window now is lag_frames older than this one: older frames are done
         self._close_upto(self.n_pushed - self.tracker.lag_frames)
         return est
 
-    def _record(self, k: int, pose: gtsam.Pose3, std: np.ndarray, strobed_u: np.ndarray | None = None) -> None:
+    def _record(
+        self,
+        k: int,
+        pose: gtsam.Pose3,
+        cov: np.ndarray | None,
+        strobed_u: np.ndarray | None = None,
+        std: np.ndarray | None = None,
+    ) -> None:
+        """Frame ``k``'s final row: ``pose``, its plane diagnostics, and the std of ``cov`` (or ``std``, (6,), as is)."""
         fp, _, twist = self._open.pop(k)
         tw = twist if twist is not None and np.isfinite(twist).all() else None
         i = k - self.first_frame
         record_frame(self._buf, i, pose, fp, self.cfg, tw, strobed_u)
-        self._buf.std[i] = std
+        if std is not None:
+            self._buf.std[i] = std
+        else:
+            std_into(cov, self._buf.std, i)
 
     def _close_upto(self, stop: int) -> None:
         """Frames below ``stop`` that never got a smoothed pose keep their zero-latency one."""
         for k in range(self.n_final, max(self.n_final, stop)):
             if k in self._open:
-                self._record(k, self._open[k][1], self._buf.extra["realtime_std"][k - self.first_frame])
+                self._record(k, self._open[k][1], None, std=self._buf.extra["realtime_std"][k - self.first_frame])
         self.n_final = max(self.n_final, stop)
 
     def pop_final(self) -> BodyTrack:
@@ -160,7 +160,7 @@ class FixedLagRecorder:
         """Flush the window (``final_updates``: see :meth:`FixedLagTracker.flush`); the rows not popped yet."""
         for kl, pose, cov in self.tracker.flush(final_updates):
             if kl in self._open:
-                self._record(kl, pose, _std_from_cov(cov))
+                self._record(kl, pose, cov)
         self._close_upto(self.n_pushed)
         return self.pop_final()
 
