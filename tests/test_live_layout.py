@@ -214,3 +214,62 @@ def test_default_workers_and_body_split():
         sizes = [b - a for a, b in parts]
         assert len(parts) == w and parts[0][0] == 0 and parts[-1][1] == n
         assert all(p[1] == q[0] for p, q in zip(parts, parts[1:], strict=False)) and max(sizes) - min(sizes) <= 1
+
+
+@pytest.mark.parametrize(
+    ("scenario", "mode"), [("default", "none"), ("optotrak_strobed", "marker"), ("default", "slot")]
+)
+def test_compiled_decode_equals_the_numpy_path(scenario, mode):
+    """The compiled decode of the readings form (no extra slots) gives the numpy path's readings and problems,
+    also with non-finite values and time offsets in the sample; the compiled pack gives numpy's bytes."""
+    from graphmocap.live.decode import _pack_numpy
+
+    take = scenario_take(scenario, 30)
+    u = readings_of(take)
+    layout = layout_for_take(take, u)
+    rng = np.random.default_rng(7)
+    if mode == "slot":  # one time channel per slot: random offsets
+        layout = dataclasses.replace(layout, time_mode="slot")
+    assert layout.time_mode == mode and layout.extra_slots == 0 and layout.values_per_slot == 1
+    decoder = FrameDecoder(layout, take.bodies, np.full(len(take.bodies), 1e-4), take.rig)
+    samples = take_samples(take, u, layout, 0, take.n_frames) if mode != "slot" else None
+    problems = 0
+    for k in range(take.n_frames):
+        if samples is not None:
+            x = samples[k].copy()
+        else:
+            x = np.full(layout.n_channels, np.nan)
+            x[0] = k
+            x[1 : 1 + layout.n_slots] = np.where(
+                rng.random(layout.n_slots) < 0.5, rng.normal(0, 500, layout.n_slots), np.nan
+            )
+            x[1 + layout.n_slots :] = rng.uniform(0, 1e-3, layout.n_slots)
+        seen = np.flatnonzero(~np.isnan(x[1 : 1 + layout.n_slots])) + 1
+        if k % 3 == 0 and seen.size >= 2:  # non-finite readings (and, with time channels, a NaN offset)
+            x[rng.choice(seen, 2, replace=False)] = [np.inf, -np.inf]
+            if mode != "none":
+                x[1 + layout.n_slots + rng.integers(layout.n_channels - 1 - layout.n_slots)] = np.nan
+        fast = layout.decode(x)
+        ref = layout._decode_numpy(x, fast.frame, decoder.known_cameras)
+        for name in ("camera", "marker", "values", "dt"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name))
+        assert fast.frame == ref.frame == k and fast.problems == ref.problems
+        problems += sum(fast.problems.values())
+        fs, _ = decoder.planes(fast, layout.frame_time(k))
+        for b0, b1 in ((0, len(take.bodies)), (0, 1)):
+            assert pack(fs, k, b0, b1) == _pack_numpy(fs, k, b0, b1)
+    assert problems >= 10  # the injected values were seen as problems (the comparison covered them)
+    # a wrong channel count never reaches the compiled pass (it would read past the sample): numpy's outcome
+    short = np.full(layout.n_channels - 3, np.nan)
+    short[0] = 5.0
+
+    def outcome(decode):
+        try:
+            d = decode()
+        except (ValueError, IndexError) as exc:
+            return type(exc)
+        return d.frame, d.camera.tolist(), d.problems
+
+    assert outcome(lambda: layout.decode(short)) == outcome(
+        lambda: layout._decode_numpy(short, 5, decoder.known_cameras)
+    )

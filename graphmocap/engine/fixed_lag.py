@@ -116,6 +116,7 @@ class FixedLagTracker:
         self.resets = 0
         # buffers of the compiled per-frame start (None: compression off, the general path only)
         self._fs = frame_start_for(self.cfg)
+        self._q_psd = self.cfg.q_psd  # (the motion factors' PSD, built once)
         #: seconds spent so far in the per-frame start (Newton), building factors, the GTSAM update
         #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only);
         #: ``last_split``: the same for the last frame pushed
@@ -244,7 +245,7 @@ class FixedLagTracker:
         if carried is not None:
             # strobed planes of the previous frame lie between its state and this one
             graph.add(interpolated_plane_factor(self.k_last, self.t_last, k, t, carried, self.cfg))
-        graph.add(motion_factor(self.k_last, self.t_last, k, t, self.cfg))
+        graph.add(motion_factor(self.k_last, self.t_last, k, t, self.cfg, self._q_psd))
         values = gtsam.Values()
         values.insert(xk, pose0)
         values.insert(vk, self.vel_last)

@@ -64,7 +64,9 @@ class GapExtrapolator:
     def __init__(self, window_s: float = 0.1, min_fixes: int = 5) -> None:
         self.window_s = float(window_s)
         self.min_fixes = int(min_fixes)
-        self._fixes: deque[tuple[float, np.ndarray, np.ndarray]] = deque()  # (t, R, p) of the recent fixes
+        # (t, pose) of the recent fixes: the matrices are taken only when a gap needs the fit (add_fix runs
+        # on every fixed frame of every body)
+        self._fixes: deque[tuple[float, gtsam.Pose3]] = deque()
         self._twist: np.ndarray | None = None  # filtered body twist of the newest fix
         self._model: tuple | None = None  # (t0, R0, p0, ω, v, α, a) fitted lazily at the first gap frame
 
@@ -81,22 +83,23 @@ class GapExtrapolator:
 
     def add_fix(self, t: float, pose: gtsam.Pose3, body_twist: np.ndarray) -> None:
         """Record the filtered pose and body twist of a frame fixed by its own planes at time ``t`` (s)."""
-        M = pose.matrix()
-        self._fixes.append((float(t), M[:3, :3].copy(), M[:3, 3].copy()))
+        self._fixes.append((float(t), pose))
         while self._fixes[0][0] < t - self.window_s - 1e-12:
             self._fixes.popleft()
-        self._twist = np.asarray(body_twist, float)
+        self._twist = body_twist
         self._model = None
 
     def _fit(self) -> tuple:
-        t0, R0, p0 = self._fixes[-1]
-        if len(self._fixes) < self.min_fixes:
-            w, v = world_twist(gtsam.Pose3(gtsam.Rot3(R0), p0), self._twist)
+        fixes = [(t, *_rotation_translation(pose)) for t, pose in self._fixes]  # (t, R, p)
+        t0, R0, p0 = fixes[-1]
+        twist = np.asarray(self._twist, float)
+        if len(fixes) < self.min_fixes:
+            w, v = world_twist(gtsam.Pose3(gtsam.Rot3(R0), p0), twist)
             return t0, R0, p0, w, v, np.zeros(3), np.zeros(3)
-        tau = np.array([f[0] for f in self._fixes]) - t0
-        P = np.array([f[2] for f in self._fixes]) - p0
+        tau = np.array([f[0] for f in fixes]) - t0
+        P = np.array([f[2] for f in fixes]) - p0
         # rotation vectors of the fixes relative to the newest one (world frame): R_j = Exp(θ_j) R0
-        TH = np.array([gtsam.Rot3.Logmap(gtsam.Rot3(f[1] @ R0.T)) for f in self._fixes])
+        TH = np.array([gtsam.Rot3.Logmap(gtsam.Rot3(f[1] @ R0.T)) for f in fixes])
         A = np.stack([np.ones_like(tau), tau, 0.5 * tau**2], axis=1)  # y(τ) = y0 + ẏ τ + ½ ÿ τ²
         cp, *_ = np.linalg.lstsq(A, P, rcond=None)
         cr, *_ = np.linalg.lstsq(A, TH, rcond=None)
@@ -172,3 +175,9 @@ def fix_rates(
         return None
     a, b = (j, k) if side < 0 else (k, j)
     return _rates_between(poses[a], poses[b], float(times[b] - times[a]))
+
+
+def _rotation_translation(pose: gtsam.Pose3) -> tuple[np.ndarray, np.ndarray]:
+    """(3, 3) rotation and (3,) translation (m) of a pose (the blocks of ``pose.matrix()``)."""
+    M = pose.matrix()
+    return M[:3, :3].copy(), M[:3, 3].copy()

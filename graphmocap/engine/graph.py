@@ -201,9 +201,15 @@ def strobed_whitened_residuals(
     return np.asarray(factor.unwhitenedError(values), float)  # (kernel none: the stacked factor's u, in order)
 
 
-def motion_factor(k0: int, t0: float, k1: int, t1: float, cfg: SmootherConfig) -> gtsam.NonlinearFactor:
-    """WNOA motion prior between the states of frames ``k0`` and ``k1`` (times in s, ``t1 > t0``)."""
-    return gtsam.WnoaMotionFactorPose3(gtsam.StateData(X(k0), V(k0), t0), gtsam.StateData(X(k1), V(k1), t1), cfg.q_psd)
+def motion_factor(
+    k0: int, t0: float, k1: int, t1: float, cfg: SmootherConfig, q_psd: np.ndarray | None = None
+) -> gtsam.NonlinearFactor:
+    """WNOA motion prior between the states of frames ``k0`` and ``k1`` (times in s, ``t1 > t0``).
+
+    ``q_psd``: ``cfg.q_psd``, when the caller keeps it (it is built anew on every access).
+    """
+    q = cfg.q_psd if q_psd is None else q_psd
+    return gtsam.WnoaMotionFactorPose3(gtsam.StateData(X(k0), V(k0), t0), gtsam.StateData(X(k1), V(k1), t1), q)
 
 
 def first_state_priors(

@@ -170,10 +170,47 @@ class FrameSet:
 
 
 def pack(fs: FrameSet, row: int, b0: int, b1: int) -> bytes:
-    """Bodies ``b0 .. b1 − 1`` of ``fs`` as frame ``row``, one flat float64 buffer (see :func:`unpack`)."""
+    """Bodies ``b0 .. b1 − 1`` of ``fs`` as frame ``row``, one flat float64 buffer (see :func:`unpack`).
+
+    Layout: ``row, time, B``, the B plane counts, then each column block contiguous (normals, offsets,
+    points, sigmas, times, cameras, markers), so that the worker's arrays are views of one copy.
+    """
+    return _pack(
+        float(row), float(fs.time), fs.bounds, int(b0), int(b1), _f64(fs.normals), _f64(fs.offsets),
+        _f64(fs.points), _f64(fs.sigmas), _f64(fs.times), fs.cameras, fs.markers,
+    ).tobytes()  # fmt: skip
+
+
+def _f64(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float)
+
+
+@njit(cache=True)
+def _pack(row, time, bounds, b0, b1, normals, offsets, points, sigmas, times, cameras, markers):
+    """The buffer of :func:`pack` in one compiled pass (the session packs every frame for every worker)."""
+    a, e = bounds[b0], bounds[b1]
+    n, nb = e - a, b1 - b0
+    out = np.empty(_HEADER + nb + 11 * n)
+    out[0], out[1], out[2] = row, time, nb
+    for b in range(nb):
+        out[_HEADER + b] = bounds[b0 + b + 1] - bounds[b0 + b]
+    at = _HEADER + nb
+    for i in range(n):
+        for j in range(3):
+            out[at + 3 * i + j] = normals[a + i, j]
+            out[at + 4 * n + 3 * i + j] = points[a + i, j]
+        out[at + 3 * n + i] = offsets[a + i]
+        out[at + 7 * n + i] = sigmas[a + i]
+        out[at + 8 * n + i] = times[a + i]
+        out[at + 9 * n + i] = cameras[a + i]
+        out[at + 10 * n + i] = markers[a + i]
+    return out
+
+
+def _pack_numpy(fs: FrameSet, row: int, b0: int, b1: int) -> bytes:
+    """:func:`pack` with numpy (the reference of its test)."""
     a, e = int(fs.bounds[b0]), int(fs.bounds[b1])
     counts = np.diff(fs.bounds[b0 : b1 + 1])
-    # every column block contiguous: the worker's arrays are views of one copy
     parts = [
         np.array([row, fs.time, b1 - b0], float),
         counts.astype(float),

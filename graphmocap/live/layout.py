@@ -24,9 +24,11 @@ Decoding returns the frame's readings in slot order, then the extra slots.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from graphmocap.core.model import Rig, RigidBody, Take
 
@@ -60,6 +62,48 @@ class DecodedFrame:
     values: np.ndarray
     dt: np.ndarray
     problems: dict[str, int] = field(default_factory=dict)
+
+
+_TIME_MODE_CODE = {"none": 0, "marker": 1, "slot": 2}
+_NO_SLOT_TIME = np.zeros(0, np.int64)
+
+
+@njit(cache=True)
+def _decode_u(x, cameras, markers, slot_time, mode):
+    """:meth:`SourceLayout.decode` of a readings-form sample without extra slots, in one compiled pass.
+
+    A slot is seen when its ``u`` is not NaN; a seen reading whose ``u`` or ``dt`` is not finite is
+    dropped and counted. ``mode``: 0 no time channels, 1 one per marker (``slot_time``), 2 one per slot.
+    Returns camera, marker, u, dt (in slot order) and the count dropped.
+    """
+    n = cameras.shape[0]
+    t0 = 1 + n
+    seen = 0
+    for i in range(n):
+        if not np.isnan(x[1 + i]):
+            seen += 1
+    camera = np.empty(seen, np.int64)
+    marker = np.empty(seen, np.int64)
+    u = np.empty(seen)
+    dt = np.empty(seen)
+    m = 0
+    bad = 0
+    for i in range(n):
+        v = x[1 + i]
+        if np.isnan(v):
+            continue
+        if mode == 1:
+            d = x[t0 + slot_time[i]]
+        elif mode == 2:
+            d = x[t0 + i]
+        else:
+            d = 0.0
+        if not (np.isfinite(v) and np.isfinite(d)):
+            bad += 1
+            continue
+        camera[m], marker[m], u[m], dt[m] = cameras[i], markers[i], v, d
+        m += 1
+    return camera[:m], marker[:m], u[:m], dt[:m], bad
 
 
 @dataclass(frozen=True)
@@ -247,8 +291,22 @@ class SourceLayout:
         """
         x = np.asarray(sample, float).reshape(-1)
         V = self.values_per_slot
-        f = x[0]
-        frame = int(f) if np.isfinite(f) and f == np.floor(f) and -1 <= f < 2**53 else -2
+        f = float(x[0])
+        frame = int(f) if math.isfinite(f) and f == math.floor(f) and -1 <= f < 2**53 else -2
+        problems: dict[str, int] = {}
+        if V == 1 and not self.extra_slots and x.shape[0] == self.n_channels:
+            # the readings form without extra slots (the usual source): one compiled pass, same result
+            mode = _TIME_MODE_CODE[self.time_mode]
+            slot_time = self.__dict__.get("_slot_time", _NO_SLOT_TIME)
+            camera, marker, u, dt, bad = _decode_u(x, self.cameras, self.markers, slot_time, mode)
+            if bad:
+                problems["non-finite reading"] = int(bad)
+            return DecodedFrame(frame, camera, marker, u.reshape(-1, 1), dt, problems)
+        return self._decode_numpy(x, frame, known_cameras)
+
+    def _decode_numpy(self, x: np.ndarray, frame: int, known_cameras: np.ndarray | None = None) -> DecodedFrame:
+        """:meth:`decode`, every layout (the compiled pass covers the readings form without extra slots)."""
+        V = self.values_per_slot
         problems: dict[str, int] = {}
         vals = x[1 : 1 + self.n_slots * V].reshape(self.n_slots, V)
         t0 = 1 + self.n_slots * V
