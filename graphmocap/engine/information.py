@@ -28,44 +28,72 @@ _S = 12  # state dimension: X (Pose3, 6) then V (Vector6, 6)
 
 
 @njit(cache=True, fastmath=True)
+def _cholesky12(A, L):
+    """Cholesky ``A = L Lᵀ`` of a symmetric (12, 12) ``A`` (lower triangle of ``L``; its upper part is not read
+    by the callers); False if not positive definite. Column by column, one reciprocal per column."""
+    for j in range(_S):
+        s = A[j, j]
+        for m in range(j):
+            s -= L[j, m] * L[j, m]
+        if s <= 0.0:
+            return False
+        d = np.sqrt(s)
+        L[j, j] = d
+        inv = 1.0 / d
+        for i in range(j + 1, _S):
+            s = A[i, j]
+            for m in range(j):
+                s -= L[i, m] * L[j, m]
+            L[i, j] = s * inv
+    return True
+
+
+@njit(cache=True, fastmath=True)
 def _oldest_marginal(D, E, start, M, cap, out):
     """(6, 6) pose block of ``[Λ⁻¹]_00`` of the block-tridiagonal window; False if not positive definite.
 
     ``D[(start + j) % cap]`` (12, 12): unary information of state j (its marginal prior included);
     ``E[(start + j) % cap]`` (24, 24): information of the factors between states j−1 and j (j ≥ 1).
     Backward Schur recursion from the newest state: ``Q_j = Λ_jj − C_j Q_{j+1}⁻¹ C_jᵀ``, ``C_j = Λ_j,j+1``.
-    (Three-index element access, not ``D[s][a, b]``, and fastmath: the recursion runs once per body-frame.)
+    Every inner loop runs along a contiguous row (row updates, rank-1 updates), so that it vectorises:
+    this runs once per body-frame.
     """
     Q = np.empty((_S, _S))
-    L = np.empty((_S, _S))
-    Wt = np.empty((_S, _S))  # Wᵀ: row c = column c of W, so every inner loop runs over contiguous memory
+    L = np.zeros((_S, _S))
+    W = np.empty((_S, _S))  # W = L⁻¹ Cᵀ, so C Q⁻¹ Cᵀ = Wᵀ W
     j = M - 1
     s = (start + j) % cap
     for a in range(_S):
         for b in range(_S):
             Q[a, b] = D[s, a, b] + (E[s, _S + a, _S + b] if j > 0 else 0.0)
     while j > 0:
-        # Q_{j−1} = Λ_{j−1,j−1} − C Q_j⁻¹ Cᵀ with C = E_j[:12, 12:]; W = L⁻¹ Cᵀ, C Q⁻¹ Cᵀ = WᵀW
-        if not cholesky_lower(Q, L):
+        if not _cholesky12(Q, L):
             return False
         s = (start + j) % cap
-        for c in range(_S):  # forward substitution, column c of Cᵀ = row c of C
-            for i in range(_S):
-                acc = E[s, c, _S + i]
-                for m in range(i):
-                    acc -= L[i, m] * Wt[c, m]
-                Wt[c, i] = acc / L[i, i]
+        for i in range(_S):  # forward substitution by rows: W[i] = (Cᵀ[i] − Σ_{m<i} L[i, m] W[m]) / L[i, i]
+            for c in range(_S):
+                W[i, c] = E[s, c, _S + i]  # Cᵀ[i, c] = C[c, i], C = E_j[:12, 12:]
+            for m in range(i):
+                lim = L[i, m]
+                for c in range(_S):
+                    W[i, c] -= lim * W[m, c]
+            inv = 1.0 / L[i, i]
+            for c in range(_S):
+                W[i, c] *= inv
         j -= 1
         s0 = (start + j) % cap
         for a in range(_S):
-            for b in range(a + 1):
-                acc = D[s0, a, b] + E[s, a, b]
-                if j > 0:
-                    acc += E[s0, _S + a, _S + b]
-                for m in range(_S):
-                    acc -= Wt[a, m] * Wt[b, m]
-                Q[a, b] = acc
-                Q[b, a] = acc
+            for b in range(_S):
+                Q[a, b] = D[s0, a, b] + E[s, a, b]
+        if j > 0:
+            for a in range(_S):
+                for b in range(_S):
+                    Q[a, b] += E[s0, _S + a, _S + b]
+        for i in range(_S):  # Q −= Wᵀ W, one rank-1 update per row of W
+            for a in range(_S):
+                w = W[i, a]
+                for b in range(_S):
+                    Q[a, b] -= w * W[i, b]
     return _pose_block_of_inverse(Q, L, out)
 
 
