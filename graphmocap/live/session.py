@@ -457,14 +457,19 @@ class LiveSession:
             self.shards.close()
 
     def _send_if_caught_up(self, most: int = 32) -> None:
-        """Hand the frames to the shard workers once no sample waits in the inlet (or ``most`` frames are held)."""
+        """Hand the frames to the shard workers once no sample waits in the inlet, a worker has run out of work,
+        or ``most`` frames are held (while catching up, frames go in batches: fewer wake-ups per frame; but a
+        worker never waits idle for the batch to fill)."""
         if self.shards.n_buffered == 0:
+            return
+        if self.shards.n_buffered >= most or self.shards.worker_idle:
+            self.shards.flush()
             return
         try:
             waiting = self.inlet.samples_available() if self.inlet is not None else 0
         except Exception:  # noqa: BLE001 - a lost stream: send what we have
             waiting = 0
-        if not waiting or self.shards.n_buffered >= most:
+        if not waiting:
             self.shards.flush()
 
     def _gone(self, what: str) -> None:

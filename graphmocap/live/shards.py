@@ -151,6 +151,7 @@ class LocalShards:
             self.output.final(chunks)
 
     n_buffered = 0  # every frame is tracked as it is sent
+    worker_idle = False
 
     def flush(self) -> None:
         pass
@@ -253,6 +254,8 @@ class _Worker:
     chunks: deque = dataclasses.field(default_factory=deque)  # final rows not written yet
     chunk_end: int = 0  # end of the final rows received so far
     chunk_count: int = 0  # final-row messages received so far (the one of frame row r is ((r + 1) // emit_every))
+    frames_sent: int = 0  # frames sent to it (session thread) ...
+    frames_back: int = 0  # ... and whose poses came back (collector thread): the difference is its work in hand
     alive: bool = True  # messages may still come
     done: bool = False
     error: str = ""
@@ -359,6 +362,11 @@ class ProcessShards:
                 w.outbox.append(pack(fs, row, w.b0, w.b1))
         self.n_buffered += 1
 
+    @property
+    def worker_idle(self) -> bool:
+        """Some live worker has no frame in hand: buffered frames should go now, not wait for the batch."""
+        return any(w.frames_sent == w.frames_back for w in self.workers if w.alive and w.stand_in is None)
+
     def flush(self) -> None:
         """Send the frames buffered by :meth:`send`: one message per worker (several frames when the session
         is catching up: fewer wake-ups per frame exactly when the CPU is short)."""
@@ -370,6 +378,7 @@ class ProcessShards:
                 continue
             try:
                 w.conn.send_bytes(b"F" + _batch(parts))
+                w.frames_sent += len(parts)
             except OSError:
                 pass  # the collector reports the death
         self.n_buffered = 0
@@ -483,7 +492,9 @@ class ProcessShards:
             return
         kind = msg[:1]
         if kind == b"P":  # [row, poses] of one or more frames
-            w.poses.extend(np.frombuffer(msg[1:], float).reshape(-1, 1 + POSE_WIDTH * (w.b1 - w.b0)))
+            poses = np.frombuffer(msg[1:], float).reshape(-1, 1 + POSE_WIDTH * (w.b1 - w.b0))
+            w.poses.extend(poses)
+            w.frames_back += poses.shape[0]
         elif kind == b"C":
             chunks = pickle.loads(msg[1:])
             w.chunks.append(chunks)
