@@ -365,6 +365,8 @@ class InformationChain:
         ``known``: graph index → the (6, 6) information of a unary pose factor at θ (a compressed frame prior
         whose state was inserted at the prior itself: its information there is its noise model's ``H``).
         """
+        if known is not None and graph.size() == 2 and self.M >= 2 and self._add_frame(graph, theta, known):
+            return
         for i in range(graph.size()):
             f = graph.at(i)
             if f is None:
@@ -393,6 +395,25 @@ class InformationChain:
                 entry = (f, W)
                 self.edge[j].append(entry)
                 self._add_edge_info(s, entry, theta, lo)
+
+    def _add_frame(self, graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values, known: dict[int, np.ndarray]) -> bool:
+        """The tracker's ordinary frame — its compressed prior on the newest pose (index 0, information known) and
+        the WNOA factor from the state before (index 1) — added without the general loop; False (nothing
+        added) for any other graph. The same arithmetic as :meth:`add_factors`' loop."""
+        prior, motion = graph.at(0), graph.at(1)
+        if 0 not in known or not isinstance(motion, gtsam.WnoaMotionFactorPose3):
+            return False
+        j = self.M - 1
+        (x0, v0), (x1, v1) = self.keys[j - 1], self.keys[j]
+        if list(prior.keys()) != [x1] or list(motion.keys()) != [x0, v0, x1, v1]:
+            return False
+        s = (self.start + j) % self.cap
+        self.unary[j].append(prior)
+        _add_block(self.D, s, 0, known[0])
+        entry = (motion, motion.noiseModel().information())
+        self.edge[j].append(entry)
+        self._add_edge_info(s, entry, theta, self.base + j - 1)
+        return True
 
     def relinearize(self, slots: set[int], theta: gtsam.Values, poses: set[int] | None = None) -> None:
         """Re-linearise the factors touching the given (absolute) slots at ISAM2's new θ.
