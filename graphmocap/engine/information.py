@@ -58,13 +58,13 @@ def _oldest_marginal(D, E, start, M, cap, out):
     Every inner loop runs along a contiguous row (row updates, rank-1 updates), so that it vectorises:
     this runs once per body-frame.
     """
-    Q = np.empty((_S, _S))
+    Q = np.empty((_S, _S))  # only its lower triangle is kept up to date (all that the Cholesky reads)
     L = np.zeros((_S, _S))
     W = np.empty((_S, _S))  # W = L⁻¹ Cᵀ, so C Q⁻¹ Cᵀ = Wᵀ W
     j = M - 1
     s = (start + j) % cap
     for a in range(_S):
-        for b in range(_S):
+        for b in range(a + 1):
             Q[a, b] = D[s, a, b] + (E[s, _S + a, _S + b] if j > 0 else 0.0)
     while j > 0:
         if not _cholesky12(Q, L):
@@ -82,18 +82,22 @@ def _oldest_marginal(D, E, start, M, cap, out):
                 W[i, c] *= inv
         j -= 1
         s0 = (start + j) % cap
-        for a in range(_S):
-            for b in range(_S):
-                Q[a, b] = D[s0, a, b] + E[s, a, b]
         if j > 0:
             for a in range(_S):
-                for b in range(_S):
-                    Q[a, b] += E[s0, _S + a, _S + b]
-        for i in range(_S):  # Q −= Wᵀ W, one rank-1 update per row of W
+                for b in range(a + 1):
+                    Q[a, b] = D[s0, a, b] + E[s, a, b] + E[s0, _S + a, _S + b]
+        else:
+            for a in range(_S):
+                for b in range(a + 1):
+                    Q[a, b] = D[s0, a, b] + E[s, a, b]
+        for i in range(_S):  # Q −= Wᵀ W (lower triangle), one rank-1 update per row of W
             for a in range(_S):
                 w = W[i, a]
-                for b in range(_S):
+                for b in range(a + 1):
                     Q[a, b] -= w * W[i, b]
+    for a in range(_S):  # the whole matrix for the final inverse
+        for b in range(a):
+            Q[b, a] = Q[a, b]
     return _pose_block_of_inverse(Q, L, out)
 
 
