@@ -195,3 +195,41 @@ def test_compiled_pose_row_matches_rotmat_to_quat():
         ref = np.array([q.x(), q.y(), q.z(), q.w()])
         np.testing.assert_array_equal(row[3:], -ref if ref[3] < 0 else ref)
         assert row[6] >= 0.0
+
+
+@pytest.mark.parametrize("threshold", [None, 1e-2], ids=["default", "relinearising"])
+def test_stacked_oldest_marginal_equals_the_backward_recursion(ring, threshold, monkeypatch):
+    """The oldest marginal from the forward conditionals and the two stacks of their maps equals one backward
+    Schur recursion over the whole window, on every frame: across the stacks' refills, a gap, and (small
+    thresholds) re-linearised states deep in the window, which rebuild both stacks."""
+    from graphmocap.engine.information import InformationChain
+
+    events = {"refill": 0, "rebuild": 0}
+    marginalise, query = InformationChain.marginalise_oldest, InformationChain.oldest_covariance
+
+    def counting_marginalise(self):
+        events["refill"] += self.fe == 0 and self.be > 0
+        return marginalise(self)
+
+    def counting_query(self):
+        events["rebuild"] += self.fwd < self.fe
+        return query(self)
+
+    monkeypatch.setattr(InformationChain, "marginalise_oldest", counting_marginalise)
+    monkeypatch.setattr(InformationChain, "oldest_covariance", counting_query)
+    thresholds = (
+        {} if threshold is None else {"relinearize_threshold": threshold, "relinearize_threshold_velocity": threshold}
+    )
+    tracker = FixedLagTracker(SmootherConfig(covariance=True, **thresholds, **Q), rate_hz=300.0)
+    compared = 0
+    for fp in _frames_with_gap(ring):
+        est = tracker.push(fp)
+        chain = tracker.smoother.chain
+        if est.lagged_covariance is None or not chain.valid:
+            continue
+        ref = chain.oldest_covariance_by_recursion()
+        np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-10, atol=1e-10 * np.abs(ref).max())
+        compared += 1
+    assert compared > 100 and events["refill"] >= 3
+    if threshold is not None:
+        assert events["rebuild"] >= 1

@@ -8,9 +8,19 @@ a state leaving the window is eliminated (Schur complement) exactly as ``margina
 motion factors — most of the re-linearisations — are linearised by a compiled kernel
 (:func:`~graphmocap.engine.wnoa_info.wnoa_information`, tested against GTSAM's ``linearize``); every other
 factor through GTSAM (``factor.linearize(θ).information()``). The system is block-tridiagonal in the
-12-dimensional states ``[X_j, V_j]``; the marginal covariance of the oldest state is one backward recursion
-``Q_j = Λ_jj − Λ_j,j+1 Q_{j+1}⁻¹ Λ_j+1,j`` over the window, compiled (≈ 30 Cholesky steps of 12×12). A test
-checks it against ``gtsam.Marginals`` on ISAM2's factors.
+12-dimensional states ``[X_j, V_j]``.
+
+The marginal covariance of the oldest state (:meth:`InformationChain.oldest_covariance`) comes from the chain
+eliminated oldest first, as ISAM2's own tree is: per state a Gaussian conditional ``p(x_j | x_j+1)`` with
+covariance ``P_j = A_j⁻¹`` and gain ``G_j = −A_j⁻¹ Λ_j,j+1`` (``A_j``: its information once the older states
+are eliminated). A new state changes only the previous newest state's conditional, so each frame computes
+one or two; the oldest marginal is the composition of the affine maps ``f_j(Σ) = P_j + G_j Σ G_jᵀ`` applied
+to the newest state's marginal, kept as a sliding window with two stacks (suffix compositions in front,
+prefix compositions behind): a few 12×12 products per frame instead of one Schur step per state. A
+re-linearised state recomputes the conditionals from it on (and rebuilds the stacks when one in front
+changed). Tests check it against ``gtsam.Marginals`` on ISAM2's factors and, on every frame, against the
+backward recursion ``Q_j = Λ_jj − Λ_j,j+1 Q_{j+1}⁻¹ Λ_j+1,j`` over the whole window
+(:meth:`InformationChain.oldest_covariance_by_recursion`).
 """
 
 from __future__ import annotations
@@ -99,6 +109,200 @@ def _oldest_marginal(D, E, start, M, cap, out):
         for b in range(a):
             Q[b, a] = Q[a, b]
     return _pose_block_of_inverse(Q, L, out)
+
+
+# ---------------------------------------------------------------- the oldest marginal by forward elimination
+# Eliminating the chain oldest first gives per state j a Gaussian conditional p(x_j | x_j+1): covariance
+# P_j = A_j⁻¹ and gain G_j = −A_j⁻¹ C_j+1, with A_j the state's information once the older states are
+# eliminated. They do not change when newer states arrive (only the previous newest state's does, once its
+# edge to the new one is in). The oldest state's marginal is then the composition of the affine maps
+# f_j(Σ) = P_j + G_j Σ G_jᵀ applied to the newest state's marginal — a sliding window of maps, composed
+# with two stacks (front: suffix compositions; back: prefix compositions) at a few 12×12 products per frame
+# instead of one Schur step per state of the window.
+
+
+@njit(cache=True, fastmath=True)
+def _inverse12(A, L, Linv, out):
+    """``out = A⁻¹`` of a symmetric positive definite (12, 12) ``A``; False if not PD."""
+    if not _cholesky12(A, L):
+        return False
+    for c in range(_S):
+        for i in range(_S):
+            Linv[i, c] = 0.0
+        for i in range(c, _S):
+            acc = 1.0 if i == c else 0.0
+            for m in range(c, i):
+                acc -= L[i, m] * Linv[m, c]
+            Linv[i, c] = acc / L[i, i]
+    for a in range(_S):  # A⁻¹ = L⁻ᵀ L⁻¹
+        for b in range(a + 1):
+            acc = 0.0
+            for m in range(a, _S):
+                acc += Linv[m, a] * Linv[m, b]
+            out[a, b] = acc
+            out[b, a] = acc
+    return True
+
+
+@njit(cache=True, fastmath=True)
+def _compose(Pa, Ga, Pb, Gb, Po, Go, T):
+    """``(Po, Go) = (Pa + Ga Pb Gaᵀ, Ga Gb)``: the map f_a ∘ f_b (``T`` (12, 12) workspace)."""
+    for i in range(_S):
+        for j in range(_S):
+            acc = 0.0
+            acc2 = 0.0
+            for m in range(_S):
+                acc += Ga[i, m] * Pb[m, j]
+                acc2 += Ga[i, m] * Gb[m, j]
+            T[i, j] = acc
+            Go[i, j] = acc2
+    for i in range(_S):
+        for j in range(i + 1):
+            acc = Pa[i, j]
+            for m in range(_S):
+                acc += T[i, m] * Ga[j, m]
+            Po[i, j] = acc
+            Po[j, i] = acc
+
+
+@njit(cache=True, fastmath=True)
+def _apply(P, G, X, out, T):
+    """``out = P + G X Gᵀ``."""
+    for i in range(_S):
+        for j in range(_S):
+            acc = 0.0
+            for m in range(_S):
+                acc += G[i, m] * X[m, j]
+            T[i, j] = acc
+    for i in range(_S):
+        for j in range(i + 1):
+            acc = P[i, j]
+            for m in range(_S):
+                acc += T[i, m] * G[j, m]
+            out[i, j] = acc
+            out[j, i] = acc
+
+
+@njit(cache=True, fastmath=True)
+def _forward_maps(D, E, Msg, P, G, start, M, cap, r):
+    """Conditionals (P_j, G_j) of states ``r .. M−2`` (relative to the oldest) and the messages they send on;
+    False if some A_j is not positive definite."""
+    A = np.empty((_S, _S))
+    L = np.zeros((_S, _S))
+    Linv = np.empty((_S, _S))
+    for j in range(r, M - 1):
+        s = (start + j) % cap
+        s1 = (start + j + 1) % cap
+        for a in range(_S):
+            for b in range(_S):
+                acc = D[s, a, b] + E[s1, a, b]
+                if j > 0:
+                    acc += E[s, _S + a, _S + b] + Msg[s, a, b]
+                A[a, b] = acc
+        if not _inverse12(A, L, Linv, P[s]):
+            return False
+        for a in range(_S):  # G = −A⁻¹ C, C = E_{j+1}[:12, 12:]
+            for b in range(_S):
+                acc = 0.0
+                for m in range(_S):
+                    acc -= P[s, a, m] * E[s1, m, _S + b]
+                G[s, a, b] = acc
+        for a in range(_S):  # message to state j+1: −Cᵀ A⁻¹ C = Cᵀ G
+            for b in range(a + 1):
+                acc = 0.0
+                for m in range(_S):
+                    acc += E[s1, m, _S + a] * G[s, m, b]
+                Msg[s1, a, b] = acc
+                Msg[s1, b, a] = acc
+    return True
+
+
+@njit(cache=True, fastmath=True)
+def _root_marginal(D, E, Msg, start, M, cap, out):
+    """(12, 12) marginal covariance of the newest state (its information after the forward elimination)."""
+    A = np.empty((_S, _S))
+    L = np.zeros((_S, _S))
+    Linv = np.empty((_S, _S))
+    j = M - 1
+    s = (start + j) % cap
+    for a in range(_S):
+        for b in range(_S):
+            acc = D[s, a, b]
+            if j > 0:
+                acc += E[s, _S + a, _S + b] + Msg[s, a, b]
+            A[a, b] = acc
+    return _inverse12(A, L, Linv, out)
+
+
+@njit(cache=True)
+def _flip(P, G, SP, SG, start, be, cap):
+    """Front stack from the maps ``0 .. be−1``: suffix compositions ``S_a = f_a ∘ … ∘ f_be−1``."""
+    T = np.empty((_S, _S))
+    for a in range(be - 1, -1, -1):
+        s = (start + a) % cap
+        if a == be - 1:
+            SP[s] = P[s]
+            SG[s] = G[s]
+        else:
+            s1 = (start + a + 1) % cap
+            _compose(P[s], G[s], SP[s1], SG[s1], SP[s], SG[s], T)
+
+
+@njit(cache=True)
+def _append_back(P, G, BP, BG, start, fe, be, end, cap):
+    """Back stack extended with the maps ``be .. end−1``: prefix compositions ``B_a = f_fe ∘ … ∘ f_a``."""
+    T = np.empty((_S, _S))
+    for a in range(be, end):
+        s = (start + a) % cap
+        if a == fe:
+            BP[s] = P[s]
+            BG[s] = G[s]
+        else:
+            s0 = (start + a - 1) % cap
+            _compose(BP[s0], BG[s0], P[s], G[s], BP[s], BG[s], T)
+
+
+@njit(cache=True)
+def _oldest_from_stacks(SP, SG, BP, BG, root, start, fe, be, cap, out):
+    """``out`` (6, 6) = pose block of ``S_0(B_be−1(Σ_root))`` (either stack may be empty)."""
+    X = root.copy()
+    Y = np.empty((_S, _S))
+    T = np.empty((_S, _S))
+    if be > fe:
+        s = (start + be - 1) % cap
+        _apply(BP[s], BG[s], X, Y, T)
+        X[:, :] = Y
+    if fe > 0:
+        _apply(SP[start], SG[start], X, Y, T)
+        X[:, :] = Y
+    for a in range(6):
+        for b in range(6):
+            out[a, b] = X[a, b]
+
+
+@njit(cache=True)
+def _oldest_by_stacks(D, E, Msg, P, G, SP, SG, BP, BG, root, start, M, cap, fwd, fe, be, out):
+    """:meth:`InformationChain.oldest_covariance` in one compiled call: the conditionals of the states whose
+    information changed (from ``fwd``; usually the previous newest only), the back stack extended to every
+    map, the newest state's marginal, then ``out = S_0(B(Σ_newest))`` (pose block). Returns
+    ``(ok, fwd, fe, be)``, the stacks' new bounds."""
+    r = fwd
+    if r < M - 1:
+        if not _forward_maps(D, E, Msg, P, G, start, M, cap, r):
+            return False, 0, fe, be
+        fwd = M - 1
+        if r < fe:  # a map in the front stack changed (a re-linearised old state): rebuild both stacks
+            fe = 0
+            be = 0
+        else:
+            be = min(be, r)
+    if be < M - 1:
+        _append_back(P, G, BP, BG, start, fe, be, M - 1, cap)
+        be = M - 1
+    if not _root_marginal(D, E, Msg, start, M, cap, root):
+        return False, fwd, fe, be
+    _oldest_from_stacks(SP, SG, BP, BG, root, start, fe, be, cap, out)
+    return True, fwd, fe, be
 
 
 @njit(cache=True)
@@ -303,6 +507,21 @@ class InformationChain:
         self.pose = np.zeros((self.cap, 4, 4))
         self.vel = np.zeros((self.cap, 6))
         self.time = np.zeros(self.cap)
+        self._new_stacks()
+
+    def _new_stacks(self) -> None:
+        """The forward elimination's conditionals and the two stacks of their maps (see :meth:`oldest_covariance`)."""
+        shape = (self.cap, _S, _S)
+        self._P, self._G, self._msg = np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self._SP, self._SG, self._BP, self._BG = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.zeros(shape)
+        self._root = np.empty((_S, _S))
+        self.fwd = 0  # states 0 .. fwd−1 (from the oldest) have a current conditional
+        self.fe = 0  # front stack: maps 0 .. fe−1; back stack: maps fe .. be−1
+        self.be = 0
+
+    def _stale_from(self, j: int) -> None:
+        """State ``j``'s conditional (and every newer one's) must be recomputed: its information changed."""
+        self.fwd = min(self.fwd, max(j, 0))
 
     def _grow(self) -> None:
         idx = [(self.start + j) % self.cap for j in range(self.M)]
@@ -316,6 +535,7 @@ class InformationChain:
         for dst, src in zip((self.D, self.E, self.pose, self.vel, self.time), old, strict=True):
             dst[: self.M] = src
         self.start = 0
+        self._new_stacks()
 
     def add_state(self, x_key: int, v_key: int, pose: np.ndarray, velocity: np.ndarray, t: float) -> None:
         """A new newest state: its keys, linearisation point (``pose`` (4, 4), ``velocity`` (6,)) and time (s)."""
@@ -330,6 +550,7 @@ class InformationChain:
         self.unary.append([])
         self.edge.append([])
         _init_slot(self.D, self.E, self.pose, self.vel, self.time, (self.start + self.M) % self.cap, pose, velocity, t)
+        self._stale_from(self.M - 1)  # (the previous newest state's conditional waits for its edge to this one)
         self.M += 1
 
     def _add_edge_info(self, s: int, entry: tuple, theta: gtsam.Values, first: int) -> None:
@@ -386,6 +607,7 @@ class InformationChain:
                 return
             j = hi - self.base
             s = (self.start + j) % self.cap
+            self._stale_from(lo - self.base)  # (a unary factor changes state j's conditional, an edge j−1's)
             if known is not None and i in known and hi == lo:
                 self.unary[j].append(f)
                 _add_block(self.D, s, self.part_of[f.keys()[0]], known[i])
@@ -412,6 +634,7 @@ class InformationChain:
         if list(prior.keys()) != [x1] or list(motion.keys()) != [x0, v0, x1, v1]:
             return False
         s = (self.start + j) % self.cap
+        self._stale_from(j - 1)
         self.unary[j].append(prior)
         _add_block(self.D, s, 0, known[0])
         entry = (motion, motion.noiseModel().information())
@@ -438,6 +661,10 @@ class InformationChain:
                 if j + 1 < self.M:
                     redo_e.add(j + 1)
         for j in redo_u:
+            self._stale_from(j)
+        for j in redo_e:
+            self._stale_from(j - 1)
+        for j in redo_u:
             s = (self.start + j) % self.cap
             self.D[s] = self.prior if j == 0 else 0.0
             for f in self.unary[j]:
@@ -451,7 +678,16 @@ class InformationChain:
                 self._add_edge_info(s, entry, theta, self.base + j - 1)
 
     def marginalise_oldest(self) -> None:
-        """Eliminate the oldest state (Schur complement onto the next): what ``marginalizeLeaves`` keeps."""
+        """Eliminate the oldest state (Schur complement onto the next): what ``marginalizeLeaves`` keeps.
+
+        The newer states' conditionals stay as they are (the next state's information after eliminating the
+        oldest is what its conditional was computed from); the oldest map leaves the front stack, which is
+        first refilled from the back stack when it is empty.
+        """
+        if self.fe == 0 and self.be > 0:
+            _flip(self._P, self._G, self._SP, self._SG, self.start, self.be, self.cap)
+            self.fe = self.be
+        self.fe, self.be, self.fwd = max(self.fe - 1, 0), max(self.be - 1, 0), max(self.fwd - 1, 0)
         if self.M > 1:
             # the edge's information now lives in the prior (D of the new oldest = its unary + prior)
             s1 = (self.start + 1) % self.cap
@@ -470,6 +706,18 @@ class InformationChain:
 
     def oldest_covariance(self) -> np.ndarray | None:
         """(6, 6) marginal covariance of the oldest state's pose (``[ω, v]``), None if not available."""
+        if not self.valid or self.M == 0:
+            return None
+        ok, self.fwd, self.fe, self.be = _oldest_by_stacks(
+            self.D, self.E, self._msg, self._P, self._G, self._SP, self._SG, self._BP, self._BG, self._root,
+            self.start, self.M, self.cap, self.fwd, self.fe, self.be, self._out,
+        )  # fmt: skip
+        if not ok:
+            return None
+        return self._out.copy()
+
+    def oldest_covariance_by_recursion(self) -> np.ndarray | None:
+        """:meth:`oldest_covariance` by one backward Schur recursion over the whole window (the reference)."""
         if not self.valid or self.M == 0:
             return None
         if not _oldest_marginal(self.D, self.E, self.start, self.M, self.cap, self._out):
