@@ -29,7 +29,7 @@ import gtsam
 import numpy as np
 from numba import njit
 
-from graphmocap.engine.wnoa_info import wnoa_information
+from graphmocap.engine.wnoa_info import _mm, wnoa_information
 from graphmocap.perframe._kernels import cholesky_lower
 
 __all__ = ["InformationChain", "chain_marginal_covariances"]
@@ -145,35 +145,9 @@ def _inverse12(A, L, Linv, out):
 
 
 @njit(cache=True, fastmath=True)
-def _compose(Pa, Ga, Pb, Gb, Po, Go, T):
-    """``(Po, Go) = (Pa + Ga Pb Gaᵀ, Ga Gb)``: the map f_a ∘ f_b (``T`` (12, 12) workspace)."""
-    for i in range(_S):
-        for j in range(_S):
-            acc = 0.0
-            acc2 = 0.0
-            for m in range(_S):
-                acc += Ga[i, m] * Pb[m, j]
-                acc2 += Ga[i, m] * Gb[m, j]
-            T[i, j] = acc
-            Go[i, j] = acc2
-    for i in range(_S):
-        for j in range(i + 1):
-            acc = Pa[i, j]
-            for m in range(_S):
-                acc += T[i, m] * Ga[j, m]
-            Po[i, j] = acc
-            Po[j, i] = acc
-
-
-@njit(cache=True, fastmath=True)
 def _apply(P, G, X, out, T):
-    """``out = P + G X Gᵀ``."""
-    for i in range(_S):
-        for j in range(_S):
-            acc = 0.0
-            for m in range(_S):
-                acc += G[i, m] * X[m, j]
-            T[i, j] = acc
+    """``out = P + G X Gᵀ`` (``T`` (12, 12) workspace)."""
+    _mm(G, X, T)
     for i in range(_S):
         for j in range(i + 1):
             acc = P[i, j]
@@ -181,6 +155,13 @@ def _apply(P, G, X, out, T):
                 acc += T[i, m] * G[j, m]
             out[i, j] = acc
             out[j, i] = acc
+
+
+@njit(cache=True, fastmath=True)
+def _compose(Pa, Ga, Pb, Gb, Po, Go, T):
+    """``(Po, Go) = (Pa + Ga Pb Gaᵀ, Ga Gb)``: the map f_a ∘ f_b (``T`` (12, 12) workspace)."""
+    _apply(Pa, Ga, Pb, Po, T)
+    _mm(Ga, Gb, Go)
 
 
 @njit(cache=True, fastmath=True)
