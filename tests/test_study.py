@@ -203,18 +203,24 @@ def _study_killing_workers(client, study: Path, out: Path, kills: dict[str, int]
     runner.start()
     killed: dict[str, set] = {t: set() for t in kills}
     keys: dict[str, str] = {}
+    pids: dict[str, int] = {}  # worker address -> pid, asked once while the worker is known to be up
+    dead: set[str] = set()  # the scheduler may list a killed worker for a while: never ask it (a 30 s timeout)
     deadline = time.monotonic() + 90
     while runner.is_alive() and time.monotonic() < deadline:
-        processing = client.processing()
+        processing = {a: r for a, r in client.processing().items() if a not in dead}
         for addr, running in processing.items() if len(processing) == 2 else ():
             takes = {str(k).split("-")[1] for k in running}  # keys are STAGE-TAKE-...
             track = [str(k) for k in running if str(k).startswith("track-")]
             if len(takes) == 1 and track and len(killed.get(take := takes.pop(), ())) < kills.get(take, 0):
-                pid = client.run(os.getpid, workers=[addr], on_error="return").get(addr)
-                if isinstance(pid, int) and pid not in killed[take]:
-                    os.kill(pid, signal.SIGKILL)  # the task is on that worker and runs for a second or more
-                    killed[take].add(pid)
-                    keys[take] = track[0]
+                if addr not in pids:
+                    pid = client.run(os.getpid, workers=[addr], on_error="return").get(addr)
+                    if not isinstance(pid, int):
+                        continue
+                    pids[addr] = pid
+                os.kill(pids[addr], signal.SIGKILL)  # the task is on that worker and runs for a second or more
+                dead.add(addr)
+                killed[take].add(pids[addr])
+                keys[take] = track[0]
         time.sleep(0.02)
     runner.join(timeout=60)
     assert not runner.is_alive()
@@ -231,7 +237,7 @@ def test_a_worker_killed_mid_task_is_retried_once(client, study, tmp_path):
 
 
 def test_a_task_whose_workers_die_twice_is_a_failed_row(client, study, tmp_path):
-    write_take(simulated_take(2400, 12), tmp_path / "study" / "crash")  # outlasts a worker restart
+    write_take(simulated_take(6000, 12), tmp_path / "study" / "crash")  # its track task outlasts a worker restart
     shutil.copytree(study / "empty", tmp_path / "study" / "other")
     rep, n_killed, _ = _study_killing_workers(client, tmp_path / "study", tmp_path / "out", {"crash": 2}, "fixed-lag")
     rows = {r["take"]: r for r in rep.rows}
