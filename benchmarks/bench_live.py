@@ -67,7 +67,11 @@ def readings_of(take) -> np.ndarray:
     return u
 
 
-def listen(name: str, got: list, ready: threading.Event, stop: threading.Event, chunk_timeout: float = 0.0) -> None:
+def listen(
+    name: str, got: list, ready: threading.Event, stop: threading.Event, chunk_timeout: float = 0.0, expect: int = 0
+) -> None:
+    """Receive ``name``'s samples into ``got`` until ``stop``, or until ``expect`` (> 0) arrived: an inlet closed
+    before live closes its outlets (liblsl logs "transmission broke off" for an inlet left open)."""
     import pylsl
 
     from graphmocap.live.lsl import resolve
@@ -77,7 +81,7 @@ def listen(name: str, got: list, ready: threading.Event, stop: threading.Event, 
     inlet.time_correction(10.0)
     inlet.open_stream(10.0)
     ready.set()
-    while not stop.is_set():
+    while not stop.is_set() and not (expect and len(got) >= expect):
         if chunk_timeout > 0:  # the first version of this benchmark (--pull-chunk-too: side by side)
             chunk, stamps = inlet.pull_chunk(timeout=chunk_timeout, max_samples=4096)
             now = pylsl.local_clock()
@@ -123,10 +127,11 @@ def run_one(
         text=True,
     )
     got: list = []
+    n = int(round(seconds * rate_hz))
     stop, ready, ready2 = threading.Event(), threading.Event(), threading.Event()
     threads = [
-        threading.Thread(target=listen, args=(pub, got, ready, stop), daemon=True),
-        threading.Thread(target=listen, args=(f"{pub}-smoothed", [], ready2, stop), daemon=True),
+        threading.Thread(target=listen, args=(pub, got, ready, stop), kwargs={"expect": n}, daemon=True),
+        threading.Thread(target=listen, args=(f"{pub}-smoothed", [], ready2, stop), kwargs={"expect": n}, daemon=True),
     ]
     got_chunk: list = []
     if chunk_too:
@@ -160,7 +165,6 @@ def run_one(
     arr = np.array(got) if got else np.zeros((0, 3))
     lat_ms = (arr[:, 2] - arr[:, 1]) * 1e3
     chunk_ms = np.diff(np.array(got_chunk)[:, 1:], axis=1)[:, 0] * 1e3 if got_chunk else np.zeros(0)
-    n = int(round(seconds * rate_hz))
     rep = json.loads(replay_out.strip().splitlines()[-1])
     wall = max(doc["seconds"], 1e-9)
     workers_cpu = [100.0 * w["cpu_s"] / wall for w in info.get("workers", [])]
