@@ -157,6 +157,25 @@ def test_baseline_reacquires_and_realtime_output_beats_it_in_gaps(spin_take):
     assert np.sqrt(np.mean(te_rt[ok] ** 2)) <= np.sqrt(np.nanmean(te_base[base.status != "failed"] ** 2))
 
 
+def test_fixed_lag_lagged_output_is_no_worse_than_zero_latency_in_gaps(spin_take):
+    """Gap frames that leave the window before two frames with planes reached them keep their zero-latency pose
+    (the world-frame fit), not the motion prior's screw extrapolation, which curls the spinning tool's travel
+    (on this take: gap-frame RMSE 7.6 mm lagged against 5.3 mm zero-latency before; 2.5 mm lagged now)."""
+    take = spin_take
+    fl = track_fixed_lag(take, SmootherConfig(covariance=False)).tracks["tool"]
+    rt = realtime_track(fl)
+    none = np.array(take.meta["planes_per_frame"]["tool"]) == 0
+    assert none.sum() >= 20  # the take has gaps without any plane
+    te_fl, _ = pose_errors(np.hstack([fl.position, fl.quat]), take.truth["tool"])
+    te_rt, _ = pose_errors(np.hstack([rt.position, rt.quat]), take.truth["tool"])
+    assert np.all(np.isfinite(te_fl[none])) and np.all(np.isfinite(te_rt[none]))
+    assert np.sqrt(np.mean(te_fl[none] ** 2)) < np.sqrt(np.mean(te_rt[none] ** 2))
+    assert np.sqrt(np.mean(te_fl**2)) < np.sqrt(np.mean(te_rt**2))
+    # the frames that left on the zero-latency pose: the first frames of each gap, exactly that pose
+    same = np.all(np.abs(fl.position - rt.position) < 1e-12, axis=1) & none
+    assert same.sum() >= 5
+
+
 def test_prior_conflicts_flags_a_frame_its_own_planes_contradict(spin_take):
     from graphmocap.engine.batch import build_batch_problem, prior_conflicts
     from graphmocap.engine.frames import BodyFrames

@@ -113,6 +113,11 @@ class FixedLagTracker:
         self._t_last_unfixed = -np.inf  # time of the last frame its own planes did not fix (a gap)
         # zero-latency output of frames without planes: constant acceleration from the latest fixes
         self._gap_output = GapExtrapolator()
+        # the frames in the window without planes -> their zero-latency (extrapolated) pose, and the two
+        # newest frames with planes: a frame that fewer than two later frames' planes have reached leaves
+        # with that pose (_leaving_pose)
+        self._gap_poses: dict[int, gtsam.Pose3] = {}
+        self._k_measured = [-1, -1]  # (the older, the newer)
         self.resets = 0
         # buffers of the compiled per-frame start (None: compression off, the general path only)
         self._fs = frame_start_for(self.cfg)
@@ -271,12 +276,12 @@ class FixedLagTracker:
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
         last[2] = _time.perf_counter() - t_update - mirror
         last[3] = mirror
-        est = self._after_update(k, t, pose, vel, status, init.iterations)
+        est = self._after_update(k, t, pose, vel, status, init.iterations, measured=fp.n > 0)
         total = self._split_total
         for i in range(4):  # (the covariance's share of _after_update is in last[3] already)
             total[i] += last[i]
-        if fp.n == 0:
-            self._extrapolate_output(est, t)
+        if fp.n == 0 and self._extrapolate_output(est, t):
+            self._gap_poses[k] = est.pose
         return est
 
     @staticmethod
@@ -316,14 +321,20 @@ class FixedLagTracker:
                 break
         return pose, vel
 
-    def _extrapolate_output(self, est: FixedLagEstimate, t: float) -> None:
+    def _extrapolate_output(self, est: FixedLagEstimate, t: float) -> bool:
         """Zero-latency pose of a frame without planes: the world-frame constant-acceleration extrapolation
         from the latest fixes (:class:`~graphmocap.engine.gaps.GapExtrapolator`), not the motion prior's
-        constant body twist, which curls a fast-spinning body's travel onto a circle (the graph and the
-        lagged output are unchanged)."""
+        constant body twist, which curls a fast-spinning body's travel onto a circle (the graph is unchanged).
+
+        Returns whether that pose came from a fit of the latest fixes (then it is also the frame's lagged
+        pose, see :meth:`_leaving_pose`); with fewer fixes it extrapolates the filter's twist at constant
+        velocity, as much a guess as the motion prior's screw, which the lagged output then keeps (a wheel
+        turning on its axle follows the screw: measured on ``real_wheel_full``, 40.1 mm lagged RMSE against
+        44.4 mm with those poses too)."""
         pose = self._gap_output.predict(t)
         if pose is not None:
             est.pose = pose
+        return pose is not None and self._gap_output.fitted
 
     def _start(
         self, fp: FramePlanes, pose0: gtsam.Pose3, iterations: int, vel0: np.ndarray, solved: bool = False
@@ -347,6 +358,7 @@ class FixedLagTracker:
         values.insert(X(k), pose0)
         values.insert(V(k), vel0)
         self._window.clear()
+        self._gap_poses.clear()
         self._gap_output.clear()
         try:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
@@ -357,7 +369,8 @@ class FixedLagTracker:
             self.started = False
             return FixedLagEstimate(k, "failed", iterations=iterations, reset=True)
         self.started = True
-        return self._after_update(k, t, pose, vel, "solved" if fp.n >= self.cfg.min_planes else "predicted", iterations)
+        status = "solved" if fp.n >= self.cfg.min_planes else "predicted"
+        return self._after_update(k, t, pose, vel, status, iterations, measured=fp.n > 0)
 
     def _lose(self) -> None:
         """Forget the body: the next well-determined frame starts a new track."""
@@ -367,6 +380,7 @@ class FixedLagTracker:
         self._pending = None
         self._carry = None
         self._window.clear()
+        self._gap_poses.clear()
         self.vel_last = np.zeros(6)
 
     def _split(self, fp: FramePlanes) -> FramePlanes:
@@ -390,9 +404,12 @@ class FixedLagTracker:
         return est
 
     def _after_update(
-        self, k: int, t: float, pose: gtsam.Pose3, vel: np.ndarray, status: str, iterations: int
+        self, k: int, t: float, pose: gtsam.Pose3, vel: np.ndarray, status: str, iterations: int, measured: bool
     ) -> FixedLagEstimate:
+        """Book-keeping after frame ``k``'s update (``measured``: it had planes); pops the frame leaving the window."""
         self.k_last, self.t_last, self.pose_last, self.vel_last = k, t, pose, np.asarray(vel, float)
+        if measured:
+            self._k_measured = [self._k_measured[1], k]
         if status == "solved":
             self._t_last_fix = t
             self._gap_output.add_fix(t, pose, self.vel_last)
@@ -405,7 +422,7 @@ class FixedLagTracker:
         if len(self._window) > self.lag_frames:
             kl, _ = self._window.popleft()
             try:
-                est.lagged_pose = self.smoother.calculateEstimatePose3(X(kl))
+                est.lagged_pose = self._leaving_pose(kl)
             except (RuntimeError, IndexError):
                 # already marginalised (pushed frames skipped more than the lag): no smoothed output,
                 # the caller keeps the frame's zero-latency estimate
@@ -416,6 +433,25 @@ class FixedLagTracker:
                 est.lagged_covariance = self._covariance(X(kl))
                 self._split_last[3] += _time.perf_counter() - t_cov
         return est
+
+    def _leaving_pose(self, kl: int) -> gtsam.Pose3:
+        """Smoothed pose of frame ``kl`` as it leaves the window.
+
+        A frame without planes that no later frame's planes have reached (a gap longer than the lag, or at
+        the end of a take) has only the motion prior in the window: its estimate is the prior's constant-body-
+        twist extrapolation, which curls a fast-spinning body's travel onto a circle (167 mm off after 27
+        frames on ``spin_fast``). One later frame with planes fixes where the gap ends but not the velocity
+        there, so the window still bends the path late and keeps the extrapolation (115 mm off on that
+        frame); two fix both (1.8 mm on the next). So a frame without planes that fewer than two later frames
+        with planes have reached leaves with its zero-latency pose, the world-frame extrapolation fitted to the
+        same fixes (:meth:`_extrapolate_output`: only where it had enough fixes to fit). Raises as
+        ``calculateEstimatePose3`` when ``kl`` is gone.
+        """
+        gap_pose = self._gap_poses.pop(kl, None)
+        pose = self.smoother.calculateEstimatePose3(X(kl))
+        if gap_pose is not None and self._k_measured[0] < kl:
+            return gap_pose
+        return pose
 
     def strobed_residuals(self, k: int, fp: FramePlanes) -> np.ndarray | None:
         """Whitened residuals of frame ``k``'s strobed planes where the window's graph puts them — the WNOA
@@ -459,7 +495,7 @@ class FixedLagTracker:
         while self._window:
             kl, _ = self._window.popleft()
             try:
-                pose = self.smoother.calculateEstimatePose3(X(kl))
+                pose = self._leaving_pose(kl)
             except (RuntimeError, IndexError):
                 continue
             out.append((kl, pose, self._covariance(X(kl)) if self.cfg.covariance else None))

@@ -77,6 +77,12 @@ class GapExtrapolator:
         self._model = None
 
     @property
+    def fitted(self) -> bool:
+        """:meth:`predict` fits the fixes (at least ``min_fixes`` in the window), rather than extrapolating the
+        filter's twist at constant velocity."""
+        return len(self._fixes) >= self.min_fixes and self._twist is not None
+
+    @property
     def last_fix_time(self) -> float | None:
         """Time (s) of the newest fix, ``None`` without one."""
         return self._fixes[-1][0] if self._fixes else None
