@@ -326,8 +326,8 @@ class FixedLagTracker:
         from the latest fixes (:class:`~graphmocap.engine.gaps.GapExtrapolator`), not the motion prior's
         constant body twist, which curls a fast-spinning body's travel onto a circle (the graph is unchanged).
 
-        Returns whether that pose came from a fit of the latest fixes (then it is also the frame's lagged
-        pose, see :meth:`_leaving_pose`); with fewer fixes it extrapolates the filter's twist at constant
+        Returns whether that pose came from a fit of the latest fixes (then its position is also the frame's
+        lagged position, see :meth:`_leaving_pose`); with fewer fixes it extrapolates the filter's twist at constant
         velocity, as much a guess as the motion prior's screw, which the lagged output then keeps (a wheel
         turning on its axle follows the screw: measured on ``real_wheel_full``, 40.1 mm lagged RMSE against
         44.4 mm with those poses too)."""
@@ -443,14 +443,16 @@ class FixedLagTracker:
         frames on ``spin_fast``). One later frame with planes fixes where the gap ends but not the velocity
         there, so the window still bends the path late and keeps the extrapolation (115 mm off on that
         frame); two fix both (1.8 mm on the next). So a frame without planes that fewer than two later frames
-        with planes have reached leaves with its zero-latency pose, the world-frame extrapolation fitted to the
-        same fixes (:meth:`_extrapolate_output`: only where it had enough fixes to fit). Raises as
-        ``calculateEstimatePose3`` when ``kl`` is gone.
+        with planes have reached leaves with its zero-latency position, the world-frame extrapolation fitted
+        to the same fixes (:meth:`_extrapolate_output`: only where it had enough fixes to fit). Its rotation
+        stays the window's: the screw's rotation is the constant angular velocity, which measured better than
+        the fit's constant angular acceleration (``spin_fast`` 0.408° against 0.424° RMSE, ``real_wheel_full``
+        11.93° against 12.73°). Raises as ``calculateEstimatePose3`` when ``kl`` is gone.
         """
         gap_pose = self._gap_poses.pop(kl, None)
         pose = self.smoother.calculateEstimatePose3(X(kl))
         if gap_pose is not None and self._k_measured[0] < kl:
-            return gap_pose
+            return gtsam.Pose3(pose.rotation(), gap_pose.translation())  # (the window's R, the fit's p)
         return pose
 
     def strobed_residuals(self, k: int, fp: FramePlanes) -> np.ndarray | None:
