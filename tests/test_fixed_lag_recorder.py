@@ -101,3 +101,34 @@ def test_appended_folder_is_byte_identical_to_write_result(tmp_path):
         assert (tmp_path / "appended" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
     with pytest.raises(ValueError, match="expected 120"):
         writer.append("plate", rec.pop_final(), 7)
+
+
+def test_rows_appended_one_frame_at_a_time_are_written_in_blocks_at_each_flush(tmp_path):
+    """The appender formats the rows of several appends as one block (at its flush, or once BLOCK_ROWS wait):
+    the same bytes as ``write_result``, flagged planes renumbered across the blocks, every row on disk at
+    each flush."""
+    from graphmocap.io.results import ResultAppender, read_result, write_result
+
+    take = _take(150, seed=6)
+    cfg = SmootherConfig(lag_s=0.03, q_rotation=0.5, q_translation=0.05, covariance=True, max_predicted_s=0.02)
+    result = track_fixed_lag(take, cfg)
+    assert len(result.tracks["plate"].flagged) > 0  # the wrong IDs flag planes in several blocks
+    write_result(result, tmp_path / "whole", take)
+    writer = ResultAppender(tmp_path / "appended", take, "fixed-lag", with_std=True, flush_s=3600.0)
+    rec = FixedLagRecorder("plate", cfg, take.rate_hz)
+    frames = BodyFrames(take, take.bodies[0], cfg.default_plane_sigma_m)
+    flushed = 0
+    for k in range(take.n_frames):
+        rec.push(frames[k])
+        first = rec.first_frame
+        writer.append("plate", rec.pop_final(), first)  # one row (or none) per append
+        if k % 37 == 36:
+            assert read_result(tmp_path / "appended")[0].tracks["plate"].n_frames >= flushed
+            writer.flush({}, float("nan"))
+            flushed = rec.first_frame
+            assert read_result(tmp_path / "appended")[0].tracks["plate"].n_frames == flushed > 0
+    first = rec.first_frame
+    writer.append("plate", rec.finish(), first)
+    writer.close(result.info, result.seconds)
+    for name in ("plate.csv", "plate.tum", "plate.realtime.tum", "take.yaml", "result.json"):
+        assert (tmp_path / "appended" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name

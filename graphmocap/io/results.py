@@ -184,6 +184,34 @@ def _float_texts(values: np.ndarray) -> list[str]:
     return ["" if x != x else repr(x) for x in np.asarray(values, dtype=float).tolist()]
 
 
+def _concat_tracks(chunks: list[BodyTrack]) -> BodyTrack:
+    """Consecutive row blocks of one body as one track: what :func:`_csv_rows` and :func:`_tum_rows` read
+    (``flagged`` renumbered from the first block's first row; the real-time output where every block has it)."""
+    if len(chunks) == 1:
+        return chunks[0]
+    first = chunks[0]
+    out = BodyTrack(
+        body=first.body,
+        time=np.concatenate([c.time for c in chunks]),
+        position=np.concatenate([c.position for c in chunks]),
+        quat=np.concatenate([c.quat for c in chunks]),
+        status=np.concatenate([np.asarray(c.status) for c in chunks]),
+        planes_used=np.concatenate([c.planes_used for c in chunks]),
+        planes_rejected=np.concatenate([c.planes_rejected for c in chunks]),
+        residual_rms_m=np.concatenate([c.residual_rms_m for c in chunks]),
+        iterations=np.concatenate([c.iterations for c in chunks]),
+        std=np.concatenate([c.std for c in chunks]) if all(c.std is not None for c in chunks) else None,
+    )
+    offset = 0
+    for c in chunks:
+        out.flagged.extend((int(f) + offset, cam, marker) for f, cam, marker in c.flagged)
+        offset += c.n_frames
+    for key in ("realtime_position", "realtime_quat"):
+        if all(c.extra.get(key) is not None for c in chunks):
+            out.extra[key] = np.concatenate([np.asarray(c.extra[key], float) for c in chunks])
+    return out
+
+
 def _csv_header(t: BodyTrack) -> str:
     return ",".join(list(RESULT_COLUMNS) + (list(STD_COLUMNS) if t.std is not None else []) + [FLAGGED_COLUMN]) + "\n"
 
@@ -261,9 +289,11 @@ class ResultAppender:
 
     Notes
     -----
-    Rows arrive through :meth:`append` in frame order. Every ``flush_s`` (and on :meth:`close`) the
-    files are flushed and ``take.yaml``/``result.json`` rewritten (atomically) with the frames so far,
-    so a folder left by a killed process reads back with :func:`read_result` up to its last flush.
+    Rows arrive through :meth:`append` in frame order and are formatted in blocks (:attr:`BLOCK_ROWS`).
+    Every ``flush_s`` (and on :meth:`close`) the rest is formatted and written, the files flushed and
+    ``take.yaml``/``result.json`` rewritten (atomically) with the frames so far, so a folder left by a
+    killed process reads back with :func:`read_result` up to its last flush. (Formatting one row on its own
+    costs ~110 µs, ~18 µs a row in a block of 32: the per-column numpy and join calls dominate small blocks.)
     """
 
     def __init__(
@@ -299,6 +329,8 @@ class ResultAppender:
                 rt = open(self.out / f"{b.name}.realtime.tum", "w", encoding="ascii")
                 rt.write(TUM_HEADER + "\n")
             self._files[b.name] = (csv, tum, rt)
+        self._pending: dict[str, list[BodyTrack]] = {b.name: [] for b in take.bodies}
+        self._n_pending = {b.name: 0 for b in take.bodies}
         self.flush({}, float("nan"))
 
     def append(self, name: str, rows: BodyTrack, first_frame: int) -> None:
@@ -306,13 +338,31 @@ class ResultAppender:
         if first_frame != self.n_rows[name]:
             raise ValueError(f"ResultAppender: {name}: rows from frame {first_frame}, expected {self.n_rows[name]}")
         _check_track(name, rows)
-        csv, tum, rt = self._files[name]
-        csv.write(_csv_rows(rows, first_frame))
-        lagged, realtime = _tum_rows(rows)
-        tum.write(lagged)
-        if rt is not None and realtime is not None:
-            rt.write(realtime)
+        pending = self._pending[name]
+        pending.append(rows)  # formatted in blocks: at the next flush, or once BLOCK_ROWS are waiting
         self.n_rows[name] += rows.n_frames
+        self._n_pending[name] += rows.n_frames
+        if self._n_pending[name] >= self.BLOCK_ROWS:
+            self._write_pending(name)
+
+    #: rows of one body formatted together at most (32: ~18 µs a row, against ~17 in blocks of 150 and ~110
+    #: alone; a block is ~0.6 ms of one thread, so no flush holds a live session's other thread for long)
+    BLOCK_ROWS = 32
+
+    def _write_pending(self, only: str | None = None) -> None:
+        """Format and write the rows appended and not yet written (one block per body; ``only``: that body)."""
+        for name, chunks in self._pending.items():
+            if not chunks or (only is not None and name != only):
+                continue
+            rows = _concat_tracks(chunks)
+            csv, tum, rt = self._files[name]
+            csv.write(_csv_rows(rows, self.n_rows[name] - rows.n_frames))
+            lagged, realtime = _tum_rows(rows)
+            tum.write(lagged)
+            if rt is not None and realtime is not None:
+                rt.write(realtime)
+            chunks.clear()
+            self._n_pending[name] = 0
 
     def due(self) -> bool:
         """True when the last flush is ``flush_s`` or more ago."""
@@ -320,6 +370,7 @@ class ResultAppender:
 
     def flush(self, info: dict, seconds: float) -> None:
         """Push the rows to disk; rewrite ``take.yaml`` and ``result.json`` with ``info`` and the frame count."""
+        self._write_pending()
         for files in self._files.values():
             for f in files:
                 if f is not None:
