@@ -132,6 +132,51 @@ def test_lagged_covariance_matches_gtsam_marginals(ring, threshold, monkeypatch)
         assert len(relinearized) > 100 and any(deep for _, deep in relinearized)
 
 
+class _RefusingLeaves:
+    """An ISAM2 whose ``marginalizeLeaves`` refuses every ``every``-th call once (as after a batch step that
+    reordered the tree), so that :class:`ChainWindow` takes its re-elimination fallback."""
+
+    def __init__(self, isam, every: int) -> None:
+        self._isam, self._every, self._calls, self.refused = isam, every, 0, 0
+
+    def __getattr__(self, name):
+        return getattr(self._isam, name)
+
+    def marginalizeLeaves(self, leaves):  # noqa: N802 - GTSAM's name
+        self._calls += 1
+        if self._calls % self._every == 0:
+            self.refused += 1
+            raise RuntimeError("refused (test)")
+        return self._isam.marginalizeLeaves(leaves)
+
+
+def test_lagged_covariance_after_the_reelimination_fallback(ring):
+    """When ``marginalizeLeaves`` refuses and the window re-eliminates in time order first (an ISAM2 update that
+    may re-linearise states), the mirror follows: same linearisation points as ISAM2, same marginal."""
+    tracker = FixedLagTracker(
+        SmootherConfig(covariance=True, relinearize_threshold=1e-4, relinearize_threshold_velocity=1e-4, **Q),
+        rate_hz=300.0,
+    )
+    checked = 0
+    for fp in _frames_with_gap(ring):
+        window = tracker.smoother
+        if not isinstance(window.isam, _RefusingLeaves):
+            window.isam = _RefusingLeaves(window.isam, every=5)
+        est = tracker.push(fp)
+        chain, theta = window.chain, window.getLinearizationPoint()
+        for j, (x_key, v_key) in enumerate(chain.keys):
+            s = (chain.start + j) % chain.cap
+            assert np.array_equal(chain.pose[s], theta.atPose3(x_key).matrix())
+            assert np.array_equal(chain.vel[s], theta.atVector(v_key))
+        if est.lagged_frame is None or est.lagged_frame % 7:
+            continue
+        ref = gtsam.Marginals(window.getFactors(), theta).marginalCovariance(X(est.lagged_frame))
+        assert window.chain.valid
+        np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+        checked += 1
+    assert checked >= 15 and tracker.smoother.isam.refused >= 20
+
+
 def test_chain_window_reeliminates_only_the_top(ring):
     """The time-ordered chain re-eliminates the top of the window; IFLS grows to ISAM2's whole-window batch step."""
     frames = BodyFrames(ring, ring.bodies[0])

@@ -133,6 +133,12 @@ class ChainWindow:
             # a batch step (many variables re-linearised at once) may have reordered the tree: force a
             # re-elimination in time order, then the old states are leaves again
             self._reorder_by_time(old)
+            chain = self.chain
+            if chain is not None and chain.valid:
+                # that re-elimination is an ISAM2 update: the states it re-linearised must move in the mirror too
+                t0 = time.perf_counter()
+                chain.relinearize(set(range(chain.base, chain.base + chain.M)), self.isam.getLinearizationPoint())
+                self.information_seconds += time.perf_counter() - t0
             self.isam.marginalizeLeaves(leaves)
         chain = self.chain
         if chain is not None and chain.valid:
