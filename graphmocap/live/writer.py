@@ -160,6 +160,7 @@ class LiveOutput:
         self.arrival = Series()  # sample's timestamp → taken from the inlet (s): the source's side and LSL
         self.update_s = Series()  # tracker update per body and frame (s)
         self._sample = np.full(1 + POSE_WIDTH * len(bodies), np.nan)
+        self._sample_row = self._sample.reshape(1, -1)  # (a view: the pose push's chunk of one sample)
 
     def frame_sent(self, row: int, stamp: float, taken: float) -> None:
         """Frame ``row`` (source stamp ``stamp``, taken from the inlet at ``taken``) goes to the trackers."""
@@ -173,7 +174,9 @@ class LiveOutput:
         sample = self._sample
         sample[0] = row
         sample[1:] = block
-        self.pose_outlet.push_sample(sample, stamp)
+        # one sample as a (1, C) chunk: pylsl hands the array's buffer over (4 µs); push_sample builds a ctypes
+        # array value by value (18 µs for 10 bodies). Same sample, same stamp
+        self.pose_outlet.push_chunk(self._sample_row, stamp)
         self.stamps.append((row, stamp))
         self.next_row = row + 1
         for b, st in zip(self.bodies, statuses, strict=True):
