@@ -34,6 +34,30 @@ def _frames_with_gap(take, gap=range(70, 82)):
     return out
 
 
+def _covariance_tracker(threshold: float | None) -> FixedLagTracker:
+    """A tracker with the lagged covariance; ``threshold``: both re-linearisation thresholds (None: defaults)."""
+    thresholds = (
+        {} if threshold is None else {"relinearize_threshold": threshold, "relinearize_threshold_velocity": threshold}
+    )
+    return FixedLagTracker(SmootherConfig(covariance=True, **thresholds, **Q), rate_hz=300.0)
+
+
+def _assert_mirror_follows_isam(window) -> None:
+    """Every state's linearisation point in the covariance mirror is ISAM2's (a missed re-linearisation breaks it)."""
+    chain, theta = window.chain, window.getLinearizationPoint()
+    for j, (x_key, v_key) in enumerate(chain.keys):
+        s = (chain.start + j) % chain.cap
+        assert np.array_equal(chain.pose[s], theta.atPose3(x_key).matrix())
+        assert np.array_equal(chain.vel[s], theta.atVector(v_key))
+
+
+def _assert_lagged_is_gtsam_marginal(est, window) -> None:
+    """The lagged covariance equals ``gtsam.Marginals`` of the window's graph, to 1e-9."""
+    ref = gtsam.Marginals(window.getFactors(), window.getLinearizationPoint()).marginalCovariance(X(est.lagged_frame))
+    assert window.chain.valid
+    np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+
 @pytest.mark.parametrize("kernel", ["cauchy", "huber", "tukey", "geman_mcclure", "none"])
 def test_compiled_refine_matches_numpy_reference(kernel):
     rng = np.random.default_rng(2)
@@ -106,26 +130,14 @@ def test_lagged_covariance_matches_gtsam_marginals(ring, threshold, monkeypatch)
         return original(self, slots, theta, poses)
 
     monkeypatch.setattr(InformationChain, "relinearize", counting)
-    thresholds = (
-        {} if threshold is None else {"relinearize_threshold": threshold, "relinearize_threshold_velocity": threshold}
-    )
-    tracker = FixedLagTracker(SmootherConfig(covariance=True, **thresholds, **Q), rate_hz=300.0)
+    tracker = _covariance_tracker(threshold)
     checked = 0
     for fp in _frames_with_gap(ring):
         est = tracker.push(fp)
-        window = tracker.smoother
-        # every state's linearisation point in the mirror is ISAM2's (a re-linearisation it missed breaks this)
-        chain, theta = window.chain, window.getLinearizationPoint()
-        for j, (x_key, v_key) in enumerate(chain.keys):
-            s = (chain.start + j) % chain.cap
-            assert np.array_equal(chain.pose[s], theta.atPose3(x_key).matrix())
-            assert np.array_equal(chain.vel[s], theta.atVector(v_key))
+        _assert_mirror_follows_isam(tracker.smoother)
         if est.lagged_frame is None or est.lagged_frame % 7:
             continue
-        key = X(est.lagged_frame)
-        ref = gtsam.Marginals(window.getFactors(), window.getLinearizationPoint()).marginalCovariance(key)
-        assert window.chain.valid
-        np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+        _assert_lagged_is_gtsam_marginal(est, tracker.smoother)
         checked += 1
     assert checked >= 15
     if threshold is not None:
@@ -153,26 +165,17 @@ class _RefusingLeaves:
 def test_lagged_covariance_after_the_reelimination_fallback(ring):
     """When ``marginalizeLeaves`` refuses and the window re-eliminates in time order first (an ISAM2 update that
     may re-linearise states), the mirror follows: same linearisation points as ISAM2, same marginal."""
-    tracker = FixedLagTracker(
-        SmootherConfig(covariance=True, relinearize_threshold=1e-4, relinearize_threshold_velocity=1e-4, **Q),
-        rate_hz=300.0,
-    )
+    tracker = _covariance_tracker(1e-4)
     checked = 0
     for fp in _frames_with_gap(ring):
         window = tracker.smoother
         if not isinstance(window.isam, _RefusingLeaves):
             window.isam = _RefusingLeaves(window.isam, every=5)
         est = tracker.push(fp)
-        chain, theta = window.chain, window.getLinearizationPoint()
-        for j, (x_key, v_key) in enumerate(chain.keys):
-            s = (chain.start + j) % chain.cap
-            assert np.array_equal(chain.pose[s], theta.atPose3(x_key).matrix())
-            assert np.array_equal(chain.vel[s], theta.atVector(v_key))
+        _assert_mirror_follows_isam(window)
         if est.lagged_frame is None or est.lagged_frame % 7:
             continue
-        ref = gtsam.Marginals(window.getFactors(), theta).marginalCovariance(X(est.lagged_frame))
-        assert window.chain.valid
-        np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+        _assert_lagged_is_gtsam_marginal(est, window)
         checked += 1
     assert checked >= 15 and tracker.smoother.isam.refused >= 20
 
@@ -262,10 +265,7 @@ def test_stacked_oldest_marginal_equals_the_backward_recursion(ring, threshold, 
 
     monkeypatch.setattr(InformationChain, "marginalise_oldest", counting_marginalise)
     monkeypatch.setattr(InformationChain, "oldest_covariance", counting_query)
-    thresholds = (
-        {} if threshold is None else {"relinearize_threshold": threshold, "relinearize_threshold_velocity": threshold}
-    )
-    tracker = FixedLagTracker(SmootherConfig(covariance=True, **thresholds, **Q), rate_hz=300.0)
+    tracker = _covariance_tracker(threshold)
     compared = 0
     for fp in _frames_with_gap(ring):
         est = tracker.push(fp)

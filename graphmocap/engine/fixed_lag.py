@@ -117,7 +117,7 @@ class FixedLagTracker:
         # newest frames with planes: a frame that fewer than two later frames' planes have reached leaves
         # with that pose (_leaving_pose)
         self._gap_poses: dict[int, gtsam.Pose3] = {}
-        self._k_measured = [-1, -1]  # (the older, the newer)
+        self._k_prev_measured = self._k_last_measured = -1
         self.resets = 0
         # buffers of the compiled per-frame start (None: compression off, the general path only)
         self._fs = frame_start_for(self.cfg)
@@ -409,7 +409,7 @@ class FixedLagTracker:
         """Book-keeping after frame ``k``'s update (``measured``: it had planes); pops the frame leaving the window."""
         self.k_last, self.t_last, self.pose_last, self.vel_last = k, t, pose, np.asarray(vel, float)
         if measured:
-            self._k_measured = [self._k_measured[1], k]
+            self._k_prev_measured, self._k_last_measured = self._k_last_measured, k
         if status == "solved":
             self._t_last_fix = t
             self._gap_output.add_fix(t, pose, self.vel_last)
@@ -451,7 +451,7 @@ class FixedLagTracker:
         """
         gap_pose = self._gap_poses.pop(kl, None)
         pose = self.smoother.calculateEstimatePose3(X(kl))
-        if gap_pose is not None and self._k_measured[0] < kl:
+        if gap_pose is not None and self._k_prev_measured < kl:
             return gtsam.Pose3(pose.rotation(), gap_pose.translation())  # (the window's R, the fit's p)
         return pose
 

@@ -89,7 +89,7 @@ class ChainWindow:
         if graph is None:
             self.last_result = self.isam.update()
             if chain is not None:
-                chain.relinearize(set(range(chain.base, chain.base + chain.M)), self.isam.getLinearizationPoint())
+                self._relinearize_all(chain)
             return
         self.last_result = self.isam.update(graph, values, list(factors_to_remove or []))
         t0 = time.perf_counter()
@@ -133,12 +133,9 @@ class ChainWindow:
             # a batch step (many variables re-linearised at once) may have reordered the tree: force a
             # re-elimination in time order, then the old states are leaves again
             self._reorder_by_time(old)
-            chain = self.chain
-            if chain is not None and chain.valid:
+            if self.chain is not None and self.chain.valid:
                 # that re-elimination is an ISAM2 update: the states it re-linearised must move in the mirror too
-                t0 = time.perf_counter()
-                chain.relinearize(set(range(chain.base, chain.base + chain.M)), self.isam.getLinearizationPoint())
-                self.information_seconds += time.perf_counter() - t0
+                self._relinearize_all(self.chain)
             self.isam.marginalizeLeaves(leaves)
         chain = self.chain
         if chain is not None and chain.valid:
@@ -146,6 +143,12 @@ class ChainWindow:
             for _ in range(len(old) // 2):
                 chain.marginalise_oldest()
             self.information_seconds += time.perf_counter() - t0
+
+    def _relinearize_all(self, chain: InformationChain) -> None:
+        """Re-linearise every slot of the mirror at ISAM2's θ (after an update without new states)."""
+        t0 = time.perf_counter()
+        chain.relinearize(set(range(chain.base, chain.base + chain.M)), self.isam.getLinearizationPoint())
+        self.information_seconds += time.perf_counter() - t0
 
     def _relinearized_slots(self, chain: InformationChain, theta: gtsam.Values) -> tuple[set[int], set[int]]:
         """Slots whose linearisation point ISAM2 moved in the last update, and those among them whose pose moved.
