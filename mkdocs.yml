@@ -1,0 +1,67 @@
+site_name: graphmocap
+site_description: 6-DoF rigid-body tracking from one-dimensional (linear) cameras with GTSAM factor graphs
+docs_dir: docs
+strict: true
+validation:
+  links:
+    not_found: warn
+    anchors: warn # a link to a missing heading fails the strict build
+    unrecognized_links: warn
+
+theme:
+  name: material
+  font: false # no web fonts: the site builds and reads offline
+  features:
+    - navigation.sections
+    - content.code.copy
+
+markdown_extensions:
+  - admonition
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.superfences
+  - pymdownx.snippets:
+      # `--8<-- "examples/x.py"` includes a file from the repository root. Missing files are not an
+      # error here because CONTRIBUTING.md and CHANGELOG.md are written on other branches;
+      # tests/test_docs.py checks that every other included file exists.
+      base_path: ["."]
+      check_paths: false
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          options:
+            docstring_style: numpy
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: false
+            heading_level: 3
+            members_order: source
+            merge_init_into_class: true
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - CLI: cli.md
+  - Library: library.md
+  - Take and result formats: formats.md
+  - Configuration: configuration.md
+  - Methods: methods.md
+  - Live (LSL): live.md
+  - Studies (Dask): studies.md
+  - Real data:
+      - real-data.md
+      # the integrator adds the pages written on other branches here:
+      # - Lighthouse: lighthouse.md
+      # - NDI: ndi.md
+      # - Calibration: calibration.md
+      # - Point markers: points.md
+      # - Timed planes: timed-planes.md
+  - Results: results.md
+  - API reference: api.md
+  - Architecture: architecture.md
+  - Contributing: contributing.md
+  - Changelog: changelog.md
