@@ -20,6 +20,7 @@ markdown_extensions:
   - tables
   - toc:
       permalink: true
+  - pymdownx.highlight
   - pymdownx.superfences
   - pymdownx.snippets:
       # `--8<-- "examples/x.py"` includes a file from the repository root. Missing files are not an

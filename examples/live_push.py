@@ -1,6 +1,6 @@
 """Live, one frame at a time: a `FixedLagTracker` fed the planes of one body as they arrive.
 
-Run from anywhere: ``python examples/live_push.py``. The planes come from a simulated one-second take
+Run from anywhere: ``python examples/live_push.py``. The planes come from a simulated half-second take
 here; in a real system each frame's planes come from your driver (or `graphmocap live` does all of
 this from a Lab Streaming Layer stream). ``auto`` motion-prior numbers need a whole take, so a live
 tracker takes numbers: estimate ``q`` once on a calibration take (``result.info["q"]`` of an offline run).

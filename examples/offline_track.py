@@ -12,7 +12,7 @@ from graphmocap.io.take_io import read_take, write_take
 from graphmocap.tools.evaluate import evaluate_result
 from graphmocap.tools.track import run_method
 
-scenario = Path(__file__).with_name("quick.yaml")  # 1 s at 300 Hz, 12 linear cameras, one 6-marker plate
+scenario = Path(__file__).with_name("quick.yaml")  # 0.5 s at 300 Hz, 12 linear cameras, one 6-marker plate
 write_take(simulate_scenario_file(scenario), "quick-take")  # a take folder, as `graphmocap simulate` writes
 take = read_take("quick-take")  # validated; a bad file raises with `file:line: message`
 for method in ("baseline", "fixed-lag", "batch"):
