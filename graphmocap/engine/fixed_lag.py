@@ -1,8 +1,13 @@
-"""Real-time tracking with a sliding-window factor graph (``gtsam.IncrementalFixedLagSmoother``).
+"""Real-time tracking with a sliding-window factor graph.
+
+The window is ``gtsam.ISAM2`` kept as a time-ordered chain (:class:`~graphmocap.engine.window.ChainWindow`,
+the default, ``SmootherConfig.chain_window``); with ``chain_window=False`` it is
+``gtsam.IncrementalFixedLagSmoother`` (the old path, kept for comparison).
 
 Per frame: predict from the motion prior, refine the prediction with the per-frame Newton solve when
-the frame is well determined, insert the frame's stacked point-on-plane factor and the WNOA motion
-factor, update. Frames with fewer than ``min_planes`` planes (or none) are carried by the motion prior.
+the frame is well determined, insert the frame's point-on-plane factor (one compressed built-in factor
+for a well-determined frame, else the stacked factor) and the WNOA motion factor, update. Frames with
+fewer than ``min_planes`` planes (or none) are carried by the motion prior.
 """
 
 from __future__ import annotations
