@@ -1,6 +1,8 @@
 site_name: graphmocap
 site_description: 6-DoF rigid-body tracking from one-dimensional (linear) cameras with GTSAM factor graphs
 docs_dir: docs
+exclude_docs: |
+  snippets/
 strict: true
 validation:
   links:
@@ -23,11 +25,13 @@ markdown_extensions:
   - pymdownx.highlight
   - pymdownx.superfences
   - pymdownx.snippets:
-      # `--8<-- "examples/x.py"` includes a file from the repository root. Missing files are not an
-      # error here because CONTRIBUTING.md and CHANGELOG.md are written on other branches;
-      # tests/test_docs.py checks that every other included file exists.
-      base_path: ["."]
-      check_paths: false
+      # `--8<-- "examples/x.py"` includes a file from the repository root; a missing file fails the build.
+      # docs/snippets/ holds stand-ins for CONTRIBUTING.md and CHANGELOG.md (top-level files written on
+      # other branches), found only where the repository root has no such file.
+      base_path:
+        - !relative $config_dir
+        - !relative $config_dir/docs/snippets
+      check_paths: true
 
 plugins:
   - search

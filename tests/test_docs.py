@@ -145,7 +145,8 @@ def test_python_blocks_run():
 def test_snippet_includes_exist():
     for p in DOC_FILES:
         for target in _SNIPPET.findall(p.read_text(encoding="utf-8")):
-            if target in OPTIONAL_SNIPPETS:
+            if target in OPTIONAL_SNIPPETS:  # a stand-in in docs/snippets/ until the real file is merged
+                assert (REPO / target).is_file() or (DOCS / "snippets" / target).is_file(), target
                 continue
             assert (REPO / target).is_file(), f"{p.relative_to(REPO)}: --8<-- {target!r} does not exist"
 
