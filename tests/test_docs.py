@@ -87,6 +87,8 @@ def _env(tmp: Path) -> dict[str, str]:
     bindir = str(Path(sys.executable).parent)  # this venv's graphmocap and python
     env["PATH"] = bindir + os.pathsep + env.get("PATH", "")
     env["MPLBACKEND"] = "Agg"
+    # LSL discovery stays on this machine in every block (the live block also sets it, as a user would)
+    env.setdefault("LSLAPICFG", str(REPO / "configs" / "lsl" / "lsl_api.cfg"))
     env["HOME"] = env.get("HOME", str(tmp))
     return env
 
