@@ -254,3 +254,16 @@ def test_command_parser_catches_a_wrong_option(cli_help: dict[str, str]):
     assert cmds[0][0] == "track" and "--no-such-option" in _OPT.findall(cmds[0][1])
     assert "--no-such-option" not in set(_OPT.findall(cli_help["track"]))
     assert cmds[1][0] == "nosuch" and "nosuch" not in cli_help
+
+
+# ------------------------------------------------------------------------------------------ the README itself
+CI_COMMAND = "pip install '.[test]' && ruff check . && ruff format --check . && python -m pytest -q"
+
+
+def test_readme_is_short_and_shows_the_ci_command():
+    text = (REPO / "README.md").read_text(encoding="utf-8")
+    assert len(text.splitlines()) <= 200
+    assert "pip install . && graphmocap demo" in text
+    shown = [b.body.strip() for b in _blocks(REPO / "README.md") if b.lang == "bash"]
+    assert CI_COMMAND in shown, "the README's test command must be the one .ci/run runs"
+    assert CI_COMMAND in (REPO / ".ci" / "run").read_text(encoding="utf-8")
