@@ -266,4 +266,5 @@ def test_readme_is_short_and_shows_the_ci_command():
     assert "pip install . && graphmocap demo" in text
     shown = [b.body.strip() for b in _blocks(REPO / "README.md") if b.lang == "bash"]
     assert CI_COMMAND in shown, "the README's test command must be the one .ci/run runs"
-    assert CI_COMMAND in (REPO / ".ci" / "run").read_text(encoding="utf-8")
+    ci = (REPO / ".ci" / "run").read_text(encoding="utf-8").replace("pip install -q ", "pip install ")
+    assert CI_COMMAND in ci, ".ci/run no longer runs the README's test command (pip's -q aside)"
