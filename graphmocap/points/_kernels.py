@@ -1,0 +1,285 @@
+"""numba kernels of the marker smoothers: Kalman filter, Rauch–Tung–Striebel and fixed-lag passes.
+
+State of a marker at node ``j`` (time ``t_j``): ``x = [p, v]`` (m, m/s). White noise on acceleration
+with PSD ``q`` per axis between nodes ``Δ = t_{j+1} − t_j`` apart:
+
+    x_{j+1} = Φ x_j + w,   Φ = [[I, Δ I], [0, I]],   w ~ N(0, Q),   Q = q [[Δ³/3 I, Δ²/2 I], [Δ²/2 I, Δ I]].
+
+A plane ``n·p = d`` with sigma ``σ`` and robust weight ``w`` is the scalar measurement ``h x = d`` with
+``h = [nᵀ, 0]`` and variance ``σ²/w``. The model is linear and Gaussian for fixed weights, so the filter +
+RTS smoother is its exact least-squares solution (the same optimum as a GTSAM linear factor graph of the
+same factors; ``tests/test_points_smoother.py`` checks both agree).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+K_NONE, K_HUBER, K_CAUCHY, K_TUKEY, K_GM = range(5)
+KERNEL_IDS = {"none": K_NONE, "huber": K_HUBER, "cauchy": K_CAUCHY, "tukey": K_TUKEY, "geman_mcclure": K_GM}
+
+
+@njit(cache=True)
+def kernel_weight(u, c, kind):
+    """IRLS weight ``w(u)`` of a whitened residual ``u`` for threshold ``c``."""
+    a = abs(u)
+    if kind == K_HUBER:
+        return 1.0 if a <= c else c / a  # w = min(1, c/|u|)
+    if kind == K_CAUCHY:
+        return 1.0 / (1.0 + (u / c) ** 2)  # w = 1/(1 + (u/c)²)
+    if kind == K_TUKEY:
+        return (1.0 - (u / c) ** 2) ** 2 if a < c else 0.0  # w = (1 − (u/c)²)² inside c
+    if kind == K_GM:
+        return (c * c / (c * c + u * u)) ** 2  # w = (c²/(c² + u²))²
+    return 1.0
+
+
+@njit(cache=True)
+def _mm(A, B):
+    """A B for (6, 6) matrices (scalar loops: no BLAS needed by numba)."""
+    out = np.zeros((6, 6))
+    for i in range(6):
+        for k in range(6):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(6):
+                    out[i, j] += a * B[k, j]
+    return out
+
+
+@njit(cache=True)
+def _mmt(A, B):
+    """A Bᵀ for (6, 6) matrices."""
+    out = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += A[i, k] * B[j, k]
+            out[i, j] = s
+    return out
+
+
+@njit(cache=True)
+def _mv(A, x):
+    """A x for a (6, 6) matrix and a (6,) vector."""
+    out = np.empty(6)
+    for i in range(6):
+        s = 0.0
+        for k in range(6):
+            s += A[i, k] * x[k]
+        out[i] = s
+    return out
+
+
+@njit(cache=True)
+def _chol_solve(S, B):
+    """X with S X = B for symmetric positive definite (6, 6) S (Cholesky S = L Lᵀ), B (6, 6)."""
+    L = np.zeros((6, 6))
+    for j in range(6):
+        s = S[j, j]
+        for k in range(j):
+            s -= L[j, k] * L[j, k]
+        L[j, j] = math.sqrt(s) if s > 0.0 else 1e-300
+        for i in range(j + 1, 6):
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / L[j, j]
+    X = B.copy()
+    for c in range(6):
+        for i in range(6):  # L y = b
+            s = X[i, c]
+            for k in range(i):
+                s -= L[i, k] * X[k, c]
+            X[i, c] = s / L[i, i]
+        for i in range(5, -1, -1):  # Lᵀ x = y
+            s = X[i, c]
+            for k in range(i + 1, 6):
+                s -= L[k, i] * X[k, c]
+            X[i, c] = s / L[i, i]
+    return X
+
+
+@njit(cache=True)
+def transition(dt, q, Phi, Q):
+    """Fill the WNOA ``Φ`` and ``Q`` (6, 6) of a step ``dt`` (s) with PSD ``q``."""
+    for i in range(6):
+        for j in range(6):
+            Phi[i, j] = 0.0
+            Q[i, j] = 0.0
+        Phi[i, i] = 1.0
+    for a in range(3):
+        Phi[a, 3 + a] = dt  # p' = p + Δ v
+        Q[a, a] = q * dt**3 / 3.0  # q Δ³/3
+        Q[a, 3 + a] = q * dt**2 / 2.0  # q Δ²/2
+        Q[3 + a, a] = q * dt**2 / 2.0
+        Q[3 + a, 3 + a] = q * dt  # q Δ
+
+
+@njit(cache=True)
+def _scalar_update(x, P, n0, n1, n2, d, var):
+    """Kalman update of (x, P) in place with ``nᵀp = d``, variance ``var`` (Joseph form)."""
+    # Ph = P hᵀ, S = h P hᵀ + var
+    Ph = np.empty(6)
+    for i in range(6):
+        Ph[i] = P[i, 0] * n0 + P[i, 1] * n1 + P[i, 2] * n2
+    S = Ph[0] * n0 + Ph[1] * n1 + Ph[2] * n2 + var
+    if not (S > 0.0):
+        return
+    r = d - (x[0] * n0 + x[1] * n1 + x[2] * n2)
+    K = Ph / S  # K = P hᵀ / S
+    for i in range(6):
+        x[i] += K[i] * r
+    # Joseph: P ← (I − K h) P (I − K h)ᵀ + K var Kᵀ = P − K Phᵀ − Ph Kᵀ + K (hPhᵀ + var) Kᵀ
+    for i in range(6):
+        for j in range(6):
+            P[i, j] = P[i, j] - K[i] * Ph[j] - Ph[i] * K[j] + K[i] * K[j] * S
+    for i in range(6):
+        for j in range(i + 1, 6):
+            m = 0.5 * (P[i, j] + P[j, i])
+            P[i, j] = m
+            P[j, i] = m
+
+
+@njit(cache=True)
+def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters):
+    """Kalman filter over the nodes of one marker.
+
+    Parameters
+    ----------
+    t : (J,) node times (s), increasing
+    start : (J + 1,) plane offsets: node ``j`` holds planes ``start[j]:start[j+1]``
+    pn : (P, 3) normals; pd : (P,) offsets (m); ps : (P,) sigmas (m)
+    w : (P,) robust weights, updated in place when ``robust_iters > 0``: each node's planes are re-weighted
+        (at most ``robust_iters`` rounds, until no weight moves by 1e-4) from their leave-one-out residual
+        at the node — the plane against the prediction and the node's other planes, ``u = r₋/sqrt(σ² + n P₋ nᵀ)``;
+        kept fixed when 0
+    q : PSD (m²/s³); x0 : (6,) and P0 : (6, 6) the prior at node 0
+    kind, c : kernel id and threshold
+
+    Returns
+    -------
+    xp, Pp, xf, Pf : predicted and filtered means (J, 6) and covariances (J, 6, 6)
+    """
+    J = t.shape[0]
+    xp = np.empty((J, 6))
+    Pp = np.empty((J, 6, 6))
+    xf = np.empty((J, 6))
+    Pf = np.empty((J, 6, 6))
+    Phi = np.empty((6, 6))
+    Q = np.empty((6, 6))
+    x = x0.copy()
+    P = P0.copy()
+    for j in range(J):
+        if j > 0:
+            transition(t[j] - t[j - 1], q, Phi, Q)
+            x = _mv(Phi, xf[j - 1])  # x⁻ = Φ x
+            P = _mmt(_mm(Phi, Pf[j - 1]), Phi) + Q  # P⁻ = Φ P Φᵀ + Q
+        xp[j] = x
+        Pp[j] = P
+        lo, hi = start[j], start[j + 1]
+        xu = x.copy()
+        Pu = P.copy()
+        for it in range(robust_iters + 1):
+            xu = x.copy()
+            Pu = P.copy()
+            for i in range(lo, hi):
+                if w[i] > 1e-12:
+                    _scalar_update(xu, Pu, pn[i, 0], pn[i, 1], pn[i, 2], pd[i], ps[i] ** 2 / w[i])
+            if it == robust_iters or hi == lo:
+                break
+            moved = 0.0
+            for i in range(lo, hi):
+                n0, n1, n2 = pn[i, 0], pn[i, 1], pn[i, 2]
+                r = n0 * xu[0] + n1 * xu[1] + n2 * xu[2] - pd[i]
+                s = 0.0  # s = n P⁺ nᵀ
+                for a in range(3):
+                    s += pn[i, a] * (Pu[a, 0] * n0 + Pu[a, 1] * n1 + Pu[a, 2] * n2)
+                sig2 = ps[i] ** 2
+                if w[i] > 1e-12:  # leave this plane out: r₋ = r v/(v − s), s₋ = s v/(v − s), v = σ²/w
+                    v = sig2 / w[i]
+                    den = max(v - s, 1e-12 * v)
+                    r = r * v / den
+                    s = s * v / den
+                wn = kernel_weight(r / math.sqrt(sig2 + s), c, kind)  # u = r₋ / sqrt(σ² + n P₋ nᵀ)
+                moved = max(moved, abs(wn - w[i]))
+                w[i] = wn
+            if moved < 1e-4:
+                robust_iters = it + 1  # one more update with the settled weights, then stop
+        xf[j] = xu
+        Pf[j] = Pu
+    return xp, Pp, xf, Pf
+
+
+@njit(cache=True)
+def rts_gains(t, q, Pp, Pf):
+    """(J, 6, 6) RTS gains ``C_j = P_j Φᵀ (P⁻_{j+1})⁻¹`` (the last one unused, zero)."""
+    J = t.shape[0]
+    C = np.zeros((J, 6, 6))
+    Phi = np.empty((6, 6))
+    Q = np.empty((6, 6))
+    for j in range(J - 1):
+        transition(t[j + 1] - t[j], q, Phi, Q)
+        # C = Pf Φᵀ Pp⁻¹  ⇔  Pp Cᵀ = Φ Pf (Pp, Pf symmetric)
+        C[j] = _chol_solve(Pp[j + 1], _mm(Phi, Pf[j])).T
+    return C
+
+
+@njit(cache=True)
+def rts(xp, Pp, xf, Pf, C):
+    """Smoothed means (J, 6) and covariances (J, 6, 6):
+    ``x_j = x_j|j + C_j (x_{j+1} − x⁻_{j+1})``, ``P_j = P_j|j + C_j (P_{j+1} − P⁻_{j+1}) C_jᵀ``."""
+    J = xf.shape[0]
+    xs = np.empty_like(xf)
+    Ps = np.empty_like(Pf)
+    xs[J - 1] = xf[J - 1]
+    Ps[J - 1] = Pf[J - 1]
+    for j in range(J - 2, -1, -1):
+        xs[j] = xf[j] + _mv(C[j], xs[j + 1] - xp[j + 1])
+        Ps[j] = Pf[j] + _mmt(_mm(C[j], Ps[j + 1] - Pp[j + 1]), C[j])
+    return xs, Ps
+
+
+@njit(cache=True)
+def lagged(xp, Pp, xf, Pf, C, end, target):
+    """Posterior of node ``target[k]`` given the data of nodes ``<= end[k]`` (RTS from ``end[k]`` back).
+
+    Returns (K, 6) means and (K, 6, 6) covariances.
+    """
+    K = end.shape[0]
+    xo = np.empty((K, 6))
+    Po = np.empty((K, 6, 6))
+    for k in range(K):
+        e, f = end[k], target[k]
+        x = xf[e].copy()
+        P = Pf[e].copy()
+        for j in range(e - 1, f - 1, -1):
+            x = xf[j] + _mv(C[j], x - xp[j + 1])
+            P = Pf[j] + _mmt(_mm(C[j], P - Pp[j + 1]), C[j])
+        xo[k] = x
+        Po[k] = P
+    return xo, Po
+
+
+@njit(cache=True)
+def node_residuals(xs, node, pn, pd):
+    """(P,) residuals ``n·p_node − d`` of every plane at its node's position."""
+    P = pd.shape[0]
+    r = np.empty(P)
+    for i in range(P):
+        j = node[i]
+        r[i] = pn[i, 0] * xs[j, 0] + pn[i, 1] * xs[j, 1] + pn[i, 2] * xs[j, 2] - pd[i]
+    return r
+
+
+@njit(cache=True)
+def weights_of(u, c, kind):
+    """(P,) kernel weights of whitened residuals ``u``."""
+    out = np.empty(u.shape[0])
+    for i in range(u.shape[0]):
+        out[i] = kernel_weight(u[i], c, kind)
+    return out
