@@ -18,14 +18,44 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None, help="solver settings YAML")
     p.add_argument("--json", action="store_true", help="print the JSON report only")
     p.add_argument("--plot", default=None, help="write the comparison figure to this PNG")
+    p.add_argument("--points", action="store_true", help="compare single-marker tracking (no rigid body)")
+    p.add_argument("--markers", default=None, help="with --points: comma-separated marker IDs (default: all)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the subcommand with the parsed ``args``; returns the exit code."""
+    if args.points:
+        return _run_points(args)
     from graphmocap.io.take_io import read_take
 
     take = read_take(args.take)
     comp = run_compare(take, parse_methods(args.methods), load_settings(args.config), args.lag, args.take, args.json)
     emit_comparison(take, comp, args.json, args.plot)
+    return 0
+
+
+def _run_points(args: argparse.Namespace) -> int:
+    """``compare --points``: every method on the take's single markers."""
+    import json
+
+    from graphmocap.cli.common import CliError
+    from graphmocap.io.points_io import read_points_take
+    from graphmocap.tools.points import compare_points, parse_markers, points_table
+
+    if args.plot:
+        raise CliError("--plot is not available with --points")
+    take = read_points_take(args.take)
+    report, _ = compare_points(
+        take,
+        parse_methods(args.methods),
+        load_settings(args.config),
+        markers=parse_markers(args.markers),
+        lag_s=args.lag,
+        name=args.take,
+    )
+    if args.json:
+        print(json.dumps(report, allow_nan=True))
+    else:
+        print(points_table(report))
     return 0

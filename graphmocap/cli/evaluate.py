@@ -19,6 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the subcommand with the parsed ``args``; returns the exit code."""
+    from graphmocap.io.points_io import is_points_result
+
+    if is_points_result(args.result):
+        return _run_points(args)
     from graphmocap.io.results import read_result
     from graphmocap.io.take_io import read_take
     from graphmocap.tools.evaluate import evaluate_result
@@ -41,4 +45,29 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"bodies": {n: {k: v[k] for k in keys} | v for n, v in report["bodies"].items()}}))
         return 0
     print(evaluate_table(report))
+    return 0
+
+
+def _run_points(args: argparse.Namespace) -> int:
+    """A ``track --points`` result folder against the take's marker truth (body truth + bodies.yaml)."""
+    from graphmocap.io.points_io import read_points_result, read_points_take
+    from graphmocap.tools.points import evaluate_points
+
+    take = read_points_take(args.take)
+    if not take.truth:
+        raise ValueError(f"{args.take}: no truth/<body>.tum and bodies.yaml to derive the marker truth from")
+    result = read_points_result(args.result)
+    if result.tracks and next(iter(result.tracks.values())).n_frames != take.n_frames:
+        raise ValueError(f"{args.result}: {next(iter(result.tracks.values())).n_frames} frames, take {take.n_frames}")
+    report = evaluate_points(result, take)
+    if args.json:
+        print(json.dumps(report, allow_nan=True))
+        return 0
+    print(f"{'marker':>8} {'RMSE mm':>9} {'p95 mm':>9} {'max mm':>9} {'frames':>7} {'failed':>7} {'CRLB med':>9}")
+    rows = list(report["markers"].items()) + [("all", report["all"])]
+    for m, s in rows:
+        print(
+            f"{m:>8} {s['rmse_mm']:>9.4f} {s['p95_mm']:>9.4f} {s['max_mm']:>9.4f} {s['frames']:>7d} "
+            f"{s['failed_frames']:>7d} {s['crlb_ratio_median']:>9.3f}"
+        )
     return 0

@@ -156,7 +156,7 @@ def write_take_yaml(take: Take, path: str | Path) -> None:
 def _read_observations(
     path: Path,
     frames: int | None,
-    bodies: tuple[RigidBody, ...],
+    bodies: tuple[RigidBody, ...] | None,
     rig: Rig | None,
     nominal: dict[int, float],
     engine: str,
@@ -196,8 +196,9 @@ def _read_observations(
     first(back, lambda i: f"time goes backwards ({float(time[i])!r} after {float(time[i - 1])!r})")
     if rig is not None:
         first(~np.isin(camera, rig.ids), lambda i: f"unknown camera {camera[i]}")
-    known = np.concatenate([b.marker_ids for b in bodies])
-    first(~np.isin(marker, known), lambda i: f"unknown marker {marker[i]}")
+    if bodies is not None:  # None: any marker ID (points tracking, graphmocap.io.points_io)
+        known = np.concatenate([b.marker_ids for b in bodies])
+        first(~np.isin(marker, known), lambda i: f"unknown marker {marker[i]}")
 
     readings: np.ndarray | None = None
     if kind == "readings":

@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 
 from graphmocap.core.model import Take
 from graphmocap.core.result import TrackResult
+from graphmocap.points.result import PointsResult
 
 __all__ = ["METHODS", "run_method", "convergence_warnings"]
 
@@ -21,8 +22,10 @@ def run_method(
     direction: str = "forward",
     lag_s: float | None = None,
     progress: Callable[[int], None] | None = None,
-) -> TrackResult:
-    """Track every body of ``take`` with ``method``.
+    points: bool = False,
+    markers: Sequence[int] | None = None,
+) -> TrackResult | PointsResult:
+    """Track every body of ``take`` with ``method`` (with ``points``: every single marker, no body needed).
 
     Parameters
     ----------
@@ -34,7 +37,14 @@ def run_method(
     direction : baseline only: ``forward``, ``backward`` or ``both``
     lag_s : fixed-lag window (s), overrides the settings
     progress : callable taking a number of frames done, for progress bars
+    points : track single markers instead of bodies (:func:`graphmocap.tools.points.run_points`); returns a
+        :class:`~graphmocap.points.result.PointsResult`
+    markers : with ``points``: the marker IDs (default: every marker with a plane)
     """
+    if points:
+        from graphmocap.tools.points import run_points
+
+        return run_points(take, method, settings, markers=markers, lag_s=lag_s, progress=progress)
     settings = settings or {}
     if method == "baseline":
         from graphmocap.baseline import BaselineConfig, track_baseline
