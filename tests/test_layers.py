@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-PURE = {"factors", "core", "perframe", "baseline", "engine", "sim"}
+PURE = {"factors", "core", "perframe", "baseline", "engine", "sim", "points"}
 #: graphmocap packages each package may import (besides itself); ``configs`` is the shipped data
 ALLOWED = {
     "factors": set(),
@@ -23,6 +23,7 @@ ALLOWED = {
     "sim": {"core"},
     "baseline": {"core", "perframe"},
     "engine": {"core", "perframe", "factors"},
+    "points": {"core", "perframe", "factors", "engine"},
     "io": PURE | {"configs"},
     "plots": PURE | {"io", "configs"},
     "tools": PURE | {"io", "plots", "configs"},

@@ -73,7 +73,7 @@ def estimate_q(
     times: np.ndarray, position: np.ndarray, valid: np.ndarray, floor: float, max_window_s: float = 0.1
 ) -> float:
     """``q`` (m/s²)²/Hz of a per-frame marker track (``q: auto``), the bodies' estimator in R³
-    (:mod:`graphmocap.engine.qestimate`).
+    (:mod:`graphmocap.engine.qestimate`, restated for R³).
 
     The difference of the mean velocities over two adjacent windows of ``τ = h·Δt``,
     ``D = (p_{k+h} − 2 p_k + p_{k−h})/τ``, has per axis ``E[D²] = (2/3) q τ + 6 σ²/τ²``; trimmed second moments at
@@ -84,8 +84,6 @@ def estimate_q(
     times : (F,) frame times (s), uniform; position : (F, 3) (m); valid : (F,) bool frames fixed by their planes
     floor : smallest returned value
     """
-    from graphmocap.engine.qestimate import _trimmed_mean
-
     F = len(times)
     ok = valid & np.all(np.isfinite(position), axis=1)
     if F < 8 or ok.sum() < 8:
@@ -113,6 +111,12 @@ def estimate_q(
     if not np.isfinite(A) or A <= 0:
         A = m[-1] / tau[-1]
     return max(1.5 * float(A), float(floor))  # q = (3/2) A since E[D²] = (2/3) q τ
+
+
+def _trimmed_mean(x: np.ndarray, trim: float = 0.005) -> float:
+    """Mean without the largest ``trim`` fraction (as the bodies' estimator: drops isolated bad fixes)."""
+    v = np.sort(np.asarray(x, float).ravel())
+    return float(v[: max(1, int(np.ceil(v.size * (1.0 - trim))))].mean())
 
 
 def frame_status(
