@@ -74,6 +74,10 @@ def test_plane_factors_numerical_jacobian(s):
     np.testing.assert_allclose(p_tau, p0 + s * 0.01 * v, atol=1e-14)
 
 
+def _no_fix(J: int) -> tuple:
+    return (0.0,)
+
+
 def _random_chain(rng, J=25, strobe=True):
     t = np.cumsum(np.r_[0.0, rng.uniform(0.002, 0.006, J - 1)]) if strobe else np.arange(J) * 0.005
     counts = rng.integers(0, 4, J)
@@ -95,7 +99,7 @@ def test_kalman_rts_equals_the_gtsam_linear_graph():
     x0 = np.array([0.1, -0.2, 0.3, 0.0, 0.0, 0.0])
     P0 = np.diag([1.0] * 3 + [25.0] * 3)
     w = np.ones(len(d))
-    xp, Pp, xf, Pf = K.forward_filter(t, start, n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0)
+    xp, Pp, xf, Pf = K.forward_filter(t, start, n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0, *_no_fix(len(t)))
     C = K.rts_gains(t, q, Pp, Pf)
     xs, Ps = K.rts(xp, Pp, xf, Pf, C)
     # the same model in GTSAM: nonlinear-graph form (for Marginals) and linear form (one elimination)
@@ -129,12 +133,14 @@ def test_fixed_lag_pass_is_the_posterior_given_the_data_so_far():
     x0 = np.zeros(6)
     P0 = np.diag([1.0] * 3 + [25.0] * 3)
     w = np.ones(len(d))
-    xp, Pp, xf, Pf = K.forward_filter(t, start, n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0)
+    xp, Pp, xf, Pf = K.forward_filter(t, start, n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0, *_no_fix(len(t)))
     C = K.rts_gains(t, q, Pp, Pf)
     e = 9
     xo, Po = K.lagged(xp, Pp, xf, Pf, C, np.array([e, e]), np.array([4, e]))
     # the batch smoother over nodes <= e alone
-    xp2, Pp2, xf2, Pf2 = K.forward_filter(t[: e + 1], start[: e + 2], n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0)
+    xp2, Pp2, xf2, Pf2 = K.forward_filter(
+        t[: e + 1], start[: e + 2], n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0, *_no_fix(e + 1)
+    )
     xs2, Ps2 = K.rts(xp2, Pp2, xf2, Pf2, K.rts_gains(t[: e + 1], q, Pp2, Pf2))
     np.testing.assert_allclose(xo[0], xs2[4], atol=1e-12)
     np.testing.assert_allclose(Po[0], Ps2[4], atol=1e-12 * np.abs(Ps2[4]).max() + 1e-18)

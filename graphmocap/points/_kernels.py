@@ -146,7 +146,58 @@ def _scalar_update(x, P, n0, n1, n2, d, var):
 
 
 @njit(cache=True)
-def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters):
+def consensus_weights(pn, pd, ps, lo, hi, c, w):
+    """Set ``w[lo:hi]`` to the largest set of planes that agree on one point (1 inside, 0 outside).
+
+    Every well-conditioned triple among the first 20 planes gives a point (Cramer's rule); a plane agrees when
+    ``|n·p − d| <= c σ``. The triple with the most agreeing planes wins (ties: the smaller sum of squared
+    whitened residuals). Used where the prediction cannot be trusted (first fix, prior conflict), so that a
+    few wrong IDs cannot pull the start of the robust re-weighting.
+    """
+    m = min(hi - lo, 20)
+    best_n = -1
+    best_cost = 0.0
+    bp0, bp1, bp2 = 0.0, 0.0, 0.0
+    for a in range(lo, lo + m):
+        for b in range(a + 1, lo + m):
+            for e in range(b + 1, lo + m):
+                # det [n_a; n_b; n_e]
+                c0 = pn[b, 1] * pn[e, 2] - pn[b, 2] * pn[e, 1]
+                c1 = pn[b, 2] * pn[e, 0] - pn[b, 0] * pn[e, 2]
+                c2 = pn[b, 0] * pn[e, 1] - pn[b, 1] * pn[e, 0]
+                det = pn[a, 0] * c0 + pn[a, 1] * c1 + pn[a, 2] * c2
+                if abs(det) < 0.05:
+                    continue
+                # p = (d_a (n_b × n_e) + d_b (n_e × n_a) + d_e (n_a × n_b)) / det
+                q0 = pn[e, 1] * pn[a, 2] - pn[e, 2] * pn[a, 1]
+                q1 = pn[e, 2] * pn[a, 0] - pn[e, 0] * pn[a, 2]
+                q2 = pn[e, 0] * pn[a, 1] - pn[e, 1] * pn[a, 0]
+                r0 = pn[a, 1] * pn[b, 2] - pn[a, 2] * pn[b, 1]
+                r1 = pn[a, 2] * pn[b, 0] - pn[a, 0] * pn[b, 2]
+                r2 = pn[a, 0] * pn[b, 1] - pn[a, 1] * pn[b, 0]
+                p0 = (pd[a] * c0 + pd[b] * q0 + pd[e] * r0) / det
+                p1 = (pd[a] * c1 + pd[b] * q1 + pd[e] * r1) / det
+                p2 = (pd[a] * c2 + pd[b] * q2 + pd[e] * r2) / det
+                n_in = 0
+                cost = 0.0
+                for i in range(lo, hi):
+                    u = (pn[i, 0] * p0 + pn[i, 1] * p1 + pn[i, 2] * p2 - pd[i]) / ps[i]
+                    if abs(u) <= c:
+                        n_in += 1
+                        cost += u * u
+                if n_in > best_n or (n_in == best_n and cost < best_cost):
+                    best_n, best_cost = n_in, cost
+                    bp0, bp1, bp2 = p0, p1, p2
+    if best_n < 3:
+        return False
+    for i in range(lo, hi):
+        u = (pn[i, 0] * bp0 + pn[i, 1] * bp1 + pn[i, 2] * bp2 - pd[i]) / ps[i]
+        w[i] = 1.0 if abs(u) <= c else 0.0
+    return True
+
+
+@njit(cache=True)
+def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate):
     """Kalman filter over the nodes of one marker.
 
     Parameters
@@ -160,6 +211,12 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters):
         kept fixed when 0
     q : PSD (m²/s³); x0 : (6,) and P0 : (6, 6) the prior at node 0
     kind, c : kernel id and threshold
+    gate : prior-conflict gate (with ``robust_iters > 0``): where a node has at least 3 planes and more than half
+        of them are farther than ``gate`` predicted spreads from the prediction (``|r| > gate·sqrt(σ² + n P⁻ nᵀ)``),
+        the prediction, not the planes, is wrong (the single ``q`` was too stiff for this stretch of motion):
+        the steps since the last node with planes are predicted again with ``α q``,
+        ``α = 4·median((r² − σ²)/(n P⁻ nᵀ))`` (so that a majority of wrong IDs is needed to move it; the RTS gains
+        ``C = P Φᵀ P⁻⁻¹`` stay consistent since ``Φ`` does not depend on ``q``); ``0`` disables
 
     Returns
     -------
@@ -174,14 +231,47 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters):
     Q = np.empty((6, 6))
     x = x0.copy()
     P = P0.copy()
+    last = -1  # last node with an accepted plane
     for j in range(J):
+        lo, hi = start[j], start[j + 1]
         if j > 0:
             transition(t[j] - t[j - 1], q, Phi, Q)
             x = _mv(Phi, xf[j - 1])  # x⁻ = Φ x
             P = _mmt(_mm(Phi, Pf[j - 1]), Phi) + Q  # P⁻ = Φ P Φᵀ + Q
+        distrust = last < 0  # no measured node yet: the prediction is only the weak prior
+        if gate > 0.0 and robust_iters > 0 and hi - lo >= 3:
+            ratios = np.empty(hi - lo)
+            n_far = 0
+            for i in range(lo, hi):
+                n0, n1, n2 = pn[i, 0], pn[i, 1], pn[i, 2]
+                r = n0 * x[0] + n1 * x[1] + n2 * x[2] - pd[i]
+                s = 0.0
+                for a in range(3):
+                    s += pn[i, a] * (P[a, 0] * n0 + P[a, 1] * n1 + P[a, 2] * n2)
+                if r * r > gate * gate * (ps[i] ** 2 + s):
+                    n_far += 1
+                ratios[i - lo] = (r * r - ps[i] ** 2) / max(s, 1e-300)  # (r² − σ²)/(n P⁻ nᵀ)
+            if 2 * n_far > hi - lo and last >= 0:
+                alpha = 4.0 * np.median(ratios)
+                if alpha > 1.0:  # predict again from the last measured node with α q on every step since
+                    xk = xf[last].copy()
+                    Pk = Pf[last].copy()
+                    for k in range(last + 1, j + 1):
+                        transition(t[k] - t[k - 1], q * alpha, Phi, Q)
+                        xk = _mv(Phi, xk)
+                        Pk = _mmt(_mm(Phi, Pk), Phi) + Q  # P⁻ = Φ P Φᵀ + α Q
+                        if k < j:
+                            xp[k] = xk
+                            Pp[k] = Pk
+                            xf[k] = xk
+                            Pf[k] = Pk
+                    x = xk
+                    P = Pk
+                    distrust = True
+        if distrust and robust_iters > 0 and hi - lo >= 4:
+            consensus_weights(pn, pd, ps, lo, hi, 3.0 * c, w)
         xp[j] = x
         Pp[j] = P
-        lo, hi = start[j], start[j + 1]
         xu = x.copy()
         Pu = P.copy()
         for it in range(robust_iters + 1):
@@ -212,6 +302,10 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters):
                 robust_iters = it + 1  # one more update with the settled weights, then stop
         xf[j] = xu
         Pf[j] = Pu
+        for i in range(lo, hi):
+            if w[i] >= 0.1:  # a node whose planes were all rejected does not anchor the re-prediction
+                last = j
+                break
     return xp, Pp, xf, Pf
 
 

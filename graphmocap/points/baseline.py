@@ -43,7 +43,8 @@ def solve_frames(
     Returns
     -------
     dict with ``position`` (F, 3) (NaN where failed), ``std`` (F, 3), ``solved`` (F,) bool, ``used``,
-    ``rejected`` (F,) int, ``keep`` (N,) bool (planes kept), ``reason`` (F,) str.
+    ``rejected`` (F,) int, ``keep`` (N,) bool (planes kept), ``reason`` (F,) str, ``chi2`` (F,) the sum of
+    squared whitened residuals of the kept planes (``used − 3`` degrees of freedom).
     """
     F = n_frames
     N = len(frame)
@@ -98,7 +99,11 @@ def solve_frames(
     reason[ill] = f"ill-conditioned planes (cond > {cfg.max_cond:g})"
     pos[~ok] = np.nan
     rejected = np.bincount(frame, weights=(~keep).astype(float), minlength=F).astype(np.int64)
+    with np.errstate(invalid="ignore"):
+        z = np.where(keep, (np.einsum("ij,ij->i", normal, pos[frame]) - offset) / sigma, 0.0)
+    chi2 = np.bincount(frame, weights=np.nan_to_num(z) ** 2, minlength=F)  # Σ ((n·p − d)/σ)² of the kept planes
     return {
+        "chi2": chi2,
         "position": pos,
         "std": std,
         "solved": ok,

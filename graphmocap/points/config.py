@@ -54,6 +54,10 @@ class PointsConfig:
         Robust re-weighting rounds (at most) of each node's update in the forward filter.
     q_floor : float, default 1e-5
         Smallest ``q`` that ``auto`` returns.
+    prior_gate : float, default 5.0
+        Forward filter: where more than half of a node's planes (at least 3) lie farther than this many predicted
+        spreads from the motion prior's prediction, the prediction is loosened (the single ``q`` is too stiff
+        for that stretch of motion, e.g. after a gap; :func:`graphmocap.points._kernels.forward_filter`). 0 disables.
     """
 
     min_planes: int = 3
@@ -74,6 +78,7 @@ class PointsConfig:
     irls_iterations: int = 10
     update_iterations: int = 10
     q_floor: float = 1e-5
+    prior_gate: float = 5.0
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:

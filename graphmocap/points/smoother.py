@@ -200,7 +200,9 @@ def smooth_marker(
     kind = K.KERNEL_IDS[cfg.kernel]
     c = float(cfg.kernel_param)
     robust = 0 if cfg.kernel == "none" else int(cfg.update_iterations)
-    xp, Pp, xf, Pf = K.forward_filter(nodes.t, nodes.start, pn, pd, ps, w, q, x0, P0, kind, c, robust)
+    gate = float(cfg.prior_gate)
+    filt = (nodes.t, nodes.start, pn, pd, ps)
+    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate)
     iterations = 1
     converged = True
     info: dict = {"q": float(q)}
@@ -208,7 +210,7 @@ def smooth_marker(
         converged = cfg.kernel == "none"
         for it in range(max(1, int(cfg.irls_iterations))):
             if it > 0:
-                xp, Pp, xf, Pf = K.forward_filter(nodes.t, nodes.start, pn, pd, ps, w, q, x0, P0, kind, c, 0)
+                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate)
             C = K.rts_gains(nodes.t, q, Pp, Pf)
             xs, Ps = K.rts(xp, Pp, xf, Pf, C)
             iterations = it + 1
