@@ -171,3 +171,15 @@ def test_run_method_points_and_evaluate():
     ev = evaluate_points(res, take)
     assert ev["all"]["frames"] == 150 and np.isfinite(ev["all"]["crlb_ratio_median"])
     assert parse_markers(" 4, 2 ") == [4, 2] and parse_markers(None) is None
+
+
+def test_evaluate_result_dispatches_points():
+    from graphmocap.tools.evaluate import evaluate_result
+
+    traj = rigid_traj(20, 3)
+    take = marker_take(traj, body_truth=True)
+    res = track_points(take, "baseline")
+    ev = evaluate_result(res, take.truth, take)
+    assert ev["all"]["frames"] == 60 and ev["all"]["max_mm"] < 1e-6
+    with pytest.raises(ValueError, match="needs the take"):
+        evaluate_result(res, take.truth)

@@ -239,7 +239,7 @@ def test_failed_beyond_max_predicted_s_and_realtime_status():
     vis = np.zeros((F, 1, 8), bool)
     vis[:20] = True  # seen for 0.1 s, then never again
     take = marker_take(traj, visible=vis, noise_px=0.05, rng=np.random.default_rng(10))
-    cfg = PointsConfig(max_predicted_s=0.25)
+    cfg = PointsConfig(max_predicted_s=0.25, max_predicted_std_m=1.0)
     for method in ("batch", "fixed-lag"):
         tr = track_points(take, method, cfg).tracks[1]
         lost = take.frame_times - take.frame_times[19] > 0.25
@@ -248,6 +248,11 @@ def test_failed_beyond_max_predicted_s_and_realtime_status():
         assert tr.reason[-1].startswith("more than 0.25 s")
     rt = tr.extra["realtime_status"]
     assert rt[0] == "solved" and np.all(rt[lost] == "failed")
+    # the std rule: a prediction more uncertain than max_predicted_std_m is no estimate either
+    tr = track_points(take, "batch", PointsConfig(max_predicted_s=0.25, max_predicted_std_m=1e-3)).tracks[1]
+    pred = tr.status == "predicted"
+    assert pred.any() and np.all(np.max(tr.std[pred], axis=1) <= 1e-3)
+    assert (tr.status == "failed").sum() > lost.sum()
 
 
 def test_q_auto_recovers_the_psd_of_a_wnoa_walk():

@@ -146,8 +146,9 @@ def _scalar_update(x, P, n0, n1, n2, d, var):
 
 
 @njit(cache=True)
-def consensus_weights(pn, pd, ps, lo, hi, c, w):
-    """Set ``w[lo:hi]`` to the largest set of planes that agree on one point (1 inside, 0 outside).
+def consensus_weights(pn, pd, ps, lo, hi, c, w, min_count):
+    """The largest set of planes of ``lo:hi`` that agree on one point; when it has at least ``min_count`` planes,
+    ``w[lo:hi]`` is set to it (1 inside, 0 outside). Returns its size.
 
     Every well-conditioned triple among the first 20 planes gives a point (Cramer's rule); a plane agrees when
     ``|n·p − d| <= c σ``. The triple with the most agreeing planes wins (ties: the smaller sum of squared
@@ -188,12 +189,12 @@ def consensus_weights(pn, pd, ps, lo, hi, c, w):
                 if n_in > best_n or (n_in == best_n and cost < best_cost):
                     best_n, best_cost = n_in, cost
                     bp0, bp1, bp2 = p0, p1, p2
-    if best_n < 3:
-        return False
+    if best_n < min_count:
+        return best_n
     for i in range(lo, hi):
         u = (pn[i, 0] * bp0 + pn[i, 1] * bp1 + pn[i, 2] * bp2 - pd[i]) / ps[i]
         w[i] = 1.0 if abs(u) <= c else 0.0
-    return True
+    return best_n
 
 
 @njit(cache=True)
@@ -211,8 +212,9 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
         kept fixed when 0
     q : PSD (m²/s³); x0 : (6,) and P0 : (6, 6) the prior at node 0
     kind, c : kernel id and threshold
-    gate : prior-conflict gate (with ``robust_iters > 0``): where a node has at least 3 planes and more than half
-        of them are farther than ``gate`` predicted spreads from the prediction (``|r| > gate·sqrt(σ² + n P⁻ nᵀ)``),
+    gate : prior-conflict gate (with ``robust_iters > 0``): where a node has at least 4 planes, more than half
+        of them are farther than ``gate`` predicted spreads from the prediction (``|r| > gate·sqrt(σ² + n P⁻ nᵀ)``)
+        and a majority (at least 4) agree on one point (:func:`consensus_weights`, which then starts the weights),
         the prediction, not the planes, is wrong (the single ``q`` was too stiff for this stretch of motion):
         the steps since the last node with planes are predicted again with ``α q``,
         ``α = 4·median((r² − σ²)/(n P⁻ nᵀ))`` (so that a majority of wrong IDs is needed to move it; the RTS gains
@@ -238,23 +240,31 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
             transition(t[j] - t[j - 1], q, Phi, Q)
             x = _mv(Phi, xf[j - 1])  # x⁻ = Φ x
             P = _mmt(_mm(Phi, Pf[j - 1]), Phi) + Q  # P⁻ = Φ P Φᵀ + Q
-        distrust = last < 0  # no measured node yet: the prediction is only the weak prior
-        if gate > 0.0 and robust_iters > 0 and hi - lo >= 3:
-            ratios = np.empty(hi - lo)
-            n_far = 0
-            for i in range(lo, hi):
-                n0, n1, n2 = pn[i, 0], pn[i, 1], pn[i, 2]
-                r = n0 * x[0] + n1 * x[1] + n2 * x[2] - pd[i]
-                s = 0.0
-                for a in range(3):
-                    s += pn[i, a] * (P[a, 0] * n0 + P[a, 1] * n1 + P[a, 2] * n2)
-                if r * r > gate * gate * (ps[i] ** 2 + s):
-                    n_far += 1
-                ratios[i - lo] = (r * r - ps[i] ** 2) / max(s, 1e-300)  # (r² − σ²)/(n P⁻ nᵀ)
-            if 2 * n_far > hi - lo and last >= 0:
+        if robust_iters > 0 and hi - lo >= 4:
+            if last < 0:  # no measured node yet: the prediction is only the weak prior
+                consensus_weights(pn, pd, ps, lo, hi, 3.0 * c, w, 4)
+            elif gate > 0.0:
+                ratios = np.empty(hi - lo)
+                n_far = 0
+                for i in range(lo, hi):
+                    n0, n1, n2 = pn[i, 0], pn[i, 1], pn[i, 2]
+                    r = n0 * x[0] + n1 * x[1] + n2 * x[2] - pd[i]
+                    s = 0.0
+                    for a in range(3):
+                        s += pn[i, a] * (P[a, 0] * n0 + P[a, 1] * n1 + P[a, 2] * n2)
+                    if r * r > gate * gate * (ps[i] ** 2 + s):
+                        n_far += 1
+                    ratios[i - lo] = (r * r - ps[i] ** 2) / max(s, 1e-300)  # (r² − σ²)/(n P⁻ nᵀ)
                 alpha = 4.0 * np.median(ratios)
-                if alpha > 1.0:  # predict again from the last measured node with α q on every step since
-                    xk = xf[last].copy()
+                # a prior conflict needs a majority of the planes far from the prediction AND agreeing among
+                # themselves (at least 4 on one point): a few wrong IDs cannot loosen the prior
+                need = max(4, (hi - lo) // 2 + 1)
+                if (
+                    2 * n_far > hi - lo
+                    and alpha > 1.0
+                    and consensus_weights(pn, pd, ps, lo, hi, 3.0 * c, w, need) >= need
+                ):
+                    xk = xf[last].copy()  # predict again from the last measured node with α q on every step since
                     Pk = Pf[last].copy()
                     for k in range(last + 1, j + 1):
                         transition(t[k] - t[k - 1], q * alpha, Phi, Q)
@@ -267,9 +277,6 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
                             Pf[k] = Pk
                     x = xk
                     P = Pk
-                    distrust = True
-        if distrust and robust_iters > 0 and hi - lo >= 4:
-            consensus_weights(pn, pd, ps, lo, hi, 3.0 * c, w)
         xp[j] = x
         Pp[j] = P
         xu = x.copy()

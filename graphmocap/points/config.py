@@ -46,6 +46,9 @@ class PointsConfig:
     max_predicted_s : float, default 0.5
         A frame farther than this from the nearest ``solved`` frame (within the data the output may use) is
         ``failed``: the prior alone no longer says where the marker is.
+    max_predicted_std_m : float, default 0.01
+        A ``predicted`` frame whose largest reported std (x, y or z) exceeds this (m) is ``failed``: the prior
+        alone no longer places the marker usefully (a marker out of view for a while).
     flag_weight : float, default 0.1
         A plane whose final robust weight is below this counts as rejected.
     irls_iterations : int, default 10
@@ -74,6 +77,7 @@ class PointsConfig:
     prior_position_sigma_m: float = 1.0
     prior_velocity_sigma: float = 5.0
     max_predicted_s: float = 0.5
+    max_predicted_std_m: float = 0.01
     flag_weight: float = 0.1
     irls_iterations: int = 10
     update_iterations: int = 10
@@ -94,7 +98,7 @@ class PointsConfig:
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"points setting {name} must be positive, got {v}")
-        for name in ("prior_velocity_sigma", "max_predicted_s", "q_floor"):
+        for name in ("prior_velocity_sigma", "max_predicted_s", "q_floor", "max_predicted_std_m"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"points setting {name} must be positive, got {v}")

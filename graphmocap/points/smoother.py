@@ -143,13 +143,22 @@ def frame_status(
     return status, dist
 
 
+def _too_uncertain(status: np.ndarray, std: np.ndarray, cfg: PointsConfig) -> np.ndarray:
+    """``predicted`` frames whose largest std exceeds ``max_predicted_std_m`` become ``failed``."""
+    out = status.copy()
+    out[(status == "predicted") & ~(np.max(std, axis=1) <= cfg.max_predicted_std_m)] = "failed"
+    return out
+
+
 def _reasons(status: np.ndarray, count: np.ndarray, inl: np.ndarray, cfg: PointsConfig) -> np.ndarray:
     reason = np.full(len(status), "", dtype="<U64")
     pred = status == "predicted"
     reason[pred & (count == 0)] = "no planes: motion prior"
     reason[pred & (count > 0) & (inl < cfg.min_planes)] = f"fewer than {cfg.min_planes} planes: motion prior"
     reason[pred & (inl >= cfg.min_planes)] = "ill-conditioned planes: motion prior"
-    reason[status == "failed"] = f"more than {cfg.max_predicted_s:g} s from a solved frame"
+    reason[status == "failed"] = (
+        f"more than {cfg.max_predicted_s:g} s from a solved frame or std above {cfg.max_predicted_std_m:g} m"
+    )
     return reason
 
 
@@ -241,6 +250,7 @@ def smooth_marker(
     status, _ = frame_status(solved, T, horizon, cfg.max_predicted_s)
     pos = X[:, :3].copy()
     std = np.sqrt(np.clip(np.diagonal(Pm[:, :3, :3], axis1=1, axis2=2), 0, None))
+    status = _too_uncertain(status, std, cfg)
     bad = status == "failed"
     pos[bad] = np.nan
     std[bad] = np.nan
@@ -258,6 +268,7 @@ def smooth_marker(
         st_r, _ = frame_status(solved, T, np.arange(F), cfg.max_predicted_s)
         pr = Xr[:, :3].copy()
         sr = np.sqrt(np.clip(np.diagonal(Pr[:, :3, :3], axis1=1, axis2=2), 0, None))
+        st_r = _too_uncertain(st_r, sr, cfg)
         pr[st_r == "failed"] = np.nan
         sr[st_r == "failed"] = np.nan
         track.extra = {"realtime_position": pr, "realtime_std": sr, "realtime_status": st_r}

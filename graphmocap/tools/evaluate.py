@@ -8,6 +8,7 @@ from graphmocap.core.crlb import frame_bounds
 from graphmocap.core.metrics import crlb_ratio_stats, summarize
 from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.points.result import PointsResult
 
 __all__ = ["evaluate_result", "evaluate_track"]
 
@@ -22,15 +23,23 @@ def evaluate_track(track: BodyTrack, truth: np.ndarray, bound_m: np.ndarray | No
     return out
 
 
-def evaluate_result(result: TrackResult, truth: dict[str, np.ndarray], take: Take | None = None) -> dict:
+def evaluate_result(result: TrackResult | PointsResult, truth: dict[str, np.ndarray], take: Take | None = None) -> dict:
     """Per-body error statistics of ``result`` against ``truth`` (body name → (F, 7)).
 
     With ``take`` (the take the result was tracked on) each body also gets the CRLB-ratio statistics.
 
     Returns
     -------
-    ``{"method": str, "bodies": {name: summary}}``; bodies without truth are skipped.
+    ``{"method": str, "bodies": {name: summary}}``; bodies without truth are skipped. A
+    :class:`~graphmocap.points.result.PointsResult` (``track --points``) is evaluated against the marker truth
+    instead (:func:`graphmocap.tools.points.evaluate_points`, needs ``take``).
     """
+    if isinstance(result, PointsResult):
+        if take is None:
+            raise ValueError("evaluating a points result needs the take (its body truth gives the marker truth)")
+        from graphmocap.tools.points import evaluate_points
+
+        return evaluate_points(result, take)
     bodies = {}
     for name, track in result.tracks.items():
         if name in truth:
