@@ -75,7 +75,7 @@ def test_plane_factors_numerical_jacobian(s):
 
 
 def _no_fix(J: int) -> tuple:
-    return (0.0,)
+    return (0.0, 0.0)
 
 
 def _random_chain(rng, J=25, strobe=True):

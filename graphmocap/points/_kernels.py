@@ -198,7 +198,7 @@ def consensus_weights(pn, pd, ps, lo, hi, c, w, min_count):
 
 
 @njit(cache=True)
-def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate):
+def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate, gate_after_s):
     """Kalman filter over the nodes of one marker.
 
     Parameters
@@ -219,6 +219,9 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
         the steps since the last node with planes are predicted again with ``α q``,
         ``α = 4·median((r² − σ²)/(n P⁻ nᵀ))`` (so that a majority of wrong IDs is needed to move it; the RTS gains
         ``C = P Φᵀ P⁻⁻¹`` stay consistent since ``Φ`` does not depend on ``q``); ``0`` disables
+    gate_after_s : the gate applies only after this long without an accepted plane (s): a prior that was just
+        confirmed is not loosened, so that a label swap in one frame (all its planes agreeing on the other
+        marker) is rejected rather than followed
 
     Returns
     -------
@@ -243,7 +246,7 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
         if robust_iters > 0 and hi - lo >= 4:
             if last < 0:  # no measured node yet: the prediction is only the weak prior
                 consensus_weights(pn, pd, ps, lo, hi, 3.0 * c, w, 4)
-            elif gate > 0.0:
+            elif gate > 0.0 and t[j] - t[last] > gate_after_s:
                 ratios = np.empty(hi - lo)
                 n_far = 0
                 for i in range(lo, hi):

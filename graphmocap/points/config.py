@@ -60,7 +60,8 @@ class PointsConfig:
     prior_gate : float, default 5.0
         Forward filter: where more than half of a node's planes (at least 3) lie farther than this many predicted
         spreads from the motion prior's prediction, the prediction is loosened (the single ``q`` is too stiff
-        for that stretch of motion, e.g. after a gap; :func:`graphmocap.points._kernels.forward_filter`). 0 disables.
+        for that stretch of motion, e.g. after a gap; :func:`graphmocap.points._kernels.forward_filter`). Only after at
+        least one frame without an accepted plane, so that a one-frame label swap is rejected. 0 disables.
     """
 
     min_planes: int = 3

@@ -210,8 +210,9 @@ def smooth_marker(
     c = float(cfg.kernel_param)
     robust = 0 if cfg.kernel == "none" else int(cfg.update_iterations)
     gate = float(cfg.prior_gate)
+    gate_after = 1.5 * float(np.median(np.diff(T))) if F > 1 else 0.0  # at least one frame without an accepted plane
     filt = (nodes.t, nodes.start, pn, pd, ps)
-    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate)
+    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate, gate_after)
     iterations = 1
     converged = True
     info: dict = {"q": float(q)}
@@ -219,7 +220,7 @@ def smooth_marker(
         converged = cfg.kernel == "none"
         for it in range(max(1, int(cfg.irls_iterations))):
             if it > 0:
-                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate)
+                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate, gate_after)
             C = K.rts_gains(nodes.t, q, Pp, Pf)
             xs, Ps = K.rts(xp, Pp, xf, Pf, C)
             iterations = it + 1
