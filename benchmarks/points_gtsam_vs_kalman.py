@@ -45,7 +45,7 @@ def main() -> None:
 
     def kalman():
         w = np.ones(J * m)
-        xp, Pp, xf, Pf = K.forward_filter(t, start, n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0, 0.0, 0.0)
+        xp, Pp, xf, Pf = K.forward_filter(t, start, n, d, s, w, q, x0, P0, K.K_NONE, 3.0, 0, 0.0, 0.0, 0.0)
         return K.rts(xp, Pp, xf, Pf, K.rts_gains(t, q, Pp, Pf))
 
     def gtsam_linear():

@@ -75,7 +75,7 @@ def test_plane_factors_numerical_jacobian(s):
 
 
 def _no_fix(J: int) -> tuple:
-    return (0.0, 0.0)
+    return (0.0, 0.0, 0.0)
 
 
 def _random_chain(rng, J=25, strobe=True):
@@ -266,3 +266,21 @@ def test_q_auto_recovers_the_psd_of_a_wnoa_walk():
     pos = x[:, :3] + 1e-6 * rng.standard_normal((F, 3))
     est = estimate_q(np.arange(F) * dt, pos, np.ones(F, bool), 1e-5)
     assert 0.5 * q < est < 2.0 * q
+
+
+def test_a_one_frame_label_swap_is_rejected():
+    """All planes of two markers exchanged in one frame (they agree with each other, not with the motion)."""
+    F = 60
+    traj = smooth_traj(F, 2, seed=12)
+    swap = [(30, c, 1, 2) for c in range(8)] + [(30, c, 2, 1) for c in range(8)]
+    take = marker_take(traj, noise_px=0.05, rng=np.random.default_rng(13), wrong=swap)
+    base = track_points(take, "baseline")
+    assert np.linalg.norm(base.tracks[1].position[30] - traj[30, 0]) > 0.01  # the per-frame rule follows the swap
+    for method in ("batch", "fixed-lag"):
+        res = track_points(take, method)
+        for m in (1, 2):
+            tr = res.tracks[m]
+            assert tr.status[30] == "predicted" and tr.planes_used[30] == 0, (method, m)
+            assert np.linalg.norm(tr.position[30] - traj[30, m - 1]) < 5e-4, method
+            if method == "fixed-lag":
+                assert np.linalg.norm(tr.extra["realtime_position"][30] - traj[30, m - 1]) < 5e-4

@@ -198,7 +198,7 @@ def consensus_weights(pn, pd, ps, lo, hi, c, w, min_count):
 
 
 @njit(cache=True)
-def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate, gate_after_s):
+def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate, gate_after_s, w_cut):
     """Kalman filter over the nodes of one marker.
 
     Parameters
@@ -219,6 +219,8 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
         the steps since the last node with planes are predicted again with ``α q``,
         ``α = 4·median((r² − σ²)/(n P⁻ nᵀ))`` (so that a majority of wrong IDs is needed to move it; the RTS gains
         ``C = P Φᵀ P⁻⁻¹`` stay consistent since ``Φ`` does not depend on ``q``); ``0`` disables
+    w_cut : planes whose weight is below this are left out entirely (a rejected plane: the Cauchy weight never
+        reaches zero, and eight planes of weight 1e-4 five centimetres off still pull a millimetre); 0 keeps all
     gate_after_s : the gate applies only after this long without an accepted plane (s): a prior that was just
         confirmed is not loosened, so that a label swap in one frame (all its planes agreeing on the other
         marker) is rejected rather than followed
@@ -284,13 +286,14 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
         Pp[j] = P
         xu = x.copy()
         Pu = P.copy()
-        for it in range(robust_iters + 1):
+        n_iter = robust_iters
+        for it in range(n_iter + 1):
             xu = x.copy()
             Pu = P.copy()
             for i in range(lo, hi):
-                if w[i] > 1e-12:
+                if w[i] > 1e-12 and w[i] >= w_cut:
                     _scalar_update(xu, Pu, pn[i, 0], pn[i, 1], pn[i, 2], pd[i], ps[i] ** 2 / w[i])
-            if it == robust_iters or hi == lo:
+            if it == n_iter or hi == lo:
                 break
             moved = 0.0
             for i in range(lo, hi):
@@ -300,7 +303,7 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
                 for a in range(3):
                     s += pn[i, a] * (Pu[a, 0] * n0 + Pu[a, 1] * n1 + Pu[a, 2] * n2)
                 sig2 = ps[i] ** 2
-                if w[i] > 1e-12:  # leave this plane out: r₋ = r v/(v − s), s₋ = s v/(v − s), v = σ²/w
+                if w[i] > 1e-12 and w[i] >= w_cut:  # leave this plane out: r₋ = r v/(v − s), s₋ = s v/(v − s), v = σ²/w
                     v = sig2 / w[i]
                     den = max(v - s, 1e-12 * v)
                     r = r * v / den
@@ -309,7 +312,7 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
                 moved = max(moved, abs(wn - w[i]))
                 w[i] = wn
             if moved < 1e-4:
-                robust_iters = it + 1  # one more update with the settled weights, then stop
+                n_iter = it + 1  # one more update with the settled weights, then stop
         xf[j] = xu
         Pf[j] = Pu
         for i in range(lo, hi):

@@ -12,6 +12,8 @@ The solution for fixed weights is the Kalman filter + Rauch–Tung–Striebel sm
 ``Σ_planes w (n·p − d)²/σ² + Σ_steps ‖x_{j+1} − Φ x_j‖²_Q + prior`` — the graph GTSAM would solve, since every
 factor is linear — in O(nodes) time. Robust kernels are iteratively re-weighted least squares:
 
+* a plane whose weight falls below ``flag_weight`` is left out (counted in ``planes_rejected``): a truncated
+  kernel, since the Cauchy weight never reaches zero;
 * ``batch``: a causal robust pass gives the first weights, then re-weighting from the smoothed residuals
   ``u = (n·p − d)/σ`` until no weight moves by more than 1e-6 (at most ``irls_iterations``);
 * ``fixed-lag``: causal weights (each node's planes re-weighted from their residual at the node's
@@ -210,9 +212,10 @@ def smooth_marker(
     c = float(cfg.kernel_param)
     robust = 0 if cfg.kernel == "none" else int(cfg.update_iterations)
     gate = float(cfg.prior_gate)
+    cut = 0.0 if cfg.kernel == "none" else float(cfg.flag_weight)  # planes counted as rejected are left out
     gate_after = 1.5 * float(np.median(np.diff(T))) if F > 1 else 0.0  # at least one frame without an accepted plane
     filt = (nodes.t, nodes.start, pn, pd, ps)
-    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate, gate_after)
+    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate, gate_after, cut)
     iterations = 1
     converged = True
     info: dict = {"q": float(q)}
@@ -220,7 +223,7 @@ def smooth_marker(
         converged = cfg.kernel == "none"
         for it in range(max(1, int(cfg.irls_iterations))):
             if it > 0:
-                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate, gate_after)
+                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate, gate_after, cut)
             C = K.rts_gains(nodes.t, q, Pp, Pf)
             xs, Ps = K.rts(xp, Pp, xf, Pf, C)
             iterations = it + 1
