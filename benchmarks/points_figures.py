@@ -115,6 +115,7 @@ def take_figures(name: str, duration: float | None) -> dict | None:
         dist[m] = np.minimum(np.abs(T - T[prev]), np.abs(T[nxt] - T))
     for meth, res in results.items():
         errs, ratio, common, few, solved_err = [], [], [], {b: [] for b in GAP_BINS}, []
+        none = {b: [] for b in GAP_BINS}
         n_est = 0
         for m in ids:
             tr = res.tracks[m]
@@ -128,10 +129,11 @@ def take_figures(name: str, duration: float | None) -> dict | None:
             common.append(e[ok & fix[m]])
             solved_err.append(e[ok & (tr.status == "solved")])
             one_two = ok & (n_planes[m] >= 1) & (n_planes[m] <= 2)
+            zero = ok & (n_planes[m] == 0)
             for lo, hi in GAP_BINS:
-                few[(lo, hi)].append(
-                    e[one_two & (dist[m] > lo) & (dist[m] <= hi)] if lo > 0 else e[one_two & (dist[m] <= hi)]
-                )
+                inbin = ((dist[m] > lo) if lo > 0 else (dist[m] >= 0)) & (dist[m] <= hi)
+                few[(lo, hi)].append(e[one_two & inbin])
+                none[(lo, hi)].append(e[zero & inbin])
         r = np.concatenate(ratio) if ratio else np.zeros(0)
         solved_med = float(np.median(np.concatenate(solved_err))) if np.concatenate(solved_err).size else float("nan")
         out["methods"][meth] = {
@@ -144,6 +146,7 @@ def take_figures(name: str, duration: float | None) -> dict | None:
             "one_two_planes": {
                 f"{lo * 1e3:g}-{hi * 1e3:g} ms": _stats(np.concatenate(v)) for (lo, hi), v in few.items()
             },
+            "no_planes": {f"{lo * 1e3:g}-{hi * 1e3:g} ms": _stats(np.concatenate(v)) for (lo, hi), v in none.items()},
             "seconds": res.seconds,
             "marker_frames_per_s": F * len(ids) / res.seconds if res.seconds > 0 else None,
         }
@@ -197,6 +200,32 @@ def print_tables(rows: list[dict]) -> None:
             print(
                 f"| {r['take']} | {r['frames_one_two_planes']} | {m} | {' | '.join(cells)} | {_f(s['solved_median_mm'])} | {tgt} |"
             )
+    print("\n### Frames with no plane (the smoothers' prediction), by distance to the nearest fix\n")
+    print("| take | 0-plane frames | method | <= 30 ms: n, median / p95 mm | 30–100 ms | > 100 ms |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        if not r["frames_no_planes"]:
+            continue
+        for m in ("fixed-lag", "fixed-lag-realtime", "batch"):
+            s = r["methods"][m]
+            cells = [
+                f"{v['n']}: {_f(v['median_mm'])} / {_f(v['p95_mm'])}" if v["n"] else "0"
+                for v in s["no_planes"].values()
+            ]
+            print(f"| {r['take']} | {r['frames_no_planes']} | {m} | {' | '.join(cells)} |")
+    print("\n### Frames with no plane (the smoothers' prediction), by distance to the nearest fix\n")
+    print("| take | 0-plane frames | method | <= 30 ms: n, median / p95 mm | 30–100 ms | > 100 ms |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        if not r["frames_no_planes"]:
+            continue
+        for m in ("fixed-lag", "fixed-lag-realtime", "batch"):
+            s = r["methods"][m]
+            cells = [
+                f"{v['n']}: {_f(v['median_mm'])} / {_f(v['p95_mm'])}" if v["n"] else "0"
+                for v in s["no_planes"].values()
+            ]
+            print(f"| {r['take']} | {r['frames_no_planes']} | {m} | {' | '.join(cells)} |")
     print("\n### Speed: marker-frames per second (wall clock, one process)\n")
     print("| take | markers × frames | baseline | fixed-lag | batch |")
     print("|---|---|---|---|---|")
