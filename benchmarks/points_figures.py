@@ -213,19 +213,6 @@ def print_tables(rows: list[dict]) -> None:
                 for v in s["no_planes"].values()
             ]
             print(f"| {r['take']} | {r['frames_no_planes']} | {m} | {' | '.join(cells)} |")
-    print("\n### Frames with no plane (the smoothers' prediction), by distance to the nearest fix\n")
-    print("| take | 0-plane frames | method | <= 30 ms: n, median / p95 mm | 30–100 ms | > 100 ms |")
-    print("|---|---|---|---|---|---|")
-    for r in rows:
-        if not r["frames_no_planes"]:
-            continue
-        for m in ("fixed-lag", "fixed-lag-realtime", "batch"):
-            s = r["methods"][m]
-            cells = [
-                f"{v['n']}: {_f(v['median_mm'])} / {_f(v['p95_mm'])}" if v["n"] else "0"
-                for v in s["no_planes"].values()
-            ]
-            print(f"| {r['take']} | {r['frames_no_planes']} | {m} | {' | '.join(cells)} |")
     print("\n### Speed: marker-frames per second (wall clock, one process)\n")
     print("| take | markers × frames | baseline | fixed-lag | batch |")
     print("|---|---|---|---|---|")
