@@ -183,3 +183,16 @@ def test_evaluate_result_dispatches_points():
     assert ev["all"]["frames"] == 60 and ev["all"]["max_mm"] < 1e-6
     with pytest.raises(ValueError, match="needs the take"):
         evaluate_result(res, take.truth)
+
+
+def test_cli_points_options_are_checked(tmp_path, capsys):
+    take = marker_take(rigid_traj(10, 3), body_truth=True)
+    folder = write_take(take, tmp_path / "take")
+    out = str(tmp_path / "r")
+    assert main(["track", str(folder), "--markers", "1", "--out", out]) == 2
+    assert "--markers needs --points" in capsys.readouterr().err
+    assert main(["track", str(folder), "--points", "--direction", "backward", "--out", out]) == 2
+    assert "--direction" in capsys.readouterr().err
+    assert main(["compare", str(folder), "--points", "--plot", str(tmp_path / "p.png")]) == 2
+    assert "--plot" in capsys.readouterr().err
+    assert main(["evaluate", str(tmp_path / "nothing"), str(folder)]) == 2
