@@ -69,6 +69,13 @@ def _run_points(args: argparse.Namespace) -> int:
     with progress_bar(take.n_frames * max(1, n_markers), f"{args.method} points") as bar:
         result = run_method(take, args.method, settings, lag_s=args.lag, progress=bar, points=True, markers=markers)
     write_points_result(result, args.out, take)
+    for m, ok in (result.info.get("converged") or {}).items():
+        if not ok:
+            print(
+                f"warning: {args.method} re-weighting did not settle for marker {m} "
+                f"({result.info['iterations'][m]} rounds, the irls_iterations cap)",
+                file=sys.stderr,
+            )
     mf = take.n_frames * len(result.tracks)
     rate = mf / result.seconds if result.seconds > 0 else float("nan")
     print(
