@@ -111,7 +111,7 @@ def test_F_is_the_gradient_and_its_analytic_jacobian_matches_differences():
 
 @needs_numba
 def test_numba_newton_and_exact_jacobian_match_numpy():
-    from graphmocap.perframe import _kernels as K
+    from graphmocap.perframe import kernels as K
 
     rng = np.random.default_rng(3)
     for _ in range(5):

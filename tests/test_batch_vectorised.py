@@ -1,5 +1,5 @@
 """The batch smoother's whole-take passes equal their per-frame references: the compiled run of frame starts
-(:func:`graphmocap.engine.init.init_pass`) and the one-pass output (:func:`graphmocap.engine.output.record_frames`),
+(:func:`graphmocap.engine.init.init_pass`) and the one-pass output (:func:`graphmocap.engine.batch.output.record_frames`),
 on a take with thin frames, gaps, wrong IDs, strobed frames and a jump of the body."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from graphmocap.core.result import BodyTrack
-from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem, track_batch
+from graphmocap.engine.batch.output import record_frames, rotation_quaternions, strobed_frames
+from graphmocap.engine.batch.problem import build_batch_problem, prior_conflicts, solve_problem, track_batch
 from graphmocap.engine.compress import is_strobed
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
@@ -25,7 +26,6 @@ from graphmocap.engine.graph import (
 )
 from graphmocap.engine.init import init_pass
 from graphmocap.engine.noise import variance_of_unit_weight
-from graphmocap.engine.output import record_frames, rotation_quaternions, strobed_frames
 from graphmocap.factors import plane_residuals
 from graphmocap.perframe.start_run import se3_compose_exp, se3_log_between
 from graphmocap.sim.bodies import plate_6

@@ -6,7 +6,7 @@ per-frame method, written as scalar loops so the whole sequential recursion over
 numpy alone cannot reach the speed target here: every frame depends on the previous ones (the initial
 guess and the Kalman filters), so the frames cannot be vectorised and the per-frame Python/numpy call
 overhead (~100 µs) is a hundred times the budget (10 µs at 100,000 frames/s). The per-frame solve itself
-is :mod:`graphmocap.perframe._kernels`.
+is :mod:`graphmocap.perframe.kernels`.
 
 Status codes: 0 solved, 1 extrapolated, 3 failed.
 """
@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from graphmocap.perframe._kernels import (
+from graphmocap.perframe.kernels import (
     FP_A0,
     FP_EXT_W,
     FP_FLOOR,

@@ -34,7 +34,7 @@ from graphmocap.perframe.solver import COST_RTOL, cube_rotations
 
 try:  # numba is optional: without it the numpy implementation runs
     from graphmocap.baseline import _tracker_kernels
-    from graphmocap.perframe import _kernels
+    from graphmocap.perframe import kernels as _kernels
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     _kernels = _tracker_kernels = None
 

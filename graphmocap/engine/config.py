@@ -13,7 +13,7 @@ KERNELS = ("none", "huber", "cauchy", "tukey", "geman_mcclure")
 
 @dataclass
 class SmootherConfig:
-    """Settings shared by :class:`~graphmocap.engine.fixed_lag.FixedLagTracker` and the batch smoother.
+    """Settings shared by :class:`~graphmocap.engine.fixed_lag.tracker.FixedLagTracker` and the batch smoother.
 
     Attributes
     ----------
@@ -23,7 +23,7 @@ class SmootherConfig:
         WNOA power spectral density of the angular acceleration, (rad/s²)²/Hz, per axis. ``auto``
         estimates it per body from the baseline's per-frame track of the take
         (:func:`graphmocap.engine.qestimate.estimate_wnoa_psd`); a live
-        :class:`~graphmocap.engine.fixed_lag.FixedLagTracker` needs numbers.
+        :class:`~graphmocap.engine.fixed_lag.tracker.FixedLagTracker` needs numbers.
     q_translation : float or "auto"
         WNOA power spectral density of the linear acceleration, (m/s²)²/Hz, per axis.
     kernel : str
@@ -71,15 +71,15 @@ class SmootherConfig:
     adaptive_prior : bool
         Where a frame's own planes contradict the smoothed pose (the single PSD is too stiff for a burst of
         real motion), loosen the motion prior there and re-solve (batch:
-        :func:`graphmocap.engine.batch.loosen_where_the_prior_conflicts`; fixed-lag: the motion factor into
+        :func:`graphmocap.engine.batch.problem.loosen_where_the_prior_conflicts`; fixed-lag: the motion factor into
         the newest frame).
     graduated : bool or "auto"
         Batch: graduated non-convexity — optimise with the convex Huber loss first, then with ``kernel``
-        (robust convergence from a poor start; see :func:`graphmocap.engine.batch.solve_graduated`).
+        (robust convergence from a poor start; see :func:`graphmocap.engine.batch.problem.solve_graduated`).
         ``auto``: for the kernels of bounded loss (tukey, geman_mcclure), whose far-off planes have no pull
         left; ``true``: for every non-convex kernel (cauchy too).
     final_least_squares : bool
-        Batch: Baarda's data snooping (:mod:`graphmocap.engine.snooping`) — least squares on every plane, each
+        Batch: Baarda's data snooping (:mod:`graphmocap.engine.batch.snooping`) — least squares on every plane, each
         plane's whitened residual tested against a Bonferroni threshold over the body's planes; when one fails,
         the robust solve with ``kernel`` decides the outliers and least squares on the planes that pass is the
         output. Off: the robust M-estimate is the output.
@@ -100,7 +100,7 @@ class SmootherConfig:
     compress_min_inliers : float
         ... and only if that is at least this fraction of its planes (else it keeps the stacked factor).
     chain_window : bool
-        Fixed-lag: drive ``gtsam.ISAM2`` as a time-ordered chain (:class:`~graphmocap.engine.window.ChainWindow`)
+        Fixed-lag: drive ``gtsam.ISAM2`` as a time-ordered chain (:class:`~graphmocap.engine.fixed_lag.window.ChainWindow`)
         instead of ``gtsam.IncrementalFixedLagSmoother``, whose reordering re-eliminates the whole window
         every ~20 frames.
     """

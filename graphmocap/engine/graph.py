@@ -19,7 +19,7 @@ from graphmocap.engine.frames import STROBE_TOL_S, FramePlanes
 from graphmocap.factors import StackedPlaneFactor, plane_residuals
 from graphmocap.factors.interp import InterpolatedPlaneFactor
 from graphmocap.factors.kernels import weight as robust_weight
-from graphmocap.perframe._kernels import pose_row
+from graphmocap.perframe.kernels import pose_row
 from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
 __all__ = [

@@ -19,10 +19,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from graphmocap.engine.batch.output import frame_inlier_chi2, strobed_frames
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.init import InitPass, init_pass
-from graphmocap.engine.output import frame_inlier_chi2, strobed_frames
 
 __all__ = [
     "variance_of_unit_weight",

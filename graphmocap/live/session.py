@@ -2,7 +2,7 @@
 
 Per sample (one frame): decode the channels and turn them into every body's planes in one vectorised
 step, as a take's would be (:mod:`graphmocap.live.decode`), push each body's planes through its
-:class:`~graphmocap.engine.recorder.FixedLagRecorder` (the code behind ``graphmocap track --method
+:class:`~graphmocap.engine.fixed_lag.recorder.FixedLagRecorder` (the code behind ``graphmocap track --method
 fixed-lag``) — in this process or in shard worker processes (:mod:`graphmocap.live.shards`) — publish
 the zero-latency poses, and append the rows that left the window to the result folder (and to the
 ``<name>-smoothed`` stream; :mod:`graphmocap.live.writer`). Every sample is processed, in order; the
@@ -37,7 +37,7 @@ import numpy as np
 
 from graphmocap.core.model import Observations, Rig, RigidBody, Take
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.recorder import fixed_lag_info
+from graphmocap.engine.fixed_lag.recorder import fixed_lag_info
 from graphmocap.io.results import ResultAppender
 from graphmocap.live.decode import FrameDecoder, FrameSet
 from graphmocap.live.layout import END_OF_TAKE, check_against
@@ -163,7 +163,7 @@ class LiveSession:
             self.decoder = FrameDecoder(self.layout, o.bodies, sigmas, rig, nominal, self._sigma_scales())
         except ValueError as exc:
             raise LiveError(str(exc)) from None
-        from graphmocap.engine.fixed_lag import FixedLagTracker
+        from graphmocap.engine.fixed_lag.tracker import FixedLagTracker
 
         first = o.configs[o.bodies[0].name] if o.bodies else SmootherConfig(q_rotation=0.5, q_translation=0.05)
         self.lag_frames = FixedLagTracker(first, self.layout.rate_hz).lag_frames if o.bodies else 0

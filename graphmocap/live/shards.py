@@ -4,7 +4,7 @@ Bodies are independent, so ``live --workers N`` splits them into N contiguous gr
 worker process (start method ``spawn``: liblsl and ``fork`` do not mix). Per frame the session decodes
 the sample once and sends each worker the planes of its bodies (one flat float64 buffer,
 :func:`~graphmocap.live.decode.pack`); each worker pushes them through its bodies'
-:class:`~graphmocap.engine.recorder.FixedLagRecorder` (the code behind ``graphmocap track``) and sends
+:class:`~graphmocap.engine.fixed_lag.recorder.FixedLagRecorder` (the code behind ``graphmocap track``) and sends
 back the frame's poses and, every ``emit_every`` frames, the final rows that left the window. A
 collector thread of the session puts the workers' answers back together in frame order and hands them
 to :class:`~graphmocap.live.writer.LiveOutput`. The numbers do not depend on the sharding.
@@ -36,7 +36,7 @@ import numpy as np
 
 from graphmocap.core.model import RigidBody
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.recorder import FixedLagRecorder
+from graphmocap.engine.fixed_lag.recorder import FixedLagRecorder
 from graphmocap.live.decode import FrameSet, pack, unpack
 from graphmocap.live.writer import POSE_WIDTH, STATUS_CONFIDENCE, LiveOutput, pose_block
 
@@ -70,7 +70,7 @@ def split_bodies(n_bodies: int, n_workers: int) -> list[tuple[int, int]]:
 
 def warm_up(cfg: SmootherConfig) -> None:
     """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
-    from graphmocap.engine.recorder import track_fixed_lag
+    from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
     from graphmocap.sim.ring import ring_take
 
     # the settings of the session (covariance on or off takes other kernels), on a small take

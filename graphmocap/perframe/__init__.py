@@ -2,7 +2,7 @@
 
 One frame's planes ``n_i·p = d_i`` through body points ``X_i`` → the least-squares pose, by the
 document's Newton method on its rotation parameterisation (:mod:`graphmocap.perframe.solver`, with the
-compiled twin :mod:`graphmocap.perframe._kernels`), and the 24 cube rotations that start it without a
+compiled twin :mod:`graphmocap.perframe.kernels`), and the 24 cube rotations that start it without a
 prediction.
 """
 

@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from graphmocap.perframe import _kernels as K
+from graphmocap.perframe import kernels as K
 from graphmocap.perframe.solver import COST_RTOL, MAX_COND, P_MAX
 
 __all__ = ["KERNEL_IDS", "OK", "BAIL", "FrameStart", "robust_refine", "frame_start", "plane_diagnostics"]

@@ -36,7 +36,7 @@ import numpy as np
 from graphmocap.core.geometry import skew, so3_log
 
 try:  # the compiled twin of solve_frames (optional)
-    from graphmocap.perframe import _kernels
+    from graphmocap.perframe import kernels as _kernels
 except ImportError:  # pragma: no cover - exercised only where numba is absent
     _kernels = None
 

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from numba import njit
 
-from graphmocap.perframe import _kernels as K
+from graphmocap.perframe import kernels as K
 from graphmocap.perframe.robust import F_COND, F_ROBUST_INLIERS, F_ROT, F_TRANS, OK, FrameStart, frame_start
 
 __all__ = ["se3_compose_exp", "se3_log_between", "start_run", "RunState", "S_TIME", "S_OK", "S_COUNT"]

@@ -6,7 +6,7 @@ linear cameras, one body of ``markers`` markers, every camera sees every marker,
 as ``graphmocap track`` runs it, the batch smoother through the function it calls, with the time split. The figures are wall-clock
 (and, for fixed-lag, process CPU time too, which a loaded machine inflates less), one process, one thread.
 
-Fixed-lag runs :class:`~graphmocap.engine.recorder.FixedLagRecorder` (what ``track`` and ``live`` push
+Fixed-lag runs :class:`~graphmocap.engine.fixed_lag.recorder.FixedLagRecorder` (what ``track`` and ``live`` push
 frames through); ``bodies`` > 1: that many independent bodies (each its own simulated take: other marker
 layout, other noise) tracked in ONE process, frame by frame in turn — what one core does for a lab that
 tracks several bodies live. ``variant='old'`` runs the engine with ``compressed_factors`` and
@@ -56,11 +56,11 @@ def _latency_stats(lat_s: np.ndarray) -> dict:
 
 
 def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
-    """B bodies (one per take) through :class:`~graphmocap.engine.recorder.FixedLagRecorder`, frame by frame."""
+    """B bodies (one per take) through :class:`~graphmocap.engine.fixed_lag.recorder.FixedLagRecorder`, frame by frame."""
+    from graphmocap.engine.fixed_lag.recorder import FixedLagRecorder
     from graphmocap.engine.frames import BodyFrames
     from graphmocap.engine.init import init_pass
     from graphmocap.engine.qestimate import resolve_q
-    from graphmocap.engine.recorder import FixedLagRecorder
 
     recorders, frame_sets = [], []
     for take in takes:
@@ -175,7 +175,7 @@ def run_bench(
         rep.update(base, bodies=int(bodies), lag_s=lag_s, planes_per_frame=len(takes[0].observations) / n)
         rep["ratio_to_10k"] = rep["frames_per_second"] / 10000.0
         return rep
-    from graphmocap.engine.batch import track_batch
+    from graphmocap.engine.batch.problem import track_batch
 
     take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
     # load the compiled kernels (numba's disk cache) on a small take first: the timing must not include them

@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.fixed_lag.information import chain_marginal_covariances
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import (
     CONFLICT_DELTA_CHI2,
@@ -28,8 +29,7 @@ from graphmocap.engine.graph import (
     strobed_whitened_residuals,
 )
 from graphmocap.engine.graph import X as X_KEY
-from graphmocap.engine.information import chain_marginal_covariances
-from graphmocap.perframe._kernels import quaternion_rows
+from graphmocap.perframe.kernels import quaternion_rows
 from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
 __all__ = [
@@ -232,7 +232,7 @@ def frame_conflicts(
 ) -> np.ndarray:
     """(F,) bool: :func:`graphmocap.engine.graph.prior_conflict` of every ``solved`` frame of the span, at once.
 
-    Frame ``k`` is tested (as :func:`graphmocap.engine.batch.prior_conflicts` does) when it is ``solved``, has
+    Frame ``k`` is tested (as :func:`graphmocap.engine.batch.problem.prior_conflicts` does) when it is ``solved``, has
     an own optimum ``own[k]`` and at least ``min_planes`` planes measured at the frame time; over those planes
     that are inliers of the own optimum (``|u_own| < 5``), ``Σ u² − Σ u_own² > CONFLICT_DELTA_CHI2`` with the
     whitened residuals ``u = r/σ`` at the smoothed pose of ``values`` and at the own optimum.
@@ -293,10 +293,10 @@ def frame_inlier_chi2(frames: BodyFrames, poses: list, use: np.ndarray) -> tuple
 def batch_marginals(problem, values: gtsam.Values, n_frames: int) -> np.ndarray | None:
     """(n_frames, 6, 6) marginal pose covariances of a batch solution (NaN outside the span), None if not computable.
 
-    ``problem``: the :class:`~graphmocap.engine.batch.BatchProblem` solved (its graph, span and tail state).
+    ``problem``: the :class:`~graphmocap.engine.batch.problem.BatchProblem` solved (its graph, span and tail state).
 
     The batch graph is a chain of states, so the marginals come from one forward and one backward
-    recursion over its linearisation (:func:`~graphmocap.engine.information.chain_marginal_covariances`,
+    recursion over its linearisation (:func:`~graphmocap.engine.fixed_lag.information.chain_marginal_covariances`,
     O(frames)); ``gtsam.Marginals`` (per-key Bayes-tree queries, 3× slower) where that does not apply.
     """
     cov = np.full((n_frames, 6, 6), np.nan)

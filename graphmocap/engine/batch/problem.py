@@ -23,6 +23,9 @@ import numpy as np
 
 from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
+from graphmocap.engine.batch.output import batch_marginals, frame_conflicts, record_frames
+from graphmocap.engine.batch.snooping import add_rejected, snooping_threshold, solve_snooped, started_from
+from graphmocap.engine.batch.strobe_start import strobe_corrected
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import (
@@ -42,10 +45,7 @@ from graphmocap.engine.graph import (
 )
 from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.noise import rescaled
-from graphmocap.engine.output import batch_marginals, frame_conflicts, record_frames
 from graphmocap.engine.qestimate import resolve_q
-from graphmocap.engine.snooping import add_rejected, snooping_threshold, solve_snooped, started_from
-from graphmocap.engine.strobe_start import strobe_corrected
 
 __all__ = [
     "solve_graduated",
@@ -460,7 +460,7 @@ def track_batch(
 
     Stages per body: the robust solve (:func:`solve_body`: graduated where configured, the prior loosened
     where the frames contradict it), then — with ``final_least_squares`` and a robust kernel — the data
-    snooping test and least squares on the planes that pass (:mod:`graphmocap.engine.snooping`).
+    snooping test and least squares on the planes that pass (:mod:`graphmocap.engine.batch.snooping`).
 
     ``whole_take_passes`` off: the initialisation and the output run frame by frame from Python (the
     reference of the compiled run and the one-pass output, equal to rounding; benchmarks time both).

@@ -8,7 +8,7 @@ poses already consistent with the good planes, so a wrong ID cannot pull the tes
 
 0. least squares on every plane (the ``kernel: none`` pipeline); when no plane fails the test of step 2 at
    that solution it is the output (:func:`solve_snooped`) — otherwise it has been pulled by the outliers:
-1. the robust batch solve converges (:func:`graphmocap.engine.batch.solve_body` with the configured kernel);
+1. the robust batch solve converges (:func:`graphmocap.engine.batch.problem.solve_body` with the configured kernel);
 2. every plane's whitened residual ``u = r/σ`` at that solution (a strobed plane on the graph's WNOA
    interpolation) is tested, two-sided, against the
    Bonferroni threshold over the body's N planes in the take ``k = Φ⁻¹(1 − α/(2N))`` (:func:`snooping_threshold`), at the
@@ -31,13 +31,13 @@ from typing import TYPE_CHECKING
 import gtsam
 import numpy as np
 
+from graphmocap.engine.batch.output import whitened_residuals
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import X
-from graphmocap.engine.output import whitened_residuals
 
 if TYPE_CHECKING:
-    from graphmocap.engine.batch import BodySolve
+    from graphmocap.engine.batch.problem import BodySolve
 
 __all__ = [
     "SNOOPING_ALPHA",
@@ -108,7 +108,7 @@ def add_rejected(track, frames: BodyFrames, rejected: np.ndarray, first: int, la
 def final_least_squares(
     raw: BodyFrames, cfg: SmootherConfig, robust: BodySolve, threshold: float, whole_take_passes: bool, secs: dict
 ) -> tuple[BodySolve | None, np.ndarray, int]:
-    """The final stage (:mod:`graphmocap.engine.snooping`): the planes of ``robust``'s solution over ``threshold``
+    """The final stage (:mod:`graphmocap.engine.batch.snooping`): the planes of ``robust``'s solution over ``threshold``
     fail; least squares on the others from ``robust.values``: the ``kernel: none`` pipeline of ``cfg`` (its PSD
     and sigma scale estimated the same way) on the accepted planes, so that where no plane fails it is the
     ``kernel: none`` solution.
@@ -125,7 +125,7 @@ def final_least_squares(
     rejected : (P,) bool, the planes it left out (rows of ``raw.all_planes()``)
     rounds : int, least-squares solves run
     """
-    from graphmocap.engine.batch import solve_body  # (batch imports this module)
+    from graphmocap.engine.batch.problem import solve_body  # (batch imports this module)
 
     plain = replace(cfg, kernel="none")
     prev, ls, rounds = robust, None, 0  # (``used``: the planes the last least-squares solve left out)
@@ -155,7 +155,7 @@ SNOOPING_ROUNDS = 3
 def solve_snooped(
     raw: BodyFrames, cfg: SmootherConfig, threshold: float, whole_take_passes: bool, secs: dict
 ) -> tuple[BodySolve | None, np.ndarray | None, dict]:
-    """One body's solve with data snooping (:mod:`graphmocap.engine.snooping`).
+    """One body's solve with data snooping (:mod:`graphmocap.engine.batch.snooping`).
 
     Baarda's order: least squares on every plane first (the ``kernel: none`` pipeline); when no plane fails the
     test at that solution, it is the output (a clean take costs one solve). Otherwise least squares has been
@@ -168,7 +168,7 @@ def solve_snooped(
     when the output is the robust stage's; stages : per-body ``result.json`` entries (``final_stage``,
     ``planes_rejected_by_test``, ``least_squares_rounds``, ``robust_stage``)
     """
-    from graphmocap.engine.batch import solve_body  # (batch imports this module)
+    from graphmocap.engine.batch.problem import solve_body  # (batch imports this module)
 
     plain = replace(cfg, kernel="none")
     ls = solve_body(raw, plain, whole_take_passes, secs=secs)

@@ -17,10 +17,10 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 
+from graphmocap.engine.batch.output import strobed_frames
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import pose3, strobe_compensated
 from graphmocap.engine.init import InitPass
-from graphmocap.engine.output import strobed_frames
 from graphmocap.perframe.solver import solve_frame
 
 __all__ = ["strobe_corrected", "strobed_frames", "STROBE_START_PASSES"]  # (strobed_frames: engine.output's)

@@ -30,7 +30,7 @@ import numpy as np
 from numba import njit
 
 from graphmocap.engine.wnoa_info import _mm, wnoa_information
-from graphmocap.perframe._kernels import cholesky_lower
+from graphmocap.perframe.kernels import cholesky_lower
 
 __all__ = ["InformationChain", "chain_marginal_covariances"]
 

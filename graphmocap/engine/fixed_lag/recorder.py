@@ -15,7 +15,7 @@ import numpy as np
 from graphmocap.core.model import Take
 from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag import FixedLagEstimate, FixedLagTracker
+from graphmocap.engine.fixed_lag.tracker import FixedLagEstimate, FixedLagTracker
 from graphmocap.engine.frames import BodyFrames, FramePlanes
 from graphmocap.engine.graph import pose_into, record_frame, std_into
 from graphmocap.engine.init import init_pass

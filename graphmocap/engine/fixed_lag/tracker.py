@@ -16,6 +16,7 @@ import numpy as np
 
 from graphmocap.engine.compress import compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.fixed_lag.window import ChainWindow
 from graphmocap.engine.frames import FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator
 from graphmocap.engine.graph import (
@@ -38,7 +39,6 @@ from graphmocap.engine.graph import (
     strobed_whitened_residuals,
 )
 from graphmocap.engine.init import FrameInit, better_start, is_jump, newton_init
-from graphmocap.engine.window import ChainWindow
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker"]
 

@@ -12,10 +12,10 @@ the whole window, where ISAM2 switches to a batch step that re-linearises *every
 new factors' keys last, i.e. at the root), so the tree stays a chain ordered by time, every update
 re-eliminates only the top few cliques (8 variables), and the states that leave the window are the
 leaves ``ISAM2.marginalizeLeaves`` needs. It keeps the interface of ``IncrementalFixedLagSmoother``
-that :class:`~graphmocap.engine.fixed_lag.FixedLagTracker` uses (``update(graph, values, timestamps)``,
+that :class:`~graphmocap.engine.fixed_lag.tracker.FixedLagTracker` uses (``update(graph, values, timestamps)``,
 ``calculateEstimate*``, ``marginalCovariance``), so either can sit under the tracker.
 
-The lagged covariance comes from :class:`~graphmocap.engine.information.InformationChain`, the same
+The lagged covariance comes from :class:`~graphmocap.engine.fixed_lag.information.InformationChain`, the same
 linear system kept in information form beside ISAM2 (``track_information``).
 """
 
@@ -27,7 +27,7 @@ from collections import deque
 import gtsam
 import numpy as np
 
-from graphmocap.engine.information import InformationChain, chain_marginal_covariances
+from graphmocap.engine.fixed_lag.information import InformationChain, chain_marginal_covariances
 
 __all__ = ["ChainWindow", "InformationChain", "chain_marginal_covariances"]
 
