@@ -19,7 +19,7 @@ import time
 from pathlib import Path
 
 from graphmocap.core.metrics import summarize
-from graphmocap.engine.batch.problem import track_batch
+from graphmocap.engine.batch import track_batch
 from graphmocap.engine.config import KERNELS, SmootherConfig
 from graphmocap.io.take_io import read_take
 

@@ -44,7 +44,7 @@ if tree:
 
     sys.meta_path.insert(0, Tree())
 import time
-import graphmocap.engine.batch.problem as batch
+import graphmocap.engine.batch as batch
 from graphmocap.tools.bench import run_bench
 cpu, track_batch = [], batch.track_batch
 

@@ -17,7 +17,7 @@ import time
 import numpy as np
 
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import FixedLagRecorder
+from graphmocap.engine.fixed_lag import FixedLagRecorder
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.sim import offset_marker_ids, plate_6, ring_rig, simulate
 

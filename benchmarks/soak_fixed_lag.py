@@ -44,7 +44,7 @@ import numpy as np
 
 from graphmocap.core.geometry import rotmat_to_quat
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.tracker import FixedLagTracker
+from graphmocap.engine.fixed_lag import FixedLagTracker
 from graphmocap.engine.frames import FramePlanes
 from graphmocap.engine.graph import pose_to_row
 from graphmocap.sim import SyntheticMotion, document_rig, plate_6, rig_subset, rig_volume_center

@@ -7,11 +7,10 @@ import dataclasses
 import numpy as np
 import pytest
 
-from graphmocap.engine.batch.output import strobed_frames
-from graphmocap.engine.batch.problem import CONVERGED_CHI2, solve_body, track_batch
+from graphmocap.engine.batch import CONVERGED_CHI2, solve_body, track_batch
 from graphmocap.engine.batch.snooping import failed_planes, snooping_threshold, solve_snooped
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.frames import BodyFrames, strobed_frames
 from graphmocap.sim import document_rig, plate_6, simulate
 
 

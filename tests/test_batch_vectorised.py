@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from graphmocap.core.result import BodyTrack
-from graphmocap.engine.batch.output import record_frames, rotation_quaternions, strobed_frames
-from graphmocap.engine.batch.problem import build_batch_problem, prior_conflicts, solve_problem, track_batch
+from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem, track_batch
+from graphmocap.engine.batch.output import record_frames
 from graphmocap.engine.compress import is_strobed
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.frames import BodyFrames, strobed_frames
 from graphmocap.engine.graph import (
     REACQUIRE_FRAMES,
     V,
@@ -22,6 +22,7 @@ from graphmocap.engine.graph import (
     prior_conflict,
     reacquired_plane_factors,
     record_frame,
+    rotation_quaternions,
     strobe_split,
 )
 from graphmocap.engine.init import init_pass

@@ -10,10 +10,9 @@ import pytest
 
 from graphmocap.core.geometry import quat_to_rotmat, rotation_angle
 from graphmocap.core.model import Observations
-from graphmocap.engine.batch.problem import build_batch_problem, gauss_newton, track_batch
+from graphmocap.engine.batch import build_batch_problem, gauss_newton, track_batch
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
-from graphmocap.engine.fixed_lag.tracker import FixedLagTracker
+from graphmocap.engine.fixed_lag import FixedLagTracker, track_fixed_lag
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.sim import document_rig, plate_6, simulate
 

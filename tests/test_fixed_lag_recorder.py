@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import FixedLagRecorder, track_fixed_lag
+from graphmocap.engine.fixed_lag import FixedLagRecorder, track_fixed_lag
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.sim import document_rig, plate_6, simulate
 

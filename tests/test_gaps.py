@@ -10,9 +10,9 @@ import pytest
 from graphmocap.core.crlb import frame_bounds
 from graphmocap.core.metrics import crlb_ratios, pose_errors
 from graphmocap.core.result import TrackResult
-from graphmocap.engine.batch.problem import gauss_newton_run, track_batch
+from graphmocap.engine.batch import gauss_newton_run, track_batch
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
+from graphmocap.engine.fixed_lag import track_fixed_lag
 from graphmocap.engine.frames import FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator, bridge_gap, fix_rates
 from graphmocap.engine.graph import reacquired_plane_factors
@@ -177,7 +177,7 @@ def test_fixed_lag_lagged_output_is_no_worse_than_zero_latency_in_gaps(spin_take
 
 
 def test_prior_conflicts_flags_a_frame_its_own_planes_contradict(spin_take):
-    from graphmocap.engine.batch.problem import build_batch_problem, prior_conflicts
+    from graphmocap.engine.batch import build_batch_problem, prior_conflicts
     from graphmocap.engine.frames import BodyFrames
     from graphmocap.engine.graph import X
     from graphmocap.engine.init import init_pass

@@ -24,7 +24,7 @@ from _live import Listener, Procs, config_file, plates_take, readings_of, scenar
 from graphmocap.cli.main import main
 from graphmocap.core.model import Take
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
+from graphmocap.engine.fixed_lag import track_fixed_lag
 from graphmocap.io.results import read_result
 from graphmocap.io.take_io import read_take, read_take_with_readings
 

@@ -9,9 +9,9 @@ import pytest
 import graphmocap.engine.batch.problem as batch
 from graphmocap.core.crlb import frame_bounds
 from graphmocap.core.metrics import crlb_ratios, summarize
-from graphmocap.engine.batch.problem import gauss_newton_run, graduates, track_batch
+from graphmocap.engine.batch import gauss_newton_run, graduates, track_batch
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
+from graphmocap.engine.fixed_lag import track_fixed_lag
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.init import init_pass
 from graphmocap.engine.noise import plane_sigma_scale, variance_of_unit_weight

@@ -31,7 +31,7 @@ from graphmocap.core.geometry import quat_to_rotmat, rotation_angle, so3_exp
 from graphmocap.core.model import Observations, RigidBody, Take
 from graphmocap.core.result import STATUSES, TrackResult
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.tracker import FixedLagTracker
+from graphmocap.engine.fixed_lag import FixedLagTracker
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.io.results import write_result
 from graphmocap.sim import SyntheticMotion, document_rig, plate_6, rig_subset, rig_volume_center, simulate, tool_4

@@ -6,10 +6,9 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphmocap.engine.batch.output import batch_marginals
-from graphmocap.engine.batch.problem import build_batch_problem, gtsam_optimize, track_batch
+from graphmocap.engine.batch import batch_marginals, build_batch_problem, gtsam_optimize, track_batch
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.tracker import FixedLagTracker
+from graphmocap.engine.fixed_lag import FixedLagTracker
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.engine.graph import V, X
 from graphmocap.factors.compressed import frame_information, robust_frame_optimum
@@ -120,7 +119,7 @@ def test_lagged_covariance_matches_gtsam_marginals(ring, threshold, monkeypatch)
     updates (1e-2: now and then the newest alone, which ISAM2's count of marked keys does not reveal):
     the mirror must find every one of them (:meth:`ChainWindow._relinearized_slots`).
     """
-    from graphmocap.engine.fixed_lag.information import InformationChain
+    from graphmocap.engine.fixed_lag import InformationChain
 
     relinearized = []
     original = InformationChain.relinearize
@@ -250,7 +249,7 @@ def test_stacked_oldest_marginal_equals_the_backward_recursion(ring, threshold, 
     """The oldest marginal from the forward conditionals and the two stacks of their maps equals one backward
     Schur recursion over the whole window, on every frame: across the stacks' refills, a gap, and (small
     thresholds) re-linearised states deep in the window, which rebuild both stacks."""
-    from graphmocap.engine.fixed_lag.information import InformationChain
+    from graphmocap.engine.fixed_lag import InformationChain
 
     events = {"refill": 0, "rebuild": 0}
     marginalise, query = InformationChain.marginalise_oldest, InformationChain.oldest_covariance

@@ -1,4 +1,4 @@
-"""Per-body, per-frame plane sets (pure numpy).
+"""Per-body, per-frame plane sets (pure: numpy + numba).
 
 Every tracking method needs, for one body and one frame, the planes whose reported marker belongs to
 the body, with the body-frame coordinates of that marker. :class:`BodyFrames` cuts the take's columnar
@@ -11,10 +11,21 @@ import copy
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 
 from graphmocap.core.model import RigidBody, Take
 
-__all__ = ["STROBE_TOL_S", "SIGMA_MIN_M", "SIGMA_MAX_M", "SCALED_SIGMA_MIN_M", "FramePlanes", "BodyFrames"]
+__all__ = [
+    "STROBE_TOL_S",
+    "SIGMA_MIN_M",
+    "SIGMA_MAX_M",
+    "SCALED_SIGMA_MIN_M",
+    "FramePlanes",
+    "BodyFrames",
+    "span_arrays",
+    "plane_residual",
+    "strobed_frames",
+]
 
 #: Plane times closer than this to their frame time (s) count as measured at the frame time.
 STROBE_TOL_S = 1e-9
@@ -179,3 +190,35 @@ class BodyFrames:
     def __iter__(self):
         for k in range(self.n_frames):
             yield self[k]
+
+
+def strobed_frames(frames: BodyFrames) -> np.ndarray:
+    """(F,) bool: the frame has a plane measured after its frame time (= ``engine.compress.is_strobed`` of each)."""
+    planes, bounds = frames.all_planes(), frames.bounds
+    out = np.zeros(frames.n_frames, bool)
+    nonempty = np.flatnonzero(np.diff(bounds) > 0)
+    if nonempty.size:
+        # (reduceat over the non-empty frames' starts: the empty frames between them have no rows)
+        latest = np.maximum.reduceat(planes.times, bounds[nonempty])
+        out[nonempty] = latest > np.asarray(frames.frame_times, float)[nonempty] + STROBE_TOL_S
+    return out
+
+
+def span_arrays(frames: BodyFrames, first: int, last: int):
+    """The planes of frames ``first..last`` as contiguous arrays, and their row bounds from 0."""
+    planes, bounds = frames.all_planes(), frames.bounds
+    a, b = bounds[first], bounds[last + 1]
+    c = np.ascontiguousarray
+    return (
+        c(planes.normals[a:b], float), c(planes.offsets[a:b], float), c(planes.points[a:b], float),
+        c(planes.sigmas[a:b], float), c(planes.times[a:b], float), c(bounds[first : last + 2] - a, np.int64),
+    )  # fmt: skip
+
+
+@njit(cache=True)
+def plane_residual(nrm, off, X, p, R, t, f):
+    """``r = n·(R_f X + t_f) − d`` (m) of plane ``p`` at the pose of frame ``f``."""
+    e = 0.0
+    for a in range(3):
+        e += nrm[p, a] * (R[f, a, 0] * X[p, 0] + R[f, a, 1] * X[p, 1] + R[f, a, 2] * X[p, 2] + t[f, a])
+    return e - off[p]

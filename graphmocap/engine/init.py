@@ -14,12 +14,11 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from graphmocap.engine.batch.output import pose_rows, strobed_frames
 from graphmocap.engine.compress import Compressed, compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.frames import BodyFrames, FramePlanes
+from graphmocap.engine.frames import BodyFrames, FramePlanes, strobed_frames
 from graphmocap.engine.gaps import bridge_gap, fix_rates
-from graphmocap.engine.graph import X, pose3, predict
+from graphmocap.engine.graph import X, pose3, pose_rows, predict
 from graphmocap.factors.compressed import MAX_INFORMATION_COND
 from graphmocap.factors.kernels import weight as robust_weight
 from graphmocap.perframe.solver import cube_rotations, solve_frame, solve_frames

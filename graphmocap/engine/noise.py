@@ -18,14 +18,15 @@ timing, so their residuals measure the motion within the frame, not the noise.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
-from graphmocap.engine.batch.output import frame_inlier_chi2, strobed_frames
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.frames import BodyFrames, plane_residual, span_arrays, strobed_frames
 from graphmocap.engine.init import InitPass, init_pass
 
 __all__ = [
     "variance_of_unit_weight",
+    "frame_inlier_chi2",
     "plane_sigma_scale",
     "rescaled",
     "NOISE_SCALE_BAND",
@@ -42,6 +43,45 @@ NOISE_SCALE_BAND = 2.0
 MIN_SIGMA_SCALE = 1e-7
 #: Degrees of freedom (Σ (n_k − 6)) below which ``auto`` keeps the declared noise (``s²`` too uncertain).
 MIN_NOISE_DOF = 200
+
+
+@njit(cache=True)
+def _inlier_chi2(nrm, off, X, sig, bounds, use, R, t, chi2, n_in):
+    """Per frame ``f`` with ``use[f]``: ``Σ u²`` over its planes with ``|u| < 5`` (``u = r/σ`` at the frame's
+    pose), and their number."""
+    for f in range(bounds.shape[0] - 1):
+        c = 0.0
+        n = 0
+        if use[f]:
+            for p in range(bounds[f], bounds[f + 1]):
+                u = plane_residual(nrm, off, X, p, R, t, f) / sig[p]
+                if abs(u) < 5.0:
+                    c += u * u
+                    n += 1
+        chi2[f] = c
+        n_in[f] = n
+
+
+def frame_inlier_chi2(frames: BodyFrames, poses: list, use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame ``k`` with ``use[k]`` (and a pose ``poses[k]``): ``Σ u²`` over its planes within 5 σ of the pose
+    (``u = r/σ``) and their number, every frame in one compiled loop (0 elsewhere).
+
+    Returns
+    -------
+    chi2 : (F,) float; n_inliers : (F,) int
+    """
+    F = frames.n_frames
+    use = np.asarray(use, bool) & np.array([p is not None for p in poses], dtype=bool)
+    if not use.any():
+        return np.zeros(F), np.zeros(F, np.int64)
+    M = np.tile(np.eye(4), (F, 1, 1))
+    M[use] = np.array([poses[k].matrix() for k in np.flatnonzero(use)])
+    nrm, off, X, sig, _, bounds = span_arrays(frames, 0, F - 1)
+    chi2, n_in = np.zeros(F), np.zeros(F, np.int64)
+    _inlier_chi2(
+        nrm, off, X, sig, bounds, use, np.ascontiguousarray(M[:, :3, :3]), np.ascontiguousarray(M[:, :3, 3]), chi2, n_in
+    )
+    return chi2, n_in
 
 
 def variance_of_unit_weight(frames: BodyFrames, inits: list, ok: np.ndarray) -> tuple[float, int]:

@@ -37,7 +37,7 @@ import numpy as np
 
 from graphmocap.core.model import Observations, Rig, RigidBody, Take
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import fixed_lag_info
+from graphmocap.engine.fixed_lag import fixed_lag_info
 from graphmocap.io.results import ResultAppender
 from graphmocap.live.decode import FrameDecoder, FrameSet
 from graphmocap.live.layout import END_OF_TAKE, check_against
@@ -163,7 +163,7 @@ class LiveSession:
             self.decoder = FrameDecoder(self.layout, o.bodies, sigmas, rig, nominal, self._sigma_scales())
         except ValueError as exc:
             raise LiveError(str(exc)) from None
-        from graphmocap.engine.fixed_lag.tracker import FixedLagTracker
+        from graphmocap.engine.fixed_lag import FixedLagTracker
 
         first = o.configs[o.bodies[0].name] if o.bodies else SmootherConfig(q_rotation=0.5, q_translation=0.05)
         self.lag_frames = FixedLagTracker(first, self.layout.rate_hz).lag_frames if o.bodies else 0

@@ -36,7 +36,7 @@ import numpy as np
 
 from graphmocap.core.model import RigidBody
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.recorder import FixedLagRecorder
+from graphmocap.engine.fixed_lag import FixedLagRecorder
 from graphmocap.live.decode import FrameSet, pack, unpack
 from graphmocap.live.writer import POSE_WIDTH, STATUS_CONFIDENCE, LiveOutput, pose_block
 
@@ -70,7 +70,7 @@ def split_bodies(n_bodies: int, n_workers: int) -> list[tuple[int, int]]:
 
 def warm_up(cfg: SmootherConfig) -> None:
     """Load (first install: compile) the numba kernels before the data flows: ~3 s on the first frame otherwise."""
-    from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
+    from graphmocap.engine.fixed_lag import track_fixed_lag
     from graphmocap.sim.ring import ring_take
 
     # the settings of the session (covariance on or off takes other kernels), on a small take

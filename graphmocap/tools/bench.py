@@ -57,7 +57,7 @@ def _latency_stats(lat_s: np.ndarray) -> dict:
 
 def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
     """B bodies (one per take) through :class:`~graphmocap.engine.fixed_lag.recorder.FixedLagRecorder`, frame by frame."""
-    from graphmocap.engine.fixed_lag.recorder import FixedLagRecorder
+    from graphmocap.engine.fixed_lag import FixedLagRecorder
     from graphmocap.engine.frames import BodyFrames
     from graphmocap.engine.init import init_pass
     from graphmocap.engine.qestimate import resolve_q
@@ -175,7 +175,7 @@ def run_bench(
         rep.update(base, bodies=int(bodies), lag_s=lag_s, planes_per_frame=len(takes[0].observations) / n)
         rep["ratio_to_10k"] = rep["frames_per_second"] / 10000.0
         return rep
-    from graphmocap.engine.batch.problem import track_batch
+    from graphmocap.engine.batch import track_batch
 
     take = ring_take(cameras, markers, n, rng, rate_hz=rate_hz)
     # load the compiled kernels (numba's disk cache) on a small take first: the timing must not include them

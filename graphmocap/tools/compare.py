@@ -54,7 +54,7 @@ def _warm_up() -> None:
     if _WARM:
         return
     from graphmocap.engine.config import SmootherConfig
-    from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
+    from graphmocap.engine.fixed_lag import track_fixed_lag
     from graphmocap.sim.ring import ring_take
 
     take = ring_take(6, 4, 30, np.random.default_rng(0))

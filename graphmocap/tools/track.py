@@ -49,10 +49,10 @@ def run_method(
             sm["lag_s"] = float(lag_s)
         cfg = SmootherConfig.from_dict(sm)
         if method == "fixed-lag":
-            from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
+            from graphmocap.engine.fixed_lag import track_fixed_lag
 
             return track_fixed_lag(take, cfg, progress=progress)
-        from graphmocap.engine.batch.problem import track_batch
+        from graphmocap.engine.batch import track_batch
 
         return track_batch(take, cfg, progress=progress)
     raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")

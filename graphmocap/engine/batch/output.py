@@ -17,60 +17,28 @@ import gtsam
 import numpy as np
 from numba import njit
 
+from graphmocap.engine.chain import chain_marginal_covariances
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.fixed_lag.information import chain_marginal_covariances
-from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.frames import BodyFrames, plane_residual, span_arrays, strobed_frames
 from graphmocap.engine.graph import (
     CONFLICT_DELTA_CHI2,
     STROBE_TOL_S,
     V,
     frame_diagnostics,
+    pose_rows,
     strobe_split,
     strobed_whitened_residuals,
 )
 from graphmocap.engine.graph import X as X_KEY
-from graphmocap.perframe.kernels import quaternion_rows
 from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
 __all__ = [
-    "rotation_quaternions",
-    "pose_rows",
     "span_poses",
     "record_frames",
     "frame_conflicts",
-    "strobed_frames",
-    "frame_inlier_chi2",
     "whitened_residuals",
     "batch_marginals",
 ]
-
-
-def rotation_quaternions(R: np.ndarray) -> np.ndarray:
-    """(K, 4) ``[qx, qy, qz, qw]`` (``qw ≥ 0``) of (K, 3, 3) rotation matrices, as GTSAM's ``Rot3.toQuaternion``.
-
-    The kernel of :func:`graphmocap.engine.graph.pose_to_row` (Eigen's conversion), over every frame at once.
-    """
-    m = np.ascontiguousarray(np.asarray(R, float).reshape(-1, 3, 3))
-    q = np.empty((m.shape[0], 4))
-    quaternion_rows(m, q)
-    return q
-
-
-def pose_rows(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """(K, 7) ``[tx, ty, tz, qx, qy, qz, qw]`` of (K, 3, 3) rotations and (K, 3) translations (m)."""
-    out = np.empty((len(t), 7))
-    out[:, :3] = t
-    out[:, 3:] = rotation_quaternions(R)
-    return out
-
-
-@njit(cache=True)
-def _residual(nrm, off, X, p, R, t, f):
-    """``r = n·(R_f X + t_f) − d`` (m) of plane ``p`` at the pose of frame ``f``."""
-    e = 0.0
-    for a in range(3):
-        e += nrm[p, a] * (R[f, a, 0] * X[p, 0] + R[f, a, 1] * X[p, 1] + R[f, a, 2] * X[p, 2] + t[f, a])
-    return e - off[p]
 
 
 @njit(cache=True)
@@ -99,9 +67,9 @@ def _conflict_sums(nrm, off, X, sig, times, bounds, frame_times, tol, R, t, R_ow
             if times[p] > frame_times[f] + tol:
                 continue  # strobed: measured after the frame time
             n += 1
-            u_own = _residual(nrm, off, X, p, R_own, t_own, f) / sig[p]
+            u_own = plane_residual(nrm, off, X, p, R_own, t_own, f) / sig[p]
             if abs(u_own) < 5.0:
-                u = _residual(nrm, off, X, p, R, t, f) / sig[p]
+                u = plane_residual(nrm, off, X, p, R, t, f) / sig[p]
                 c += u * u
                 c_own += u_own * u_own
         n_at[f] = n
@@ -110,28 +78,11 @@ def _conflict_sums(nrm, off, X, sig, times, bounds, frame_times, tol, R, t, R_ow
 
 
 @njit(cache=True)
-def _inlier_chi2(nrm, off, X, sig, bounds, use, R, t, chi2, n_in):
-    """Per frame ``f`` with ``use[f]``: ``Σ u²`` over its planes with ``|u| < 5`` (``u = r/σ`` at the frame's
-    pose), and their number."""
-    for f in range(bounds.shape[0] - 1):
-        c = 0.0
-        n = 0
-        if use[f]:
-            for p in range(bounds[f], bounds[f + 1]):
-                u = _residual(nrm, off, X, p, R, t, f) / sig[p]
-                if abs(u) < 5.0:
-                    c += u * u
-                    n += 1
-        chi2[f] = c
-        n_in[f] = n
-
-
-@njit(cache=True)
 def _whitened(nrm, off, X, sig, bounds, R, t, u):
     """``u = r/σ`` of every plane of every frame ``f`` (rows ``bounds[f]:bounds[f + 1]``) at the frame's pose."""
     for f in range(bounds.shape[0] - 1):
         for p in range(bounds[f], bounds[f + 1]):
-            u[p] = _residual(nrm, off, X, p, R, t, f) / sig[p]
+            u[p] = plane_residual(nrm, off, X, p, R, t, f) / sig[p]
 
 
 def whitened_residuals(
@@ -145,7 +96,7 @@ def whitened_residuals(
     (:func:`graphmocap.engine.graph.interpolated_plane_factor`, unweighted).
     """
     R, t = span_poses(values, first, last)
-    nrm, off, X, sig, _, rows_of = _span_arrays(frames, first, last)
+    nrm, off, X, sig, _, rows_of = span_arrays(frames, first, last)
     u_span = np.empty(off.shape[0])
     _whitened(nrm, off, X, sig, rows_of, np.ascontiguousarray(R), np.ascontiguousarray(t), u_span)
     bounds, times = frames.bounds, frames.frame_times
@@ -162,17 +113,6 @@ def whitened_residuals(
     u = np.full(bounds[-1], np.nan)
     u[bounds[first] : bounds[last + 1]] = u_span
     return u
-
-
-def _span_arrays(frames: BodyFrames, first: int, last: int):
-    """The planes of frames ``first..last`` as contiguous arrays, and their row bounds from 0."""
-    planes, bounds = frames.all_planes(), frames.bounds
-    a, b = bounds[first], bounds[last + 1]
-    c = np.ascontiguousarray
-    return (
-        c(planes.normals[a:b], float), c(planes.offsets[a:b], float), c(planes.points[a:b], float),
-        c(planes.sigmas[a:b], float), c(planes.times[a:b], float), c(bounds[first : last + 2] - a, np.int64),
-    )  # fmt: skip
 
 
 def span_poses(values: gtsam.Values, first: int, last: int) -> tuple[np.ndarray, np.ndarray]:
@@ -200,7 +140,7 @@ def record_frames(track, frames: BodyFrames, values: gtsam.Values, first: int, l
     track.quat[span] = rows[:, 3:]
     planes, bounds = frames.all_planes(), frames.bounds
     a = bounds[first]
-    nrm, off, X, sig, times, rows_of = _span_arrays(frames, first, last)
+    nrm, off, X, sig, times, rows_of = span_arrays(frames, first, last)
     flagged = np.zeros(off.shape[0], np.bool_)
     n_used, n_flag, rms = np.empty(K, np.int64), np.empty(K, np.int64), np.empty(K)
     # every frame through perframe.robust.plane_diagnostics, the compiled function record_frame calls
@@ -244,7 +184,7 @@ def frame_conflicts(
     M_own = np.tile(np.eye(4), (K, 1, 1))
     if has_own.any():
         M_own[has_own] = np.array([own[k].matrix() for k in range(first, last + 1) if own[k] is not None])
-    nrm, off, X, sig, times, bounds = _span_arrays(frames, first, last)
+    nrm, off, X, sig, times, bounds = span_arrays(frames, first, last)
     n_at, chi2, chi2_own = np.empty(K, np.int64), np.empty(K), np.empty(K)
     _conflict_sums(
         nrm, off, X, sig, times, bounds, np.ascontiguousarray(frames.frame_times[first : last + 1], float),
@@ -256,47 +196,13 @@ def frame_conflicts(
     return out
 
 
-def strobed_frames(frames: BodyFrames) -> np.ndarray:
-    """(F,) bool: the frame has a plane measured after its frame time (= ``engine.compress.is_strobed`` of each)."""
-    planes, bounds = frames.all_planes(), frames.bounds
-    out = np.zeros(frames.n_frames, bool)
-    nonempty = np.flatnonzero(np.diff(bounds) > 0)
-    if nonempty.size:
-        # (reduceat over the non-empty frames' starts: the empty frames between them have no rows)
-        latest = np.maximum.reduceat(planes.times, bounds[nonempty])
-        out[nonempty] = latest > np.asarray(frames.frame_times, float)[nonempty] + STROBE_TOL_S
-    return out
-
-
-def frame_inlier_chi2(frames: BodyFrames, poses: list, use: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per frame ``k`` with ``use[k]`` (and a pose ``poses[k]``): ``Σ u²`` over its planes within 5 σ of the pose
-    (``u = r/σ``) and their number, every frame in one compiled loop (0 elsewhere).
-
-    Returns
-    -------
-    chi2 : (F,) float; n_inliers : (F,) int
-    """
-    F = frames.n_frames
-    use = np.asarray(use, bool) & np.array([p is not None for p in poses], dtype=bool)
-    if not use.any():
-        return np.zeros(F), np.zeros(F, np.int64)
-    M = np.tile(np.eye(4), (F, 1, 1))
-    M[use] = np.array([poses[k].matrix() for k in np.flatnonzero(use)])
-    nrm, off, X, sig, _, bounds = _span_arrays(frames, 0, F - 1)
-    chi2, n_in = np.zeros(F), np.zeros(F, np.int64)
-    _inlier_chi2(
-        nrm, off, X, sig, bounds, use, np.ascontiguousarray(M[:, :3, :3]), np.ascontiguousarray(M[:, :3, 3]), chi2, n_in
-    )
-    return chi2, n_in
-
-
 def batch_marginals(problem, values: gtsam.Values, n_frames: int) -> np.ndarray | None:
     """(n_frames, 6, 6) marginal pose covariances of a batch solution (NaN outside the span), None if not computable.
 
     ``problem``: the :class:`~graphmocap.engine.batch.problem.BatchProblem` solved (its graph, span and tail state).
 
     The batch graph is a chain of states, so the marginals come from one forward and one backward
-    recursion over its linearisation (:func:`~graphmocap.engine.fixed_lag.information.chain_marginal_covariances`,
+    recursion over its linearisation (:func:`~graphmocap.engine.chain.chain_marginal_covariances`,
     O(frames)); ``gtsam.Marginals`` (per-key Bayes-tree queries, 3× slower) where that does not apply.
     """
     cov = np.full((n_frames, 6, 6), np.nan)

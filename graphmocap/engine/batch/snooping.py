@@ -26,25 +26,21 @@ from __future__ import annotations
 
 from dataclasses import replace
 from statistics import NormalDist
-from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
 
 from graphmocap.engine.batch.output import whitened_residuals
+from graphmocap.engine.batch.problem import BodySolve, solve_body, started_from
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import BodyFrames
-from graphmocap.engine.graph import X
-
-if TYPE_CHECKING:
-    from graphmocap.engine.batch.problem import BodySolve
 
 __all__ = [
     "SNOOPING_ALPHA",
     "SNOOPING_ROUNDS",
     "snooping_threshold",
     "failed_planes",
-    "started_from",
+    "started_from",  # (graphmocap.engine.batch.problem's)
     "add_rejected",
     "final_least_squares",
     "solve_snooped",
@@ -69,19 +65,6 @@ def failed_planes(
     not tested, not failed)."""
     u = whitened_residuals(frames, values, first, last, cfg)
     return np.abs(u) > threshold, u  # (NaN compares False)
-
-
-def started_from(initial: gtsam.Values, start: gtsam.Values) -> gtsam.Values:
-    """``initial`` with every key that ``start`` holds too taken from ``start`` (a pose or a twist)."""
-    out = gtsam.Values()
-    pose_chr = gtsam.Symbol(X(0)).chr()
-    for key in initial.keys():
-        src = start if start.exists(key) else initial
-        if gtsam.Symbol(key).chr() == pose_chr:
-            out.insert(key, src.atPose3(key))
-        else:
-            out.insert(key, src.atVector(key))
-    return out
 
 
 def add_rejected(track, frames: BodyFrames, rejected: np.ndarray, first: int, last: int) -> None:
@@ -125,8 +108,6 @@ def final_least_squares(
     rejected : (P,) bool, the planes it left out (rows of ``raw.all_planes()``)
     rounds : int, least-squares solves run
     """
-    from graphmocap.engine.batch.problem import solve_body  # (batch imports this module)
-
     plain = replace(cfg, kernel="none")
     prev, ls, rounds = robust, None, 0  # (``used``: the planes the last least-squares solve left out)
     rejected, _ = failed_planes(prev.frames, prev.values, prev.problem.first, prev.problem.last, threshold, prev.cfg)
@@ -168,8 +149,6 @@ def solve_snooped(
     when the output is the robust stage's; stages : per-body ``result.json`` entries (``final_stage``,
     ``planes_rejected_by_test``, ``least_squares_rounds``, ``robust_stage``)
     """
-    from graphmocap.engine.batch.problem import solve_body  # (batch imports this module)
-
     plain = replace(cfg, kernel="none")
     ls = solve_body(raw, plain, whole_take_passes, secs=secs)
     if ls is not None and np.isfinite(ls.error):

@@ -17,13 +17,12 @@ from dataclasses import replace
 import gtsam
 import numpy as np
 
-from graphmocap.engine.batch.output import strobed_frames
-from graphmocap.engine.frames import BodyFrames
+from graphmocap.engine.frames import BodyFrames, strobed_frames
 from graphmocap.engine.graph import pose3, strobe_compensated
 from graphmocap.engine.init import InitPass
 from graphmocap.perframe.solver import solve_frame
 
-__all__ = ["strobe_corrected", "strobed_frames", "STROBE_START_PASSES"]  # (strobed_frames: engine.output's)
+__all__ = ["strobe_corrected", "strobed_frames", "STROBE_START_PASSES"]  # (strobed_frames: engine.frames')
 
 #: Re-solves of every strobed frame (the second uses the twist of corrected neighbours).
 STROBE_START_PASSES = 2

@@ -27,7 +27,8 @@ from collections import deque
 import gtsam
 import numpy as np
 
-from graphmocap.engine.fixed_lag.information import InformationChain, chain_marginal_covariances
+from graphmocap.engine.chain import chain_marginal_covariances
+from graphmocap.engine.fixed_lag.information import InformationChain
 
 __all__ = ["ChainWindow", "InformationChain", "chain_marginal_covariances"]
 
