@@ -143,3 +143,145 @@ def test_one_cli_module_per_subcommand() -> None:
     assert all(callable(getattr(m, "register", None)) for m in SUBCOMMANDS)
     sub = next(a for a in build_parser()._actions if a.dest == "command")
     assert set(sub.choices) == modules  # each module registers the subcommand of its own name
+
+
+# ---------------------------------------------------------------- module-level import graph: no cycles
+
+
+def module_name(path: Path) -> str:
+    """Dotted module of a source file (``factors/x.py`` installs as ``graphmocap.factors.x``; a package's
+    ``__init__.py`` is the package)."""
+    rel = path.relative_to(ROOT).with_suffix("").parts
+    parts = ("graphmocap", *rel) if rel[0] == "factors" else rel
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def module_imports(name: str, source: str, modules: set[str], is_package: bool = False) -> set[str]:
+    """The graphmocap modules that module ``name`` imports (every import statement, also inside functions and
+    ``TYPE_CHECKING`` blocks; relative imports resolved). ``from a.b import c`` names module ``a.b.c`` when that
+    is a module, else ``a.b``; ``import a.b.c`` names the longest prefix that is a module. The parent packages
+    that Python runs on the way are not edges (a package re-exporting its submodules is no cycle)."""
+    out = set()
+    base = name.split(".") if is_package else name.split(".")[:-1]
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if node.level:
+                up = base[: len(base) - (node.level - 1)]
+                mod = ".".join([*up, mod] if mod else up)
+            targets = [f"{mod}.{a.name}" if f"{mod}.{a.name}" in modules else mod for a in node.names]
+        else:
+            continue
+        for t in targets:
+            while t and t not in modules:
+                t = t.rpartition(".")[0]
+            if t and t != name:
+                out.add(t)
+    return out
+
+
+def import_cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (each an import cycle), sorted (Tarjan)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on_stack: set[str] = set()
+    cycles: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on_stack.add(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on_stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            scc = []
+            while True:
+                w = stack.pop()
+                on_stack.discard(w)
+                scc.append(w)
+                if w == v:
+                    break
+            if len(scc) > 1:
+                cycles.append(sorted(scc))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(cycles)
+
+
+def source_graph() -> dict[str, set[str]]:
+    """The module-level import graph of graphmocap/ (and factors/) from the source."""
+    files = [*ROOT.glob("graphmocap/**/*.py"), *ROOT.glob("factors/*.py")]
+    modules = {module_name(p): p for p in files}
+    names = set(modules)
+    return {
+        m: module_imports(m, p.read_text(encoding="utf-8"), names, p.name == "__init__.py") for m, p in modules.items()
+    }
+
+
+def test_no_import_cycles_between_modules() -> None:
+    graph = source_graph()
+    assert "graphmocap.engine.batch.problem" in graph["graphmocap.engine.batch.snooping"]  # (the graph sees edges)
+    cycles = import_cycles(graph)
+    assert not cycles, "import cycles (lazy imports count):\n" + "\n".join(" <-> ".join(c) for c in cycles)
+
+
+def test_the_cycle_checker_catches_cycles() -> None:
+    mods = {"graphmocap.a", "graphmocap.a.x", "graphmocap.a.y", "graphmocap.b"}
+    lazy = "def f():\n    from graphmocap.a.x import g\n"
+    assert module_imports("graphmocap.a.y", lazy, mods) == {"graphmocap.a.x"}
+    assert module_imports("graphmocap.a.y", "from . import x\nfrom .x import g\n", mods) == {"graphmocap.a.x"}
+    assert module_imports("graphmocap.a", "from .y import h\n", mods, is_package=True) == {"graphmocap.a.y"}
+    assert module_imports("graphmocap.b", "import graphmocap.a.x.g\nimport numpy\n", mods) == {"graphmocap.a.x"}
+    cyclic = {"graphmocap.a.x": {"graphmocap.a.y"}, "graphmocap.a.y": {"graphmocap.a.x"}, "graphmocap.b": set()}
+    assert import_cycles(cyclic) == [["graphmocap.a.x", "graphmocap.a.y"]]
+    three = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert import_cycles(three) == [["a", "b", "c"]]
+    # a package importing its submodules, which import each other one way, is no cycle
+    assert import_cycles({"p": {"p.x", "p.y"}, "p.x": set(), "p.y": {"p.x"}}) == []
+
+
+def test_engine_parts_import_one_way() -> None:
+    """The shared ``engine`` modules import neither ``engine.fixed_lag`` nor ``engine.batch``; the two smoothers'
+    packages import not each other (docs/architecture.md)."""
+    graph = source_graph()
+    sub = ("graphmocap.engine.fixed_lag", "graphmocap.engine.batch")
+
+    def part(m: str) -> str | None:
+        if m.startswith(sub[0]):
+            return sub[0]
+        if m.startswith(sub[1]):
+            return sub[1]
+        return "shared" if m.startswith("graphmocap.engine.") else None
+
+    bad = [
+        f"{m} imports {t}"
+        for m, targets in graph.items()
+        if part(m) is not None
+        for t in targets
+        if part(t) in sub and part(t) != part(m)
+    ]
+    assert not bad, "\n".join(bad)
+
+
+def test_engine_packages_re_export_their_public_names() -> None:
+    import graphmocap.engine.batch as batch
+    import graphmocap.engine.fixed_lag as fixed_lag
+    from graphmocap.engine.batch.problem import solve_body
+    from graphmocap.engine.batch.solve import track_batch
+    from graphmocap.engine.fixed_lag.recorder import track_fixed_lag
+    from graphmocap.engine.fixed_lag.tracker import FixedLagTracker
+
+    for pkg in (batch, fixed_lag):
+        missing = [n for n in pkg.__all__ if not hasattr(pkg, n)]
+        assert not missing, f"{pkg.__name__} lacks {missing}"
+    assert (fixed_lag.FixedLagTracker, fixed_lag.track_fixed_lag) == (FixedLagTracker, track_fixed_lag)
+    assert (batch.track_batch, batch.solve_body) == (track_batch, solve_body)
