@@ -1,6 +1,6 @@
 """Information ``JᵀWJ`` of GTSAM's WNOA motion factor at a linearisation point, compiled.
 
-The covariance mirror (:class:`~graphmocap.engine.fixed_lag.window.InformationChain`) re-linearises the motion factors
+The covariance mirror (:class:`~graphmocap.engine.fixed_lag.information.InformationChain`) re-linearises the motion factors
 of every state ISAM2 re-linearises, several per frame (the newest velocities pass the threshold on most
 frames). Through GTSAM that is ``factor.linearize(θ).information()`` plus the key bookkeeping, about 12 µs
 a factor from Python; here it is one compiled call on the states' poses and velocities.

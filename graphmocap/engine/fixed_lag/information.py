@@ -39,27 +39,6 @@ _S = 12  # state dimension: X (Pose3, 6) then V (Vector6, 6)
 
 
 @njit(cache=True, fastmath=True)
-def _cholesky12(A, L):
-    """Cholesky ``A = L Lᵀ`` of a symmetric (12, 12) ``A`` (lower triangle of ``L``; its upper part is not read
-    by the callers); False if not positive definite. Column by column, one reciprocal per column."""
-    for j in range(_S):
-        s = A[j, j]
-        for m in range(j):
-            s -= L[j, m] * L[j, m]
-        if s <= 0.0:
-            return False
-        d = np.sqrt(s)
-        L[j, j] = d
-        inv = 1.0 / d
-        for i in range(j + 1, _S):
-            s = A[i, j]
-            for m in range(j):
-                s -= L[i, m] * L[j, m]
-            L[i, j] = s * inv
-    return True
-
-
-@njit(cache=True, fastmath=True)
 def _oldest_marginal(D, E, start, M, cap, out):
     """(6, 6) pose block of ``[Λ⁻¹]_00`` of the block-tridiagonal window; False if not positive definite.
 
@@ -78,7 +57,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
         for b in range(a + 1):
             Q[a, b] = D[s, a, b] + (E[s, _S + a, _S + b] if j > 0 else 0.0)
     while j > 0:
-        if not _cholesky12(Q, L):
+        if not cholesky_lower(Q, L):
             return False
         s = (start + j) % cap
         for i in range(_S):  # forward substitution by rows: W[i] = (Cᵀ[i] − Σ_{m<i} L[i, m] W[m]) / L[i, i]
@@ -125,7 +104,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
 @njit(cache=True, fastmath=True)
 def _inverse12(A, L, Linv, out):
     """``out = A⁻¹`` of a symmetric positive definite (12, 12) ``A``; False if not PD."""
-    if not _cholesky12(A, L):
+    if not cholesky_lower(A, L):
         return False
     for c in range(_S):
         for i in range(_S):
@@ -263,28 +242,60 @@ def _oldest_from_stacks(SP, SG, BP, BG, root, start, fe, be, cap, out):
 
 
 @njit(cache=True)
-def _oldest_by_stacks(D, E, Msg, P, G, SP, SG, BP, BG, root, start, M, cap, fwd, fe, be, out):
+def _oldest_by_stacks(
+    unary, edge, message, cond_cov, cond_gain, front_cov, front_gain, back_cov, back_gain, newest_cov,
+    start, n_states, capacity, n_current, front_end, back_end, out,
+):  # fmt: skip
     """:meth:`InformationChain.oldest_covariance` in one compiled call: the conditionals of the states whose
-    information changed (from ``fwd``; usually the previous newest only), the back stack extended to every
-    map, the newest state's marginal, then ``out = S_0(B(Σ_newest))`` (pose block). Returns
-    ``(ok, fwd, fe, be)``, the stacks' new bounds."""
-    r = fwd
-    if r < M - 1:
-        if not _forward_maps(D, E, Msg, P, G, start, M, cap, r):
-            return False, 0, fe, be
-        fwd = M - 1
-        if r < fe:  # a map in the front stack changed (a re-linearised old state): rebuild both stacks
-            fe = 0
-            be = 0
+    information changed (from ``n_current``; usually the previous newest only), the back stack extended to every
+    map, the newest state's marginal, then ``out = S_0(B(Σ_newest))`` (pose block).
+
+    The chain lives in ring buffers of ``capacity`` slots: state ``j`` (0 = the oldest in the window) is slot
+    ``s = (start + j) % capacity``; every (12, 12) block is over the state ``[X_j (Pose3, 6), V_j (Vector6, 6)]``.
+
+    ==============  ==========================  ====================================================================
+    argument        shape                       meaning (state ``j`` in slot ``s``)
+    ==============  ==========================  ====================================================================
+    ``unary``       (capacity, 12, 12)          ``D_j``: information of the factors on state j alone (in)
+    ``edge``        (capacity, 24, 24)          ``E_j``: information of the factors between states j−1 and j (in)
+    ``message``     (capacity, 12, 12)          ``−Cᵀ A_{j−1}⁻¹ C``: what eliminating state j−1 adds to state j
+    ``cond_cov``    (capacity, 12, 12)          ``P_j = A_j⁻¹``: covariance of the conditional ``p(x_j | x_j+1)``
+    ``cond_gain``   (capacity, 12, 12)          ``G_j = −A_j⁻¹ C_j+1``: its gain; map ``f_j(Σ) = P_j + G_j Σ G_jᵀ``
+    ``front_cov``   (capacity, 12, 12)          front stack, ``P`` of the suffix composition ``S_j = f_j ∘ … ∘ f_fe−1``
+    ``front_gain``  (capacity, 12, 12)          front stack, ``G`` of ``S_j`` (``j < fe``, ``fe = front_end``)
+    ``back_cov``    (capacity, 12, 12)          back stack, ``P`` of the prefix composition ``B_j = f_fe ∘ … ∘ f_j``
+    ``back_gain``   (capacity, 12, 12)          back stack, ``G`` of ``B_j`` (``fe ≤ j < back_end``)
+    ``newest_cov``  (12, 12)                    marginal covariance of the newest state (out)
+    ``start``       int                         slot of the oldest state
+    ``n_states``    int                         states in the window (M)
+    ``capacity``    int                         slots of the ring buffers
+    ``n_current``   int                         states ``0 .. n_current−1`` have a current conditional (in/out)
+    ``front_end``   int                         front stack holds maps ``0 .. front_end−1`` (in/out)
+    ``back_end``    int                         back stack holds maps ``front_end .. back_end−1`` (in/out)
+    ``out``         (6, 6)                      pose block of the oldest state's marginal covariance (out)
+    ==============  ==========================  ====================================================================
+
+    Returns ``(ok, n_current, front_end, back_end)``, the stacks' new bounds (``ok`` False: some ``A_j`` is not
+    positive definite)."""
+    r = n_current
+    if r < n_states - 1:
+        if not _forward_maps(unary, edge, message, cond_cov, cond_gain, start, n_states, capacity, r):
+            return False, 0, front_end, back_end
+        n_current = n_states - 1
+        if r < front_end:  # a map in the front stack changed (a re-linearised old state): rebuild both stacks
+            front_end = 0
+            back_end = 0
         else:
-            be = min(be, r)
-    if be < M - 1:
-        _append_back(P, G, BP, BG, start, fe, be, M - 1, cap)
-        be = M - 1
-    if not _root_marginal(D, E, Msg, start, M, cap, root):
-        return False, fwd, fe, be
-    _oldest_from_stacks(SP, SG, BP, BG, root, start, fe, be, cap, out)
-    return True, fwd, fe, be
+            back_end = min(back_end, r)
+    if back_end < n_states - 1:
+        _append_back(cond_cov, cond_gain, back_cov, back_gain, start, front_end, back_end, n_states - 1, capacity)
+        back_end = n_states - 1
+    if not _root_marginal(unary, edge, message, start, n_states, capacity, newest_cov):
+        return False, n_current, front_end, back_end
+    _oldest_from_stacks(
+        front_cov, front_gain, back_cov, back_gain, newest_cov, start, front_end, back_end, capacity, out
+    )
+    return True, n_current, front_end, back_end
 
 
 @njit(cache=True)

@@ -1,8 +1,15 @@
-"""Real-time tracking with a sliding-window factor graph (``gtsam.IncrementalFixedLagSmoother``).
+"""Real-time tracking with a sliding-window factor graph.
+
+The window is, by default (``chain_window: true``), :class:`~graphmocap.engine.fixed_lag.window.ChainWindow`:
+``gtsam.ISAM2`` driven as a time-ordered chain, with the lagged covariance from its information-form mirror
+(:mod:`graphmocap.engine.fixed_lag.information`) when ``covariance`` is set; ``chain_window: false`` uses
+``gtsam.IncrementalFixedLagSmoother`` (the reference).
 
 Per frame: predict from the motion prior, refine the prediction with the per-frame Newton solve when
-the frame is well determined, insert the frame's stacked point-on-plane factor and the WNOA motion
-factor, update. Frames with fewer than ``min_planes`` planes (or none) are carried by the motion prior.
+the frame is well determined, insert the frame's factor (by default one compressed factor for a
+well-determined frame, :mod:`graphmocap.engine.compress`; else the stacked point-on-plane factor) and the
+WNOA motion factor, update. Frames with fewer than ``min_planes`` planes (or none) are carried by the
+motion prior.
 """
 
 from __future__ import annotations
