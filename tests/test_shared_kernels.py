@@ -56,3 +56,39 @@ def test_cholesky_lower_rejects_what_is_not_positive_definite() -> None:
     assert not cholesky_lower(A, np.zeros((12, 12)))
     assert cholesky12_reference(A) is None
     assert not cholesky_lower(np.zeros((6, 6)), np.zeros((6, 6)))  # singular (a zero pivot)
+
+
+def test_solver_params_is_one_named_record() -> None:
+    from graphmocap.perframe.kernels import SOLVER_PARAMS, solver_params
+
+    p = solver_params(max_iter=7, min_planes=6, tol=1e-12, kalman_p0=0.01)
+    assert p.dtype == SOLVER_PARAMS
+    assert (p["max_iter"], p["min_planes"], p["tol"], p["kalman_p0"], p["k"]) == (7, 6, 1e-12, 0.01, 0.0)
+    assert isinstance(p["max_iter"], np.integer) and isinstance(p["tol"], np.floating)
+    with pytest.raises(ValueError, match="unknown solver parameter"):
+        solver_params(max_iters=7)
+
+
+def test_kernels_read_the_record_by_name() -> None:
+    """A frame solved by the compiled kernel with ``max_iter`` 0 does not move from its start; with 10 it does."""
+    from graphmocap.perframe.kernels import solve_many, solver_params
+
+    rng = np.random.default_rng(3)
+    N = 12
+    nrm = rng.normal(size=(1, N, 3))
+    nrm /= np.linalg.norm(nrm, axis=2, keepdims=True)
+    X = rng.normal(size=(1, N, 3)) * 0.1
+    t_true = np.array([0.1, -0.2, 0.3])
+    off = np.einsum("fni,fni->fn", nrm, X) + nrm[0] @ t_true  # planes through the points at R = I, t = t_true
+    R0 = np.eye(3)[None].copy()
+    t0 = np.zeros((1, 3))
+    moved = []
+    for iters in (0, 10):
+        outs = np.empty((1, 3, 3)), np.empty((1, 3)), np.empty(1, np.int64), np.empty(1, np.bool_)
+        res, ok, cond = np.empty((1, N)), np.empty(1, np.bool_), np.empty(1)
+        params = solver_params(max_iter=iters, min_planes=6, tol=1e-12, max_cond=1e12, p_max=0.99, cost_rtol=1e-15)
+        solve_many(nrm, off, X, np.ones((1, N)), R0, t0, params, *outs, res, ok, cond)
+        moved.append((outs[0][0], outs[1][0], outs[2][0]))
+    assert moved[0][2] == 0
+    np.testing.assert_allclose(moved[1][0], np.eye(3), atol=1e-9)
+    np.testing.assert_allclose(moved[1][1], t_true, atol=1e-9)

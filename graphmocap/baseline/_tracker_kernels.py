@@ -19,19 +19,6 @@ import numpy as np
 from numba import njit
 
 from graphmocap.perframe.kernels import (
-    FP_A0,
-    FP_EXT_W,
-    FP_FLOOR,
-    FP_K,
-    FP_KF_R,
-    FP_P0,
-    FP_TAU,
-    FP_V0,
-    IP_BOOT_MIN,
-    IP_MAX_EXTRAP,
-    IP_MIN_PLANES,
-    IP_ORDER,
-    IP_PASSES,
     inv3,
     residuals,
     so3_exp,
@@ -116,8 +103,7 @@ def track_body(
     off,
     w,
     anchors,
-    ip,
-    fp,
+    params,
     kfF,
     kfQ,
     out_R,
@@ -133,7 +119,9 @@ def track_body(
     out_conv,
     dropped,
 ):
-    """Run the baseline over the frames ``seq`` (processing order) of one body; see reference.track_body_numpy."""
+    """Run the baseline over the frames ``seq`` (processing order) of one body; see reference.track_body_numpy.
+
+    ``params``: the settings, a :data:`graphmocap.perframe.kernels.SOLVER_PARAMS` record."""
     M = pts.shape[0]
     n_steps = seq.shape[0]
     max_rows = 0
@@ -201,7 +189,7 @@ def track_body(
     zpos = np.empty((M, 3))
     C = np.empty((3, 3))
     n_extrap = 0
-    min_planes = ip[IP_MIN_PLANES]
+    min_planes = params.min_planes
     for s_i in range(n_steps):
         f = seq[s_i]
         lo = bounds[f]
@@ -220,7 +208,7 @@ def track_body(
         n_used = N
         # ---------------------------------------------------------------- prediction (Lagrange extrapolation)
         if n_hist > 0:
-            order = min(ip[IP_ORDER], n_hist - 1)
+            order = min(params.predict_order, n_hist - 1)
             th[:] = 0.0
             for i in range(3):
                 t_pred[i] = 0.0
@@ -270,8 +258,7 @@ def track_body(
                 0.0,
                 R_pred,
                 t_pred,
-                ip,
-                fp,
+                params,
                 S,
                 R_sol,
                 t_sol,
@@ -285,7 +272,11 @@ def track_body(
                 best = weighted_ss(res, rows, N, w)
         # bootstrap also on re-acquisition after extrapolated frames (see reference.py)
         reacquired = solved and n_extrap > 0
-        if N >= ip[IP_BOOT_MIN] and N >= min_planes and (n_hist == 0 or (solved and not conv_pred) or reacquired):
+        if (
+            N >= params.bootstrap_min_planes
+            and N >= min_planes
+            and (n_hist == 0 or (solved and not conv_pred) or reacquired)
+        ):
             # bootstrap (no usable prediction): Newton from each of the 24 cube rotations (every rotation is
             # within 63° of one of them), keep the converged solution of least cost
             Ssum = S[8]
@@ -322,8 +313,7 @@ def track_body(
                         0.0,
                         anchors[an],
                         t_boot,
-                        ip,
-                        fp,
+                        params,
                         S,
                         R_try,
                         t_try,
@@ -343,13 +333,13 @@ def track_body(
         if solved:
             status = SOLVED
             # ---------------------------------------------------------------- noise filter (wrong IDs)
-            for _p in range(ip[IP_PASSES]):
+            for _p in range(params.filter_passes):
                 residuals(pts, rows, n_used, midx, nrm, off, R_sol, t_sol, res, zpos)
                 mean_dev = 0.0
                 for kk in range(n_used):
                     mean_dev += abs(res[kk])
                 mean_dev /= n_used
-                thr = max(fp[FP_K] * mean_dev, fp[FP_FLOOR])  # drop |r| > k · mean |r|
+                thr = max(params.k * mean_dev, params.filter_floor_m)  # drop |r| > k · mean |r|
                 n_keep = 0
                 for kk in range(n_used):
                     if abs(res[kk]) <= thr:
@@ -373,8 +363,7 @@ def track_body(
                     0.0,
                     R_sol,
                     t_sol,
-                    ip,
-                    fp,
+                    params,
                     S,
                     R_try,
                     t_try,
@@ -388,7 +377,7 @@ def track_body(
                 for kk in range(n_keep):
                     rows[kk] = rows2[kk]
                 n_used = n_keep
-        elif n_hist > 0 and kf_init and n_extrap < ip[IP_MAX_EXTRAP]:
+        elif n_hist > 0 and kf_init and n_extrap < params.max_extrapolated_frames:
             # ---------------------------------------------------------------- extrapolation planes
             # for each marker, planes through its Kalman-predicted point along the directions its own
             # planes leave unconstrained (eigenvectors of Σ n nᵀ with eigenvalue < τ)
@@ -402,7 +391,7 @@ def track_body(
                                 C[a, b] += nrm[r, a] * nrm[r, b]
                 lam, vec = np.linalg.eigh(C)
                 for j in range(3):
-                    if lam[j] < fp[FP_TAU]:
+                    if lam[j] < params.tau:
                         syn_m[n_syn] = m
                         dd = 0.0
                         for a in range(3):
@@ -423,11 +412,10 @@ def track_body(
                 syn_n,
                 syn_d,
                 n_syn,
-                fp[FP_EXT_W],
+                params.extrapolation_weight,
                 R_pred,
                 t_pred,
-                ip,
-                fp,
+                params,
                 S,
                 R_sol,
                 t_sol,
@@ -469,16 +457,16 @@ def track_body(
                 for a in range(3):
                     zpos[m, a] = R_sol[a, 0] * pts[m, 0] + R_sol[a, 1] * pts[m, 1] + R_sol[a, 2] * pts[m, 2] + t_sol[a]
             if kf_init:
-                kf_update(kf_x, kf_P, zpos, fp[FP_KF_R] ** 2, tmp, tmp2)
+                kf_update(kf_x, kf_P, zpos, params.kalman_measurement_std_m**2, tmp, tmp2)
             else:
                 kf_x[:] = 0.0
                 for m in range(M):
                     for a in range(3):
                         kf_x[m, a, 0] = zpos[m, a]
                 kf_P[:] = 0.0
-                kf_P[0, 0] = fp[FP_P0] ** 2
-                kf_P[1, 1] = fp[FP_V0] ** 2
-                kf_P[2, 2] = fp[FP_A0] ** 2
+                kf_P[0, 0] = params.kalman_p0**2
+                kf_P[1, 1] = params.kalman_v0**2
+                kf_P[2, 2] = params.kalman_a0**2
                 kf_init = True
             n_extrap = n_extrap + 1 if status == EXTRAPOLATED else 0
         else:

@@ -170,29 +170,30 @@ def _run_body(pts, bounds, seq, midx, nrm, off, w, cfg: BaselineConfig, dt: floa
         "dropped": np.zeros(len(off), np.bool_),
     }
     K = _kernels
-    ip = np.zeros(6, np.int64)
-    ip[K.IP_MAX_ITER] = cfg.max_iter
-    ip[K.IP_PASSES] = cfg.filter_passes
-    ip[K.IP_MIN_PLANES] = cfg.min_planes
-    ip[K.IP_BOOT_MIN] = cfg.bootstrap_min_planes
-    ip[K.IP_MAX_EXTRAP] = cfg.max_extrapolated_frames
-    ip[K.IP_ORDER] = cfg.predict_order
-    fp = np.zeros(14)
-    fp[K.FP_TOL] = cfg.tol
-    fp[K.FP_K] = cfg.k
-    fp[K.FP_MAX_COND] = cfg.max_cond
-    fp[K.FP_P_MAX] = cfg.p_max
-    fp[K.FP_EXT_W] = cfg.extrapolation_weight
-    fp[K.FP_TAU] = cfg.tau
-    fp[K.FP_DT] = dt
-    fp[K.FP_KF_Q] = cfg.kalman_process_var
-    fp[K.FP_KF_R] = cfg.kalman_measurement_std_m
-    fp[K.FP_P0], fp[K.FP_V0], fp[K.FP_A0] = cfg.kalman_initial_std
-    fp[K.FP_FLOOR] = cfg.filter_floor_m
-    fp[K.FP_COST_RTOL] = COST_RTOL
+    p0, v0, a0 = cfg.kalman_initial_std
+    params = K.solver_params(
+        max_iter=cfg.max_iter,
+        filter_passes=cfg.filter_passes,
+        min_planes=cfg.min_planes,
+        bootstrap_min_planes=cfg.bootstrap_min_planes,
+        max_extrapolated_frames=cfg.max_extrapolated_frames,
+        predict_order=cfg.predict_order,
+        tol=cfg.tol,
+        k=cfg.k,
+        max_cond=cfg.max_cond,
+        p_max=cfg.p_max,
+        extrapolation_weight=cfg.extrapolation_weight,
+        tau=cfg.tau,
+        kalman_measurement_std_m=cfg.kalman_measurement_std_m,
+        kalman_p0=p0,
+        kalman_v0=v0,
+        kalman_a0=a0,
+        filter_floor_m=cfg.filter_floor_m,
+        cost_rtol=COST_RTOL,
+    )
     kfF, kfQ = kalman_model(dt, cfg.kalman_process_var)
     _tracker_kernels.track_body(
-        pts, bounds, seq, midx, nrm, off, w, _ANCHORS, ip, fp, kfF, kfQ,
+        pts, bounds, seq, midx, nrm, off, w, _ANCHORS, params, kfF, kfQ,
         out["R"], out["t"], out["status"], out["used"], out["rejected"], out["rms"], out["iterations"],
         out["iterations_first"], out["synthetic"], out["cond"], out["converged"], out["dropped"],
     )  # fmt: skip

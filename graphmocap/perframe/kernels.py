@@ -9,8 +9,8 @@ Per-frame plane sums are collected per marker (``Σ w n nᵀ``, ``Σ w n d'``, `
 plane) and combined with the marker's point afterwards, so the cost per plane is tiny; the 12×12 normal
 matrix over ``[vec(A), b]`` is then built from the M markers.
 
-The integer (``ip``) and float (``fp``) parameter vectors are shared with the tracker kernel; their
-layout is defined here.
+The settings travel as one named record (:data:`SOLVER_PARAMS`, built by :func:`solver_params`), shared
+with the tracker kernel.
 """
 
 from __future__ import annotations
@@ -20,24 +20,73 @@ import math
 import numpy as np
 from numba import njit
 
-# integer parameters (ip) and float parameters (fp), in this order
-IP_MAX_ITER, IP_PASSES, IP_MIN_PLANES, IP_BOOT_MIN, IP_MAX_EXTRAP, IP_ORDER = range(6)
-(
-    FP_TOL,
-    FP_K,
-    FP_MAX_COND,
-    FP_P_MAX,
-    FP_EXT_W,
-    FP_TAU,
-    FP_DT,
-    FP_KF_Q,
-    FP_KF_R,
-    FP_P0,
-    FP_V0,
-    FP_A0,
-    FP_FLOOR,
-    FP_COST_RTOL,
-) = range(14)
+#: The solve's settings, one numba record instead of positional index vectors (kernels read ``params.tol``).
+#: Build it with :func:`solver_params`; the baseline tracker's kernel
+#: (:func:`graphmocap.baseline._tracker_kernels.track_body`) reads the same record.
+#:
+#: ===========================  =====  ==========================================================================
+#: field                        type   meaning
+#: ===========================  =====  ==========================================================================
+#: ``max_iter``                 int    Newton iterations at most
+#: ``filter_passes``            int    baseline: deviation-filter passes
+#: ``min_planes``               int    planes a frame needs to be solved
+#: ``bootstrap_min_planes``     int    baseline: planes needed to (re)start without a prediction
+#: ``max_extrapolated_frames``  int    baseline: consecutive frames carried by extrapolation planes at most
+#: ``predict_order``            int    baseline: order of the polynomial prediction (0 hold, 1 velocity, 2 accel.)
+#: ``tol``                      float  Newton step tolerance on ``P`` (|ΔP|∞)
+#: ``k``                        float  baseline: deviation filter drops ``|r| > k · mean |r|``
+#: ``max_cond``                 float  largest condition number of ``S = Σ w n nᵀ`` accepted
+#: ``p_max``                    float  ``|P| = sin φ`` clipped to this (the parameterisation's ball)
+#: ``extrapolation_weight``     float  baseline: weight of an extrapolation plane
+#: ``tau``                      float  baseline: eigenvalue of ``S`` under which a direction gets extrapolation planes
+#: ``kalman_measurement_std_m`` float  baseline: Kalman measurement std (m)
+#: ``kalman_p0``                float  baseline: Kalman initial std of position (m)
+#: ``kalman_v0``                float  baseline: ... of velocity (m/s)
+#: ``kalman_a0``                float  baseline: ... of acceleration (m/s²)
+#: ``filter_floor_m``           float  baseline: the deviation filter's threshold never goes below this (m)
+#: ``cost_rtol``                float  Newton stops when the cost drops by less than this, relatively
+#: ===========================  =====  ==========================================================================
+SOLVER_PARAMS = np.dtype(
+    [
+        ("max_iter", np.int64),
+        ("filter_passes", np.int64),
+        ("min_planes", np.int64),
+        ("bootstrap_min_planes", np.int64),
+        ("max_extrapolated_frames", np.int64),
+        ("predict_order", np.int64),
+        ("tol", np.float64),
+        ("k", np.float64),
+        ("max_cond", np.float64),
+        ("p_max", np.float64),
+        ("extrapolation_weight", np.float64),
+        ("tau", np.float64),
+        ("kalman_measurement_std_m", np.float64),
+        ("kalman_p0", np.float64),
+        ("kalman_v0", np.float64),
+        ("kalman_a0", np.float64),
+        ("filter_floor_m", np.float64),
+        ("cost_rtol", np.float64),
+    ]
+)
+
+
+def solver_params(**values: float) -> np.void:
+    """One :data:`SOLVER_PARAMS` record (the kernels' ``params``): the named fields set, every other field 0.
+
+    Raises
+    ------
+    ValueError
+        For a name that is not a field of :data:`SOLVER_PARAMS`.
+    """
+    unknown = sorted(set(values) - set(SOLVER_PARAMS.names))
+    if unknown:
+        raise ValueError(f"unknown solver parameter(s): {', '.join(unknown)}")
+    rec = np.zeros(1, SOLVER_PARAMS)
+    for name, value in values.items():
+        rec[name] = value
+    return rec[0]
+
+
 MAX_HALVINGS = 30
 
 
@@ -304,7 +353,7 @@ def newton(K, g, c, scale, max_iter, tol, p_max, rtol, P, W):
 # ------------------------------------------------------------------------------------ one frame's solve
 @njit(cache=True)
 def solve_planes(
-    pts, Xc, rows, n_rows, midx, nrm, off, w, syn_m, syn_n, syn_d, n_syn, ext_w, R_ref, t_pred, ip, fp, S, R_out, t_out
+    pts, Xc, rows, n_rows, midx, nrm, off, w, syn_m, syn_n, syn_d, n_syn, ext_w, R_ref, t_pred, params, S, R_out, t_out
 ):
     """Least squares over the given real rows (+ n_syn synthetic planes) relative to (R_ref, t_pred).
 
@@ -382,11 +431,11 @@ def solve_planes(
                         if 3 * cc + e >= ab:
                             K[ab, 3 * cc + e] += sy * Y[m, e]  # Kaa = Σ kron(S_m, Y_m Y_mᵀ) (upper triangle)
     cS = cond3(Ssum)
-    if not (cS < fp[FP_MAX_COND]) or inv3(Ssum, Sinv) == 0.0:
+    if not (cS < params.max_cond) or inv3(Ssum, Sinv) == 0.0:
         # translation not determined: no pose
         R_out[:, :] = math.nan
         t_out[:] = math.nan
-        return False, cS if cS < fp[FP_MAX_COND] else math.inf, 0, False
+        return False, cS if cS < params.max_cond else math.inf, 0, False
     for q in range(9):
         for j in range(3):
             KS[q, j] = Kab[q, 0] * Sinv[0, j] + Kab[q, 1] * Sinv[1, j] + Kab[q, 2] * Sinv[2, j]
@@ -401,7 +450,7 @@ def solve_planes(
             K[q, j] = v
             K[j, q] = v
     P[:] = 0.0
-    iters, conv = newton(K, g, c, c0, ip[IP_MAX_ITER], fp[FP_TOL], fp[FP_P_MAX], fp[FP_COST_RTOL], P, W)
+    iters, conv = newton(K, g, c, c0, params.max_iter, params.tol, params.p_max, params.cost_rtol, P, W)
     A = W[0]
     Hgn = W[6]
     if iters == 0:
@@ -425,7 +474,7 @@ def solve_planes(
     cond = max(cS, cH)
     # planes through a single point fix no rotation; the reduced K is then rounding noise, whose
     # (scale-free) condition number can be anything, so test it directly
-    ok = (n_tot >= ip[IP_MIN_PLANES]) and (cond < fp[FP_MAX_COND]) and distinct
+    ok = (n_tot >= params.min_planes) and (cond < params.max_cond) and distinct
     for i in range(3):
         ok = ok and math.isfinite(t_out[i])
         for j in range(3):
@@ -454,7 +503,7 @@ def weighted_ss(res, rows, n_rows, w):
 
 
 @njit(cache=True)
-def solve_many(nrm, off, X, w, R_pred, t_pred, ip, fp, out_R, out_t, out_it, out_conv, out_res, out_ok, out_cond):
+def solve_many(nrm, off, X, w, R_pred, t_pred, params, out_R, out_t, out_it, out_conv, out_res, out_ok, out_cond):
     """solver.solve_frames compiled: frame f has the planes of positive weight among nrm[f], off[f], X[f]."""
     Fn, N = off.shape
     Sw = (
@@ -509,7 +558,7 @@ def solve_many(nrm, off, X, w, R_pred, t_pred, ip, fp, out_R, out_t, out_it, out
                 Xc[a] /= wsum  # weighted centroid X̄
         ok, cond, it, conv = solve_planes(
             X[f], Xc, rows, n_rows, midx, nrm[f], off[f], w[f], syn_m, syn_n, syn_d, 0, 0.0, R_pred[f], t_pred[f],
-            ip, fp, Sw, out_R[f], out_t[f],
+            params, Sw, out_R[f], out_t[f],
         )  # fmt: skip
         residuals(X[f], allrows, N, midx, nrm[f], off[f], out_R[f], out_t[f], out_res[f], Pw)
         out_it[f] = it

@@ -278,7 +278,7 @@ def _fraction_within(nrm, off, X, sig, R, t):
 
 
 @njit(cache=True)
-def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_ls, t_ls, R_out, t_out, H, out_f):
+def frame_start(nrm, off, X, sig, R_pred, t_pred, params, kid, k, reject_k, R_ls, t_ls, R_out, t_out, H, out_f):
     """The per-frame start of an ordinary frame, compiled (see the module docstring).
 
     Writes the least-squares solution into ``R_ls``/``t_ls``, the robust optimum into ``R_out``/``t_out``, its information into ``H`` and the figures of
@@ -298,7 +298,7 @@ def frame_start(nrm, off, X, sig, R_pred, t_pred, ip, fpar, kid, k, reject_k, R_
     cond = np.empty(1)
     K.solve_many(
         nrm.reshape((1, N, 3)), off.reshape((1, N)), X.reshape((1, N, 3)), w, R_pred.reshape((1, 3, 3)),
-        t_pred.reshape((1, 3)), ip, fpar, R1, t1, it, conv, res, ok, cond,
+        t_pred.reshape((1, 3)), params, R1, t1, it, conv, res, ok, cond,
     )  # fmt: skip
     iters = it[0]
     if not (ok[0] and conv[0]):
@@ -398,14 +398,8 @@ class FrameStart:
         self.kid = KERNEL_IDS[kernel]
         self.k = float(kernel_param)
         self.reject_k = float(reject_k)
-        self.ip = np.zeros(6, np.int64)
-        self.ip[K.IP_MAX_ITER], self.ip[K.IP_MIN_PLANES] = 10, min_planes  # solve_frame's defaults
-        self.fp = np.zeros(14)
-        self.fp[K.FP_TOL], self.fp[K.FP_MAX_COND], self.fp[K.FP_P_MAX], self.fp[K.FP_COST_RTOL] = (
-            1e-12,
-            MAX_COND,
-            P_MAX,
-            COST_RTOL,
+        self.params = K.solver_params(  # solve_frame's defaults
+            max_iter=10, min_planes=min_planes, tol=1e-12, max_cond=MAX_COND, p_max=P_MAX, cost_rtol=COST_RTOL
         )
         self.R_ls = np.empty((3, 3))  # least-squares Newton solution (start)
         self.t_ls = np.empty(3)
@@ -417,7 +411,7 @@ class FrameStart:
     def start(self, nrm, off, X, sig, R_pred, t_pred) -> tuple[int, int]:
         """:func:`frame_start` on one frame's (contiguous float) arrays; results in ``R``, ``t``, ``H``, ``f``."""
         code, iters = frame_start(
-            nrm, off, X, sig, R_pred, t_pred, self.ip, self.fp, self.kid, self.k, self.reject_k,
+            nrm, off, X, sig, R_pred, t_pred, self.params, self.kid, self.k, self.reject_k,
             self.R_ls, self.t_ls, self.R, self.t, self.H, self.f,
         )  # fmt: skip
         return int(code), int(iters)

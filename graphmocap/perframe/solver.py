@@ -475,10 +475,9 @@ def solve_frames(
 def _solve_frames_numba(n, d, X, w, Rp, tp, max_iter, tol, min_planes, max_cond, p_max) -> BatchSolution:
     K = _kernels
     Fn, N = d.shape
-    ip = np.zeros(6, np.int64)
-    ip[K.IP_MAX_ITER], ip[K.IP_MIN_PLANES] = max_iter, min_planes
-    fp = np.zeros(14)
-    fp[K.FP_TOL], fp[K.FP_MAX_COND], fp[K.FP_P_MAX], fp[K.FP_COST_RTOL] = tol, max_cond, p_max, COST_RTOL
+    params = K.solver_params(
+        max_iter=max_iter, min_planes=min_planes, tol=tol, max_cond=max_cond, p_max=p_max, cost_rtol=COST_RTOL
+    )
     R = np.empty((Fn, 3, 3))
     t = np.empty((Fn, 3))
     it = np.empty(Fn, np.int64)
@@ -487,7 +486,7 @@ def _solve_frames_numba(n, d, X, w, Rp, tp, max_iter, tol, min_planes, max_cond,
     ok = np.empty(Fn, np.bool_)
     cond = np.empty(Fn)
     c = np.ascontiguousarray
-    K.solve_many(c(n), c(d), c(X), c(w), c(Rp), c(tp), ip, fp, R, t, it, conv, res, ok, cond)
+    K.solve_many(c(n), c(d), c(X), c(w), c(Rp), c(tp), params, R, t, it, conv, res, ok, cond)
     return BatchSolution(R, t, it, conv, res, ok, cond)
 
 

@@ -100,7 +100,7 @@ def se3_log_between(R0, t0, R1, t1, xi):
 
 @njit(cache=True)
 def start_run(
-    nrm, off, X, sig, bounds, times, eligible, k_begin, R_prev, t_prev, twist, state, ip, fpar, kid, k, reject_k,
+    nrm, off, X, sig, bounds, times, eligible, k_begin, R_prev, t_prev, twist, state, params, kid, k, reject_k,
     jump_m, jump_rad, min_inl_planes, min_inl_frac, max_cond,
     out_R, out_t, out_H, out_iter, out_jump, out_comp,
 ):  # fmt: skip
@@ -115,7 +115,7 @@ def start_run(
     R_prev (3, 3), t_prev (3,), twist (6,), state (3,) : the recursion's state — the last pose, the
         twist of the prediction, ``state[S_TIME]`` the last pose's time, ``state[S_OK]`` 1 if the previous
         frame was fixed by its own planes; updated in place
-    ip, fpar, kid, k, reject_k : the per-frame start's parameters (:class:`~graphmocap.perframe.robust.FrameStart`)
+    params, kid, k, reject_k : the per-frame start's parameters (:class:`~graphmocap.perframe.robust.FrameStart`)
     jump_m, jump_rad : the jump test's distances from the prediction (m, rad)
     min_inl_planes, min_inl_frac, max_cond : the compression test (planes within 5 σ of the robust optimum,
         their fraction, largest ``cond(H)``)
@@ -144,7 +144,7 @@ def start_run(
         se3_compose_exp(R_prev, t_prev, xi, R_pred, t_pred)  # prediction T·Exp(Δt ξ)
         a, b = bounds[kf], bounds[kf + 1]
         code, iters = frame_start(
-            nrm[a:b], off[a:b], X[a:b], sig[a:b], R_pred, t_pred, ip, fpar, kid, k, reject_k,
+            nrm[a:b], off[a:b], X[a:b], sig[a:b], R_pred, t_pred, params, kid, k, reject_k,
             R_ls, t_ls, out_R[kf], out_t[kf], out_H[kf], f,
         )  # fmt: skip
         if code != OK:
@@ -219,7 +219,7 @@ class RunState:
         return int(
             start_run(
                 *self.planes, self.bounds, self.times, self.eligible, int(k_begin), self.R_prev, self.t_prev,
-                self.twist, self.state, fs.ip, fs.fp, fs.kid, fs.k, fs.reject_k, *self.params,
+                self.twist, self.state, fs.params, fs.kid, fs.k, fs.reject_k, *self.params,
                 self.R, self.t, self.H, self.iterations, self.jump, self.compressed,
             )
         )  # fmt: skip
