@@ -8,7 +8,6 @@ import gtsam
 import numpy as np
 import pytest
 
-from graphmocap.core.geometry import rotmat_to_quat
 from graphmocap.core.result import BodyTrack
 from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem, track_batch
 from graphmocap.engine.batch.output import record_frames
@@ -23,6 +22,7 @@ from graphmocap.engine.graph import (
     prior_conflict,
     reacquired_plane_factors,
     record_frame,
+    rotation_quaternions,
     strobe_split,
 )
 from graphmocap.engine.init import init_pass
@@ -123,7 +123,7 @@ def test_quaternions_are_gtsams_bit_for_bit():
     poses += [gtsam.Pose3(gtsam.Rot3.Rx(np.pi), np.zeros(3)), gtsam.Pose3(gtsam.Rot3.Rz(np.pi - 1e-9), np.zeros(3))]
     R = np.array([p.rotation().matrix() for p in poses])
     ref = np.array([pose_to_row(p)[3:] for p in poses])
-    np.testing.assert_array_equal(rotmat_to_quat(R), ref)  # (one kernel: exact)
+    np.testing.assert_array_equal(rotation_quaternions(R), ref)
     assert (np.trace(R, axis1=1, axis2=2) <= 0).sum() > 100  # both of Eigen's branches
 
 

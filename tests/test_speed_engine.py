@@ -225,9 +225,8 @@ def test_compression_switch(ring):
 
 
 def test_compiled_pose_row_matches_rotmat_to_quat():
-    """``pose_to_row``'s compiled quaternion is GTSAM's ``toQuaternion`` bit for bit (sign rule qw >= 0) and
-    ``rotmat_to_quat``'s (the same kernel, ``core.geometry.quat_into``), on random rotations and on the half-turns
-    of every branch."""
+    """``pose_to_row``'s compiled quaternion is GTSAM's ``toQuaternion`` bit for bit (sign rule qw >= 0) and the
+    numpy Shepperd reference to 1e-15, on random rotations and on the half-turns of every branch."""
     from graphmocap.core.geometry import rotmat_to_quat
     from graphmocap.engine.graph import pose_to_row
 
