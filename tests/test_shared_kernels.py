@@ -1,6 +1,10 @@
-"""The one Cholesky routine (``perframe.kernels.cholesky_lower``) that the per-frame start and the fixed-lag
-covariance mirror share: equal, to a stated tolerance, to the routine the mirror had before
-(``engine/information.py``'s ``_cholesky12``, kept below as the reference) and to LAPACK's."""
+"""Kernels shared across the layers.
+
+* The one Cholesky routine (``perframe.kernels.cholesky_lower``) that the per-frame start and the fixed-lag
+  covariance mirror share: equal, to a stated tolerance, to the routine the mirror had before
+  (``engine/information.py``'s ``_cholesky12``, kept below as the reference) and to LAPACK's — never bit for
+  bit across implementations.
+* The per-frame kernels' settings: one named record (``perframe.kernels.SOLVER_PARAMS``)."""
 
 from __future__ import annotations
 
