@@ -99,6 +99,10 @@ def _oldest_marginal(D, E, start, M, cap, out):
 # f_j(Σ) = P_j + G_j Σ G_jᵀ applied to the newest state's marginal — a sliding window of maps, composed
 # with two stacks (front: suffix compositions; back: prefix compositions) at a few 12×12 products per frame
 # instead of one Schur step per state of the window.
+# The kernels below use short names for the chain arrays (the table of _oldest_by_stacks has each one's shape
+# and meaning): D = unary, E = edge, Msg = message, P, G = cond_cov, cond_gain (the conditionals), SP, SG =
+# front_cov, front_gain (front stack), BP, BG = back_cov, back_gain (back stack), root = newest_cov,
+# M = n_states, cap = capacity, fwd = n_current, fe = front_end, be = back_end; slot of state j: (start + j) % cap.
 
 
 @njit(cache=True, fastmath=True)
