@@ -2,7 +2,7 @@
 
 Per sample (one frame): decode the channels and turn them into every body's planes in one vectorised
 step, as a take's would be (:mod:`graphmocap.live.decode`), push each body's planes through its
-:class:`~graphmocap.engine.recorder.FixedLagRecorder` (the code behind ``graphmocap track --method
+:class:`~graphmocap.engine.fixed_lag.recorder.FixedLagRecorder` (the code behind ``graphmocap track --method
 fixed-lag``) — in this process or in shard worker processes (:mod:`graphmocap.live.shards`) — publish
 the zero-latency poses, and append the rows that left the window to the result folder (and to the
 ``<name>-smoothed`` stream; :mod:`graphmocap.live.writer`). Every sample is processed, in order; the
@@ -37,7 +37,7 @@ import numpy as np
 
 from graphmocap.core.model import Observations, Rig, RigidBody, Take
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.recorder import fixed_lag_info
+from graphmocap.engine.fixed_lag import fixed_lag_info
 from graphmocap.io.results import ResultAppender
 from graphmocap.live.decode import FrameDecoder, FrameSet
 from graphmocap.live.layout import END_OF_TAKE, check_against

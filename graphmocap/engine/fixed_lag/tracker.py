@@ -1,5 +1,6 @@
 """Real-time tracking with a sliding-window factor graph.
 
+<<<<<<< HEAD:graphmocap/engine/fixed_lag.py
 The window is ``gtsam.ISAM2`` kept as a time-ordered chain (:class:`~graphmocap.engine.window.ChainWindow`,
 the default, ``SmootherConfig.chain_window``); with ``chain_window=False`` it is
 ``gtsam.IncrementalFixedLagSmoother`` (the old path, kept for comparison).
@@ -8,6 +9,18 @@ Per frame: predict from the motion prior, refine the prediction with the per-fra
 the frame is well determined, insert the frame's point-on-plane factor (one compressed built-in factor
 for a well-determined frame, else the stacked factor) and the WNOA motion factor, update. Frames with
 fewer than ``min_planes`` planes (or none) are carried by the motion prior.
+=======
+The window is, by default (``chain_window: true``), :class:`~graphmocap.engine.fixed_lag.window.ChainWindow`:
+``gtsam.ISAM2`` driven as a time-ordered chain, with the lagged covariance from its information-form mirror
+(:mod:`graphmocap.engine.fixed_lag.information`) when ``covariance`` is set; ``chain_window: false`` uses
+``gtsam.IncrementalFixedLagSmoother`` (the reference).
+
+Per frame: predict from the motion prior, refine the prediction with the per-frame Newton solve when
+the frame is well determined, insert the frame's factor (by default one compressed factor for a
+well-determined frame, :mod:`graphmocap.engine.compress`; else the stacked point-on-plane factor) and the
+WNOA motion factor, update. Frames with fewer than ``min_planes`` planes (or none) are carried by the
+motion prior.
+>>>>>>> layout:graphmocap/engine/fixed_lag/tracker.py
 """
 
 from __future__ import annotations
@@ -21,6 +34,7 @@ import numpy as np
 
 from graphmocap.engine.compress import compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.fixed_lag.window import ChainWindow
 from graphmocap.engine.frames import FramePlanes
 from graphmocap.engine.gaps import GapExtrapolator
 from graphmocap.engine.graph import (
@@ -43,7 +57,6 @@ from graphmocap.engine.graph import (
     strobed_whitened_residuals,
 )
 from graphmocap.engine.init import FrameInit, better_start, is_jump, newton_init
-from graphmocap.engine.window import ChainWindow
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker"]
 

@@ -29,33 +29,13 @@ import gtsam
 import numpy as np
 from numba import njit
 
+from graphmocap.engine.chain import chain_marginal_covariances, pose_block_of_inverse, scatter_add
 from graphmocap.engine.wnoa_info import _mm, wnoa_information
-from graphmocap.perframe._kernels import cholesky_lower
+from graphmocap.perframe.kernels import cholesky_lower
 
-__all__ = ["InformationChain", "chain_marginal_covariances"]
+__all__ = ["InformationChain", "chain_marginal_covariances"]  # (chain_marginal_covariances: engine.chain's)
 
 _S = 12  # state dimension: X (Pose3, 6) then V (Vector6, 6)
-
-
-@njit(cache=True, fastmath=True)
-def _cholesky12(A, L):
-    """Cholesky ``A = L Lᵀ`` of a symmetric (12, 12) ``A`` (lower triangle of ``L``; its upper part is not read
-    by the callers); False if not positive definite. Column by column, one reciprocal per column."""
-    for j in range(_S):
-        s = A[j, j]
-        for m in range(j):
-            s -= L[j, m] * L[j, m]
-        if s <= 0.0:
-            return False
-        d = np.sqrt(s)
-        L[j, j] = d
-        inv = 1.0 / d
-        for i in range(j + 1, _S):
-            s = A[i, j]
-            for m in range(j):
-                s -= L[i, m] * L[j, m]
-            L[i, j] = s * inv
-    return True
 
 
 @njit(cache=True, fastmath=True)
@@ -77,7 +57,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
         for b in range(a + 1):
             Q[a, b] = D[s, a, b] + (E[s, _S + a, _S + b] if j > 0 else 0.0)
     while j > 0:
-        if not _cholesky12(Q, L):
+        if not cholesky_lower(Q, L):
             return False
         s = (start + j) % cap
         for i in range(_S):  # forward substitution by rows: W[i] = (Cᵀ[i] − Σ_{m<i} L[i, m] W[m]) / L[i, i]
@@ -108,7 +88,7 @@ def _oldest_marginal(D, E, start, M, cap, out):
     for a in range(_S):  # the whole matrix for the final inverse
         for b in range(a):
             Q[b, a] = Q[a, b]
-    return _pose_block_of_inverse(Q, L, out)
+    return pose_block_of_inverse(Q, L, out)
 
 
 # ---------------------------------------------------------------- the oldest marginal by forward elimination
@@ -119,12 +99,16 @@ def _oldest_marginal(D, E, start, M, cap, out):
 # f_j(Σ) = P_j + G_j Σ G_jᵀ applied to the newest state's marginal — a sliding window of maps, composed
 # with two stacks (front: suffix compositions; back: prefix compositions) at a few 12×12 products per frame
 # instead of one Schur step per state of the window.
+# The kernels below use short names for the chain arrays (the table of _oldest_by_stacks has each one's shape
+# and meaning): D = unary, E = edge, Msg = message, P, G = cond_cov, cond_gain (the conditionals), SP, SG =
+# front_cov, front_gain (front stack), BP, BG = back_cov, back_gain (back stack), root = newest_cov,
+# M = n_states, cap = capacity, fwd = n_current, fe = front_end, be = back_end; slot of state j: (start + j) % cap.
 
 
 @njit(cache=True, fastmath=True)
 def _inverse12(A, L, Linv, out):
     """``out = A⁻¹`` of a symmetric positive definite (12, 12) ``A``; False if not PD."""
-    if not _cholesky12(A, L):
+    if not cholesky_lower(A, L):
         return False
     for c in range(_S):
         for i in range(_S):
@@ -262,151 +246,60 @@ def _oldest_from_stacks(SP, SG, BP, BG, root, start, fe, be, cap, out):
 
 
 @njit(cache=True)
-def _oldest_by_stacks(D, E, Msg, P, G, SP, SG, BP, BG, root, start, M, cap, fwd, fe, be, out):
+def _oldest_by_stacks(
+    unary, edge, message, cond_cov, cond_gain, front_cov, front_gain, back_cov, back_gain, newest_cov,
+    start, n_states, capacity, n_current, front_end, back_end, out,
+):  # fmt: skip
     """:meth:`InformationChain.oldest_covariance` in one compiled call: the conditionals of the states whose
-    information changed (from ``fwd``; usually the previous newest only), the back stack extended to every
-    map, the newest state's marginal, then ``out = S_0(B(Σ_newest))`` (pose block). Returns
-    ``(ok, fwd, fe, be)``, the stacks' new bounds."""
-    r = fwd
-    if r < M - 1:
-        if not _forward_maps(D, E, Msg, P, G, start, M, cap, r):
-            return False, 0, fe, be
-        fwd = M - 1
-        if r < fe:  # a map in the front stack changed (a re-linearised old state): rebuild both stacks
-            fe = 0
-            be = 0
+    information changed (from ``n_current``; usually the previous newest only), the back stack extended to every
+    map, the newest state's marginal, then ``out = S_0(B(Σ_newest))`` (pose block).
+
+    The chain lives in ring buffers of ``capacity`` slots: state ``j`` (0 = the oldest in the window) is slot
+    ``s = (start + j) % capacity``; every (12, 12) block is over the state ``[X_j (Pose3, 6), V_j (Vector6, 6)]``.
+
+    ==============  ==========================  ====================================================================
+    argument        shape                       meaning (state ``j`` in slot ``s``)
+    ==============  ==========================  ====================================================================
+    ``unary``       (capacity, 12, 12)          ``D_j``: information of the factors on state j alone (in)
+    ``edge``        (capacity, 24, 24)          ``E_j``: information of the factors between states j−1 and j (in)
+    ``message``     (capacity, 12, 12)          ``−Cᵀ A_{j−1}⁻¹ C``: what eliminating state j−1 adds to state j
+    ``cond_cov``    (capacity, 12, 12)          ``P_j = A_j⁻¹``: covariance of the conditional ``p(x_j | x_j+1)``
+    ``cond_gain``   (capacity, 12, 12)          ``G_j = −A_j⁻¹ C_j+1``: its gain; map ``f_j(Σ) = P_j + G_j Σ G_jᵀ``
+    ``front_cov``   (capacity, 12, 12)          front stack, ``P`` of the suffix composition ``S_j = f_j ∘ … ∘ f_fe−1``
+    ``front_gain``  (capacity, 12, 12)          front stack, ``G`` of ``S_j`` (``j < fe``, ``fe = front_end``)
+    ``back_cov``    (capacity, 12, 12)          back stack, ``P`` of the prefix composition ``B_j = f_fe ∘ … ∘ f_j``
+    ``back_gain``   (capacity, 12, 12)          back stack, ``G`` of ``B_j`` (``fe ≤ j < back_end``)
+    ``newest_cov``  (12, 12)                    marginal covariance of the newest state (out)
+    ``start``       int                         slot of the oldest state
+    ``n_states``    int                         states in the window (M)
+    ``capacity``    int                         slots of the ring buffers
+    ``n_current``   int                         states ``0 .. n_current−1`` have a current conditional (in/out)
+    ``front_end``   int                         front stack holds maps ``0 .. front_end−1`` (in/out)
+    ``back_end``    int                         back stack holds maps ``front_end .. back_end−1`` (in/out)
+    ``out``         (6, 6)                      pose block of the oldest state's marginal covariance (out)
+    ==============  ==========================  ====================================================================
+
+    Returns ``(ok, n_current, front_end, back_end)``, the stacks' new bounds (``ok`` False: some ``A_j`` is not
+    positive definite)."""
+    r = n_current
+    if r < n_states - 1:
+        if not _forward_maps(unary, edge, message, cond_cov, cond_gain, start, n_states, capacity, r):
+            return False, 0, front_end, back_end
+        n_current = n_states - 1
+        if r < front_end:  # a map in the front stack changed (a re-linearised old state): rebuild both stacks
+            front_end = 0
+            back_end = 0
         else:
-            be = min(be, r)
-    if be < M - 1:
-        _append_back(P, G, BP, BG, start, fe, be, M - 1, cap)
-        be = M - 1
-    if not _root_marginal(D, E, Msg, start, M, cap, root):
-        return False, fwd, fe, be
-    _oldest_from_stacks(SP, SG, BP, BG, root, start, fe, be, cap, out)
-    return True, fwd, fe, be
-
-
-@njit(cache=True)
-def _pose_block_of_inverse(A, L, out):
-    """``out = [A⁻¹][:6, :6]`` of a symmetric positive definite (12, 12) ``A`` (Cholesky; False if not PD)."""
-    if not cholesky_lower(A, L):
-        return False
-    Linv = np.zeros((_S, _S))
-    for c in range(_S):
-        for i in range(c, _S):
-            acc = 1.0 if i == c else 0.0
-            for m in range(c, i):
-                acc -= L[i, m] * Linv[m, c]
-            Linv[i, c] = acc / L[i, i]
-    for a in range(6):  # A⁻¹ = L⁻ᵀ L⁻¹
-        for b in range(6):
-            acc = 0.0
-            for m in range(max(a, b), _S):
-                acc += Linv[m, a] * Linv[m, b]
-            out[a, b] = acc
-    return True
-
-
-@njit(cache=True)
-def _schur_step(Pprev, C, transpose, base, L, W, out):
-    """``out = base − Cᵀ Pprev⁻¹ C`` (``transpose``: ``base − C Pprev⁻¹ Cᵀ``); False if Pprev is not PD."""
-    if not cholesky_lower(Pprev, L):
-        return False
-    for c in range(_S):  # W = L⁻¹ C (or L⁻¹ Cᵀ)
-        for i in range(_S):
-            acc = C[c, i] if transpose else C[i, c]
-            for m in range(i):
-                acc -= L[i, m] * W[m, c]
-            W[i, c] = acc / L[i, i]
-    for a in range(_S):
-        for b in range(a + 1):
-            acc = base[a, b]
-            for m in range(_S):
-                acc -= W[m, a] * W[m, b]
-            out[a, b] = acc
-            out[b, a] = acc
-    return True
-
-
-@njit(cache=True)
-def _chain_marginals(D, E, out):
-    """Pose blocks of the diagonal of ``Λ⁻¹`` for a block-tridiagonal chain of F states.
-
-    ``D[j]`` unary information of state j, ``E[j]`` (j ≥ 1) information between states j−1 and j.
-    Forward ``P_j = Λ_jj − C_{j−1}ᵀ P_{j−1}⁻¹ C_{j−1}``, backward ``Q_j = Λ_jj − C_j Q_{j+1}⁻¹ C_jᵀ``
-    (``C_j = Λ_j,j+1``); the marginal information of state j is ``P_j + Q_j − Λ_jj``.
-    """
-    F = D.shape[0]
-    Lam = np.empty((F, _S, _S))
-    for j in range(F):
-        Lam[j] = D[j]
-        if j > 0:
-            Lam[j] += E[j][_S:, _S:]
-        if j + 1 < F:
-            Lam[j] += E[j + 1][:_S, :_S]
-    P = np.empty((F, _S, _S))
-    Q = np.empty((F, _S, _S))
-    L = np.empty((_S, _S))
-    W = np.empty((_S, _S))
-    P[0] = Lam[0]
-    for j in range(1, F):
-        if not _schur_step(P[j - 1], E[j][:_S, _S:], False, Lam[j], L, W, P[j]):
-            return False
-    Q[F - 1] = Lam[F - 1]
-    for j in range(F - 2, -1, -1):
-        if not _schur_step(Q[j + 1], E[j + 1][:_S, _S:], True, Lam[j], L, W, Q[j]):
-            return False
-    for j in range(F):
-        if not _pose_block_of_inverse(P[j] + Q[j] - Lam[j], L, out[j]):
-            return False
-    return True
-
-
-def chain_marginal_covariances(
-    linear_graph: gtsam.GaussianFactorGraph, states: list[tuple[int, int]]
-) -> np.ndarray | None:
-    """(F, 6, 6) marginal covariances of the poses of a chain of states from its linearised graph.
-
-    ``states``: (X key, V key) of each state in time order. Every factor must touch one state or two
-    consecutive ones (the batch graph: frame factors, WNOA priors, strobe interpolation); else None.
-    Equal to ``gtsam.Marginals(graph, values).marginalCovariance(X(k))`` (a test checks), in O(F).
-    """
-    F = len(states)
-    slot = {}
-    offset = {}
-    for j, (xk, vk) in enumerate(states):
-        slot[xk], slot[vk] = j, j
-        offset[xk], offset[vk] = 0, 6
-    D = np.zeros((F, _S, _S))
-    E = np.zeros((F, 2 * _S, 2 * _S))
-    for i in range(linear_graph.size()):
-        f = linear_graph.at(i)
-        if f is None:
-            continue
-        keys = list(f.keys())
-        try:
-            js = [slot[key] for key in keys]
-        except KeyError:
-            return None
-        lo, hi = min(js), max(js)
-        if hi - lo > 1:
-            return None
-        offs = np.array([offset[key] + (_S if j > lo else 0) for key, j in zip(keys, js, strict=True)], np.int64)
-        _scatter_add(D[lo] if hi == lo else E[hi], f.information(), offs)
-    out = np.empty((F, 6, 6))
-    return out if _chain_marginals(D, E, out) else None
-
-
-@njit(cache=True)
-def _scatter_add(dst, info, offs):
-    """``dst[o_a:o_a+6, o_b:o_b+6] += info[6a:6a+6, 6b:6b+6]`` for the factor's keys' offsets ``offs``."""
-    n = offs.shape[0]
-    for a in range(n):
-        for b in range(n):
-            oa, ob = offs[a], offs[b]
-            for i in range(6):
-                for j in range(6):
-                    dst[oa + i, ob + j] += info[6 * a + i, 6 * b + j]
+            back_end = min(back_end, r)
+    if back_end < n_states - 1:
+        _append_back(cond_cov, cond_gain, back_cov, back_gain, start, front_end, back_end, n_states - 1, capacity)
+        back_end = n_states - 1
+    if not _root_marginal(unary, edge, message, start, n_states, capacity, newest_cov):
+        return False, n_current, front_end, back_end
+    _oldest_from_stacks(
+        front_cov, front_gain, back_cov, back_gain, newest_cov, start, front_end, back_end, capacity, out
+    )
+    return True, n_current, front_end, back_end
 
 
 @njit(cache=True)
@@ -561,7 +454,7 @@ class InformationChain:
         slot_of, part_of = self.slot_of, self.part_of
         # offset of a key's block: 12 per state after slot ``first``, then 0 (X) or 6 (V) within the state
         offs = np.array([_S * (slot_of[key] - first) + part_of[key] for key in lin.keys()], np.int64)
-        _scatter_add(dst, lin.information(), offs)
+        scatter_add(dst, lin.information(), offs)
 
     def add_factors(
         self, graph: gtsam.NonlinearFactorGraph, theta: gtsam.Values, known: dict[int, np.ndarray] | None = None
