@@ -9,9 +9,9 @@ __all__ = ["register", "run"]
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``graphmocap export`` to the subcommands."""
-    p = sub.add_parser("export", help="export a result folder as C3D, TUM or CSV")
+    p = sub.add_parser("export", help="export a result folder as C3D, TUM, CSV or NDI 3D/6D")
     p.add_argument("result", help="result folder written by `graphmocap track`")
-    p.add_argument("--format", required=True, choices=["c3d", "tum", "csv"])
+    p.add_argument("--format", required=True, choices=["c3d", "tum", "csv", "ndi3d", "ndi6d"])
     p.add_argument("--out", required=True, help="output file (or folder for TUM with several bodies)")
     p.set_defaults(func=run)
 

@@ -73,11 +73,19 @@ def planes_from_readings(
         n, d = cam.plane_of(u[rows])
         normals[rows] = n
         offsets[rows] = d
-        sigma[rows] = cam.noise_px / cam.focal_length_px * nominal_range_for(nominal_range_m, cam.id)  # σ ≈ σ_u·r/f
+        sigma[rows] = _nominal_sigma(cam, nominal_range_for(nominal_range_m, cam.id))
         covered[rows] = True
     if not np.all(covered):
         raise ValueError(f"planes_from_readings: camera {int(camera[~covered][0])} is not in the rig")
     return normals, offsets, sigma
+
+
+def _nominal_sigma(cam, range_m: float) -> float:
+    """Plane sigma (m) of a reading at ``range_m``: ``σ_u·r/f`` for a pixel camera; a camera kind with its own
+    ``nominal_plane_sigma`` (e.g. ``projective``) answers itself."""
+    if hasattr(cam, "nominal_plane_sigma"):
+        return float(cam.nominal_plane_sigma(range_m))
+    return cam.noise_px / cam.focal_length_px * range_m  # σ ≈ σ_u·r/f
 
 
 class RigPlanes:
@@ -101,14 +109,16 @@ class RigPlanes:
         self._order = np.argsort(ids, kind="stable")
         self._sorted_ids = ids[self._order]
         cams = rig.cameras
-        self._rotation = np.stack([c.rotation for c in cams]) if cams else np.zeros((0, 3, 3))  # (C, 3, 3)
-        self._position = np.stack([c.position for c in cams]) if cams else np.zeros((0, 3))  # (C, 3) world
-        self._u0 = np.array([c.principal_point_px for c in cams], float)
-        self._f = np.array([c.focal_length_px for c in cams], float)
+        # cameras of another kind (no pixel pose/intrinsics, e.g. projective) take their own plane_of per reading
+        self._other = np.array([not hasattr(c, "focal_length_px") for c in cams], bool)
+        self._cams = cams
+        eye = np.eye(3)
+        self._rotation = np.stack([getattr(c, "rotation", eye) for c in cams]) if cams else np.zeros((0, 3, 3))
+        self._position = np.stack([getattr(c, "position", np.zeros(3)) for c in cams]) if cams else np.zeros((0, 3))
+        self._u0 = np.array([getattr(c, "principal_point_px", 0.0) for c in cams], float)
+        self._f = np.array([getattr(c, "focal_length_px", 1.0) for c in cams], float)
         # σ ≈ σ_u·r/f per camera, the expression of planes_from_readings
-        self._sigma = np.array(
-            [c.noise_px / c.focal_length_px * nominal_range_for(nominal_range_m, c.id) for c in cams], float
-        )
+        self._sigma = np.array([_nominal_sigma(c, nominal_range_for(nominal_range_m, c.id)) for c in cams], float)
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         """The gathered geometry: sorted camera IDs, their position in ``rig.cameras``, rotations (C, 3, 3),
@@ -133,6 +143,11 @@ class RigPlanes:
         n_c /= np.linalg.norm(n_c, axis=1, keepdims=True)  # n_c = (1, 0, −(u−u0)/f)/‖·‖
         n = (self._rotation[index] @ n_c[:, :, None])[:, :, 0]  # n = R n_c
         d = (n[:, None, :] @ self._position[index][:, :, None])[:, 0, 0]  # d = n·c
+        if self._other.any():
+            index = np.asarray(index, np.int64).reshape(-1)
+            for ci in np.unique(index[self._other[index]]):
+                rows = np.flatnonzero(index == ci)
+                n[rows], d[rows] = self._cams[int(ci)].plane_of(u[rows])
         return n, d, self._sigma[index].copy()
 
 

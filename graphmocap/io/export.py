@@ -7,6 +7,10 @@
   residual 0: C3D's residual field holds whole multiples of ``|POINT:SCALE|`` (1 mm here), too coarse for
   sub-millimetre plane residuals.
 * ``tum`` — one ``time tx ty tz qx qy qz qw`` file per body (the frames with a pose), readable by evo.
+* ``ndi3d`` — the marker trajectories as an NDI floating-point 3D file (items = markers in the order of
+  ``c3d``, mm, missing values ``−3.697e28``; :mod:`graphmocap.io.ndi`), the comment naming the labels' bodies.
+* ``ndi6d`` — one item per body, 7 subitems ``q0, qx, qy, qz, tx, ty, tz`` (scalar-first quaternion, mm),
+  frames without a pose missing.
 * ``csv`` — one table of every body's frames: a ``body`` column, then the columns of ``<body>.csv``
   (the ``std_*`` columns when any body has them, empty for a body without).
 """
@@ -27,7 +31,7 @@ from graphmocap.io.tum import write_tum
 __all__ = ["EXPORT_FORMATS", "export_result", "marker_trajectories", "write_c3d"]
 
 #: Formats accepted by :func:`export_result`.
-EXPORT_FORMATS = ("c3d", "tum", "csv")
+EXPORT_FORMATS = ("c3d", "tum", "csv", "ndi3d", "ndi6d")
 
 _M_TO_MM = 1e3
 
@@ -183,6 +187,23 @@ def _write_tums(out: Path, tracks: dict[str, BodyTrack]) -> list[Path]:
     return written
 
 
+def _write_ndi(out: Path, fmt: str, tracks: dict[str, BodyTrack], bodies, rate_hz: float) -> Path:
+    from graphmocap.io.ndi import make_ndi_3d, make_ndi_6d, write_ndi
+
+    names = ",".join(tracks)
+    if fmt == "ndi3d":
+        labels, pts = marker_trajectories(tracks, bodies)
+        return write_ndi(out, make_ndi_3d(pts, rate_hz, f"graphmocap 3D {names}"[:60]))
+    poses = []
+    for t in tracks.values():
+        ok = t.valid & np.all(np.isfinite(t.position), axis=1) & np.all(np.isfinite(t.quat), axis=1)
+        p = np.hstack([t.position, t.quat])
+        p[~ok] = np.nan
+        poses.append(p)
+    arr = np.stack(poses, axis=1) if poses else np.zeros((0, 0, 7))  # (F, bodies, 7)
+    return write_ndi(out, make_ndi_6d(arr, rate_hz, f"graphmocap 6D {names}"[:60]))
+
+
 def export_result(result_dir: str | Path, fmt: str, out: str | Path) -> list[Path]:
     """Convert a result folder to another format.
 
@@ -191,7 +212,7 @@ def export_result(result_dir: str | Path, fmt: str, out: str | Path) -> list[Pat
     result_dir : folder written by :func:`graphmocap.io.results.write_result` (``<body>.csv``, ``<body>.tum``,
         ``bodies.yaml``, ``take.yaml``, ``result.json``)
     fmt : ``c3d`` (``out`` a ``.c3d`` file), ``tum`` (``out`` a folder, or a ``.tum`` file when the result has
-        one body) or ``csv`` (``out`` a file)
+        one body), ``csv``, ``ndi3d`` or ``ndi6d`` (``out`` a file)
     out : destination; parent folders are created, existing files replaced
 
     Returns
@@ -217,4 +238,6 @@ def export_result(result_dir: str | Path, fmt: str, out: str | Path) -> list[Pat
         return [write_c3d(out, labels, pts, rate_hz)]
     if fmt == "tum":
         return _write_tums(out, result.tracks)
+    if fmt in ("ndi3d", "ndi6d"):
+        return [_write_ndi(out, fmt, result.tracks, bodies, rate_hz)]
     return [_write_merged_csv(out, result.tracks)]

@@ -13,6 +13,11 @@
     row-major 3×3 matrix ``[[..], [..], [..]]`` — :func:`write_rig` uses that form only when the
     quaternion would not reproduce the camera's matrix bit-exactly.
 
+    A camera entry with ``kind: projective`` (:mod:`graphmocap.core.projective`) has instead ``id, kind,
+    matrix: [[4 numbers], [4 numbers]]`` (the 2×4 ``P``, any scale), optional ``distortion: {center, scale,
+    k1, k2, curve}``, ``noise`` (reading units, 1σ), ``reading_range: [min, max]``, ``nominal_range_m``,
+    ``max_range_m``. Entries without ``kind`` (or ``kind: pixel``) are pixel linear cameras.
+
 Every reader raises :class:`~graphmocap.io.errors.TakeFormatError` naming the file and the 1-based
 line; unknown keys are errors.
 """
@@ -28,6 +33,7 @@ import numpy as np
 
 from graphmocap.core.geometry import quat_to_rotmat, rotmat_to_quat
 from graphmocap.core.model import LinearCamera, Rig, RigidBody
+from graphmocap.core.projective import DISTORTION_KEYS, PROJECTIVE_KIND, ProjectiveCamera
 from graphmocap.core.readings import DEFAULT_NOMINAL_RANGE_M, nominal_range_for
 from graphmocap.io.tum import QUAT_NORM_TOL
 from graphmocap.io.yaml_doc import YamlDoc, YMap, YSeq, dump_yaml, kind_of
@@ -161,12 +167,22 @@ def read_rig(path: str | Path, *, display: str | None = None) -> tuple[Rig, dict
         line = seq.lines[i]
         if not isinstance(c, YMap):
             doc.fail(line, f"cameras[{i}] must be a mapping, got {kind_of(c)}")
-        doc.keys(c, f"cameras[{i}]: ", required, optional)
+        kind = c.get("kind", "pixel")
+        if kind not in ("pixel", PROJECTIVE_KIND):
+            doc.fail(c.lines.get("kind", line), f"cameras[{i}]: unknown camera kind {kind!r} (pixel or projective)")
+        if kind == PROJECTIVE_KIND:
+            doc.keys(c, f"cameras[{i}]: ", ("id", "kind", "matrix"), _PROJECTIVE_OPTIONAL)
+        else:
+            doc.keys(c, f"cameras[{i}]: ", required, optional + ("kind",))
         cid = doc.integer(c, "id", f"cameras[{i}]: ")
         if cid in seen:
             doc.fail(c.lines["id"], f"duplicate camera id {cid} (first on line {seen[cid]})")
         seen[cid] = c.lines["id"]
         where = f"camera {cid}: "
+        if kind == PROJECTIVE_KIND:
+            cams.append(_read_projective(doc, c, cid, where, max_range))
+            nominal[cid] = doc.number(c, "nominal_range_m", where, default=DEFAULT_NOMINAL_RANGE_M, positive=True)
+            continue
         position = doc.vector(c, "position", 3, where)
         rotation = _read_rotation(doc, c, where)
         focal = doc.number(c, "focal_length_px", where, positive=True)
@@ -177,6 +193,55 @@ def read_rig(path: str | Path, *, display: str | None = None) -> tuple[Rig, dict
         cam_range = doc.number(c, "max_range_m", where, default=max_range, positive=True, allow_inf=True)
         cams.append(LinearCamera(cid, position, rotation, focal, u0, pixels, noise, cam_range))
     return Rig(tuple(cams)), nominal
+
+
+_PROJECTIVE_OPTIONAL = ("distortion", "noise", "reading_range", "nominal_range_m", "max_range_m")
+
+
+def _read_projective(doc: YamlDoc, c: YMap, cid: int, where: str, max_range: float) -> ProjectiveCamera:
+    """One ``kind: projective`` camera entry (see the module docstring)."""
+    v = c["matrix"]
+    line = c.lines["matrix"]
+    if not (isinstance(v, YSeq) and len(v) == 2 and all(isinstance(r, YSeq) and len(r) == 4 for r in v)):
+        doc.fail(line, f"{where}matrix must be 2×4: [[p11, p12, p13, p14], [p21, p22, p23, p24]], got {kind_of(v)}")
+    P = np.array(
+        [[doc.as_number(x, r.lines[k], f"{where}matrix[{j}][{k}]") for k, x in enumerate(r)] for j, r in enumerate(v)]
+    )
+    A = P[:, :3]
+    if np.linalg.norm(np.cross(A[0], A[1])) <= 1e-12 * max(np.linalg.norm(A) ** 2, 1e-300):
+        doc.fail(line, f"{where}matrix rows have parallel first three entries: no focal line")
+    dist: dict[str, float] = {}
+    if "distortion" in c and c["distortion"] is not None:
+        dm = doc.mapping(c, "distortion", where)
+        doc.keys(dm, f"{where}distortion: ", (), ("center", "scale", *DISTORTION_KEYS))
+        for k in dm:
+            dist[k] = doc.number(dm, k, f"{where}distortion.", positive=(k == "scale"))
+    noise = doc.number(c, "noise", where, default=0.0, nonneg=True)
+    lo, hi = -math.inf, math.inf
+    if "reading_range" in c:
+        rr = c["reading_range"]
+        if not (isinstance(rr, YSeq) and len(rr) == 2):
+            doc.fail(c.lines["reading_range"], f"{where}reading_range must be [min, max], got {kind_of(rr)}")
+        lo, hi = (doc.as_number(x, rr.lines[k], f"{where}reading_range[{k}]") for k, x in enumerate(rr))
+        if not lo < hi:
+            doc.fail(c.lines["reading_range"], f"{where}reading_range needs min < max, got [{lo!r}, {hi!r}]")
+    cam_range = doc.number(c, "max_range_m", where, default=max_range, positive=True, allow_inf=True)
+    return ProjectiveCamera(cid, P, dist, noise, lo, hi, cam_range)
+
+
+def _projective_entry(c: ProjectiveCamera, nominal: float) -> dict:
+    entry: dict = {
+        "id": int(c.id),
+        "kind": PROJECTIVE_KIND,
+        "matrix": [[float(x) for x in row] for row in c.matrix],
+    }
+    if c.distortion:
+        entry["distortion"] = {k: float(v) for k, v in c.distortion.items()}
+    entry["noise"] = float(c.noise_px)
+    if math.isfinite(c.reading_min) or math.isfinite(c.reading_max):
+        entry["reading_range"] = [float(c.reading_min), float(c.reading_max)]
+    entry["nominal_range_m"] = float(nominal)
+    return entry
 
 
 def _read_rotation(doc: YamlDoc, c: YMap, where: str) -> np.ndarray:
@@ -219,6 +284,12 @@ def write_rig(rig: Rig, path: str | Path, nominal_range_m: float | Mapping[int, 
     common = ranges.pop() if len(ranges) == 1 else None
     cams = []
     for c in rig.cameras:
+        if getattr(c, "kind", "pixel") == PROJECTIVE_KIND:
+            entry = _projective_entry(c, nominal_range_for(nominal_range_m, int(c.id)))
+            if common is None:
+                entry["max_range_m"] = float(c.max_range_m)
+            cams.append(entry)
+            continue
         q = rotmat_to_quat(c.rotation)
         q_list = [float(v) for v in q]
         if np.array_equal(quat_to_rotmat(np.array(q_list)), c.rotation):
