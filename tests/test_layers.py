@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-PURE = {"factors", "core", "perframe", "baseline", "engine", "sim"}
+PURE = {"factors", "core", "perframe", "baseline", "engine", "sim", "calib"}
 #: graphmocap packages each package may import (besides itself); ``configs`` is the shipped data
 ALLOWED = {
     "factors": set(),
@@ -23,6 +23,7 @@ ALLOWED = {
     "sim": {"core"},
     "baseline": {"core", "perframe"},
     "engine": {"core", "perframe", "factors"},
+    "calib": {"core", "perframe", "factors", "engine"},
     "io": PURE | {"configs"},
     "plots": PURE | {"io", "configs"},
     "tools": PURE | {"io", "plots", "configs"},
@@ -138,7 +139,9 @@ def test_one_cli_module_per_subcommand() -> None:
     """Every ``graphmocap/cli/<name>.py`` (besides main, common, progress) is one subcommand in SUBCOMMANDS."""
     from graphmocap.cli.main import SUBCOMMANDS, build_parser
 
-    modules = {p.stem for p in (ROOT / "graphmocap" / "cli").glob("*.py")} - {"__init__", "main", "common", "progress"}
+    # import_ndi: the NDI importer's parser/runner, wired into the `import` subcommand (not one of its own)
+    helpers = {"__init__", "main", "common", "progress", "import_ndi"}
+    modules = {p.stem for p in (ROOT / "graphmocap" / "cli").glob("*.py")} - helpers
     assert {m.__name__.rsplit(".", 1)[1] for m in SUBCOMMANDS} == modules
     assert all(callable(getattr(m, "register", None)) for m in SUBCOMMANDS)
     sub = next(a for a in build_parser()._actions if a.dest == "command")

@@ -1,0 +1,116 @@
+"""Calibration jobs behind ``graphmocap calibrate``: paired calibration from files, self-calibration of a take.
+
+Paired (``--readings RAW --points POINTS``, both repeatable, paired in order): ``RAW`` is an NDI raw file
+(item ``i`` = marker ``i + 1``, subitem ``s`` = sensor ``s``) or a readings take (its cameras are the sensors,
+its bodies' markers the markers); ``POINTS`` an NDI 3D file (item ``i`` = marker ``i + 1``, mm) or a C3D
+file (a label's trailing number is the marker ID, e.g. ``M003`` or ``wand:3``). Frames pair by index; the
+two files of a trial must have the same frame count. The result is a rig of ``projective`` cameras.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from graphmocap.calib.paired import PairedCalibration, PairedTrial, calibrate_paired
+from graphmocap.core.model import Rig
+from graphmocap.io.errors import TakeFormatError
+from graphmocap.io.ndi import ndi_3d_positions_m, ndi_missing, read_ndi
+from graphmocap.io.schema import write_rig
+
+__all__ = ["load_paired_readings", "load_paired_points", "calibrate_paired_files"]
+
+_TRAILING_INT = re.compile(r"(\d+)\s*$")
+
+
+def load_paired_readings(path: str | Path) -> tuple[np.ndarray, list[int], list[int]]:
+    """Readings of an NDI raw file or a readings take: ``(R (F, M, S) NaN where none, sensor IDs, marker IDs)``."""
+    path = Path(path)
+    if path.is_dir():
+        from graphmocap.io.take_io import read_take_with_readings
+
+        take, u = read_take_with_readings(path)
+        if u is None:
+            raise TakeFormatError(path / "observations.csv", 1, "paired calibration needs raw readings (column u)")
+        obs = take.observations
+        sensors = sorted(int(c) for c in (take.rig.ids if take.rig is not None else np.unique(obs.camera)))
+        markers = sorted(int(m) for b in take.bodies for m in b.marker_ids)
+        R = np.full((take.n_frames, len(markers), len(sensors)), np.nan)
+        mi = np.searchsorted(markers, obs.marker)
+        si = np.searchsorted(sensors, obs.camera)
+        R[obs.frame, mi, si] = u
+        return R, sensors, markers
+    f = read_ndi(path)
+    R = f.data.astype(float)
+    R[ndi_missing(f.data)] = np.nan
+    return R, list(range(f.n_subitems)), list(range(1, f.n_items + 1))
+
+
+def load_paired_points(path: str | Path, markers: Sequence[int]) -> np.ndarray:
+    """(F, M, 3) reference points (m, NaN where missing) of ``markers`` from an NDI 3D file or a C3D file."""
+    path = Path(path)
+    if path.suffix.lower() == ".c3d":
+        from graphmocap.io.c3d_motion import read_c3d_points
+
+        d = read_c3d_points(path)
+        ids = []
+        for lab in d.labels:
+            m = _TRAILING_INT.search(lab)
+            ids.append(int(m.group(1)) if m else None)
+        out = np.full((d.points.shape[0], len(markers), 3), np.nan)
+        for j, mid in enumerate(markers):
+            if mid in ids:
+                out[:, j] = d.points[:, ids.index(mid)]
+        return out
+    f = read_ndi(path)
+    P = ndi_3d_positions_m(f)
+    out = np.full((f.n_frames, len(markers), 3), np.nan)
+    for j, mid in enumerate(markers):
+        if 1 <= mid <= f.n_items:
+            out[:, j] = P[:, mid - 1]
+    return out
+
+
+def calibrate_paired_files(
+    readings: Sequence[str | Path],
+    points: Sequence[str | Path],
+    out: str | Path,
+    *,
+    distortion: Sequence[str] = (),
+    report: str | Path | None = None,
+) -> PairedCalibration:
+    """Paired calibration from files (see the module docstring); writes the rig to ``out`` (and the JSON report).
+
+    Raises
+    ------
+    ValueError
+        Unequal numbers of ``readings`` and ``points``, trials with different sensors, frame counts that
+        differ within a trial, or no sensor that could be calibrated.
+    TakeFormatError
+        A malformed input file.
+    """
+    if len(readings) != len(points) or not readings:
+        raise ValueError(f"calibrate: {len(readings)} --readings but {len(points)} --points (they pair in order)")
+    trials = []
+    sensors0 = None
+    for r_path, p_path in zip(readings, points, strict=True):
+        R, sensors, markers = load_paired_readings(r_path)
+        if sensors0 is None:
+            sensors0 = sensors
+        elif sensors != sensors0:
+            raise ValueError(f"calibrate: {r_path} has sensors {sensors}, the first trial {sensors0}")
+        P = load_paired_points(p_path, markers)
+        if P.shape[0] != R.shape[0]:
+            raise ValueError(f"calibrate: {r_path} has {R.shape[0]} frames but {p_path} has {P.shape[0]}")
+        trials.append(PairedTrial(R, P, str(r_path)))
+    cal = calibrate_paired(trials, sensors0, distortion=distortion)
+    if not cal.fits:
+        raise ValueError("calibrate: no sensor could be calibrated: " + "; ".join(cal.failed.values()))
+    write_rig(Rig(tuple(f.camera for f in cal.fits.values())), out)
+    if report is not None:
+        Path(report).write_text(json.dumps(cal.to_json(), indent=1, allow_nan=True), encoding="utf-8")
+    return cal
