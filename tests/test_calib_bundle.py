@@ -234,3 +234,35 @@ def test_degenerate_takes_are_reported():
     assert any("translation only" in w for w in res.warnings)
     with pytest.raises(ValueError, match="usable frames"):
         self_calibrate(take, rig, body, np.full((take.n_frames, 7), np.nan))
+
+
+def test_calibrate_cli_self_calibration(tmp_path, capsys):
+    from graphmocap.cli.main import main
+    from graphmocap.io.schema import write_rig
+    from graphmocap.io.take_io import write_take
+
+    take, rig = _take(40, motion=WIDE)
+    write_take(take, tmp_path / "take", readings=take.observations.reading)
+    pert = _perturb(rig, {0, 1, 2, 3}, np.random.default_rng(4))
+    write_rig(pert, tmp_path / "initial.yaml")
+    out = tmp_path / "rig.yaml"
+    args = ["calibrate", str(tmp_path / "take"), "--rig", str(tmp_path / "initial.yaml"), "--fix", "0,1,2,3"]
+    rc = main([*args, "--frame-step", "2", "--out", str(out), "--report", str(tmp_path / "r.json")])
+    text = capsys.readouterr().out
+    assert rc == 0, text
+    assert "gauge: cameras [0, 1, 2, 3] fixed" in text
+    got, _ = read_rig(out)
+    # the default priors (WNOA motion, weak intrinsics) bias a noise-free take slightly; still much closer than the start
+    for c0, c1, cp in zip(rig.cameras, got.cameras, pert.cameras, strict=True):
+        if c0.id > 3:
+            y = c0.rotation[:, 1]
+            d1, dp = c1.position - c0.position, cp.position - c0.position
+            d1, dp = d1 - (d1 @ y) * y, dp - (dp @ y) * y
+            assert np.linalg.norm(d1) < 0.2 * np.linalg.norm(dp)
+            assert abs(c1.focal_length_px - c0.focal_length_px) < 0.2 * abs(cp.focal_length_px - c0.focal_length_px)
+    import json
+
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert all(c["rms_after_m"] < c["rms_before_m"] for c in rep["cameras"] if c["refined"])
+    assert main([*args, "--fix", "0,99", "--out", str(out)]) == 2
+    assert "not in the rig" in capsys.readouterr().err

@@ -268,11 +268,11 @@ def self_calibrate(
     frame_step: int = 1,
     kernel: str = "huber",
     kernel_param: float | None = None,
-    q_rotation: float | None = 10.0,
-    q_translation: float | None = 1.0,
+    q_rotation: float | None = 1e4,
+    q_translation: float | None = 1e3,
     prior_rotation_rad: float = 0.01,
     prior_translation_m: float = 0.01,
-    prior_focal_rel: float | None = 0.05,
+    prior_focal_rel: float | None = None,
     prior_u0: float = 50.0,
     focal_line_sigma_m: float = 1e-4,
     min_planes: int = 20,
@@ -292,9 +292,11 @@ def self_calibrate(
     fix : camera IDs held constant (the gauge); groups : camera ID → group name (shared pose)
     frame_step : use every ``frame_step``-th frame
     q_rotation, q_translation : WNOA PSDs ((rad/s²)²/Hz, (m/s²)²/Hz); None: no motion prior (every frame's
-        planes alone fix its pose; the velocities are then not estimated)
+        planes alone fix its pose; the velocities are then not estimated). The defaults are loose on purpose:
+        the prior only carries thin frames, and a tight one biases the cameras on a fast take
     prior_focal_rel, prior_u0 : weak prior on ``[f, u0]`` at the initial values (relative, reading units);
-        ``prior_focal_rel=None``: none
+        ``prior_focal_rel=None`` (default): none — a prior at the initial values pulls a weakly determined
+        focal length towards them (measured: 1.6 mm of centre error left on a 20-frame take with 5 %)
     focal_line_sigma_m : prior sigma holding the unobservable shift along a lone camera's focal line
     min_planes : a camera with fewer planes is not refined
     min_rotation_deg : below this rotation spread of the body the take is reported as translation-only

@@ -114,3 +114,66 @@ def calibrate_paired_files(
     if report is not None:
         Path(report).write_text(json.dumps(cal.to_json(), indent=1, allow_nan=True), encoding="utf-8")
     return cal
+
+
+def initial_poses(take, body_name: str, settings: dict | None = None) -> np.ndarray:
+    """(n_frames, 7) per-frame poses ``[t, q]`` of ``body_name`` from the baseline tracker (NaN where it failed)."""
+    from graphmocap.tools.track import run_method
+
+    res = run_method(take.with_bodies([body_name]), "baseline", settings)
+    tr = res.tracks[body_name]
+    poses = np.hstack([tr.position, tr.quat])
+    poses[~tr.valid] = np.nan
+    return poses
+
+
+def take_with_rig(take, rig: Rig, nominal: dict | None = None):
+    """``take`` with its planes re-derived from its raw readings through ``rig`` (the rig replaced)."""
+    from dataclasses import replace
+
+    from graphmocap.core.readings import planes_from_readings
+
+    obs = take.observations
+    if obs.reading is None:
+        raise ValueError("self-calibration needs a take of raw readings (observations.csv with column u)")
+    n, d, s = planes_from_readings(rig, obs.camera, obs.reading, nominal)
+    obs2 = replace(obs, normal=n, offset=d, sigma=s)
+    return replace(take, observations=obs2, rig=rig)
+
+
+def self_calibrate_files(
+    take_dir: str | Path,
+    rig_path: str | Path,
+    out: str | Path,
+    *,
+    refine: Sequence[str] = ("pose", "intrinsics"),
+    fix: Sequence[int] = (),
+    body: str | None = None,
+    frame_step: int = 1,
+    **options,
+):
+    """Self-calibrate the rig ``rig_path`` over the readings take ``take_dir``; writes the calibrated rig to ``out``.
+
+    The body's initial poses come from the baseline tracker with the initial rig; then
+    :func:`graphmocap.calib.bundle.self_calibrate` (``options`` are passed on).
+
+    Returns
+    -------
+    graphmocap.calib.bundle.BundleResult
+    """
+    from graphmocap.calib.bundle import self_calibrate
+    from graphmocap.io.schema import read_rig
+    from graphmocap.io.take_io import read_take
+
+    take = read_take(take_dir)
+    rig, nominal = read_rig(rig_path, display=str(rig_path))
+    missing = sorted(set(np.unique(take.observations.camera).tolist()) - set(rig.ids.tolist()))
+    if missing:
+        raise ValueError(f"calibrate: {rig_path} lacks camera(s) {missing} of the take")
+    take = take_with_rig(take, rig, nominal)
+    name = body or take.bodies[0].name
+    b = take.body(name)
+    poses = initial_poses(take, name)
+    res = self_calibrate(take, rig, b, poses, refine=refine, fix=fix, frame_step=frame_step, **options)
+    write_rig(res.rig, out, nominal)
+    return res
