@@ -170,3 +170,47 @@ def test_calibrate_cli_from_ndi_files(tmp_path, capsys):
     assert all(0.03 < c.noise_px < 0.07 for c in rig.cameras)
     rc = cli_main(["calibrate", "--readings", args[1], "--out", str(out)])
     assert rc == 2 and "1 --readings but 0 --points" in capsys.readouterr().err
+
+
+def test_tracking_with_distorting_projective_cameras_reevaluates_planes(tmp_path):
+    from dataclasses import replace
+
+    from graphmocap.io.scenario import load_scenario
+    from graphmocap.io.take_io import read_take, write_take
+    from graphmocap.sim.scenario import synthetic_take
+    from graphmocap.tools.calibrate import track_reevaluated
+
+    lin, _ = read_rig(REPO / "configs" / "rigs" / "ring_12.yaml")
+    dist = {"center": 2048.0, "scale": 2048.0, "k1": 1e-3, "curve": 2e-3}
+    rig = Rig(tuple(ProjectiveCamera.from_linear(c, dist) for c in lin.cameras))
+    sc = load_scenario(REPO / "configs" / "scenarios" / "noise_free.yaml")
+    from graphmocap.io.schema import read_bodies
+
+    take = synthetic_take(sc, lin, read_bodies(REPO / "configs" / "bodies" / "plate_6.yaml"), frames=40)
+    # the simulator knows pixel cameras: re-read every row's marker with its distorting projective twin
+    from graphmocap.core.geometry import quat_to_rotmat
+    from graphmocap.core.readings import planes_from_readings
+
+    obs = take.observations
+    b = take.bodies[0]
+    pose = take.truth[b.name][obs.frame]
+    Xw = np.einsum("nab,nb->na", quat_to_rotmat(pose[:, 3:]), b.points[b.index_of(obs.marker)]) + pose[:, :3]
+    u = np.empty(len(obs))
+    for cam in rig.cameras:
+        m = obs.camera == cam.id
+        u[m] = cam.reading_of(Xw[m])[0]
+    n, d, sg = planes_from_readings(rig, obs.camera, u)
+    take = replace(take, rig=rig, observations=replace(obs, normal=n, offset=d, sigma=sg, reading=u))
+    write_take(take, tmp_path / "t", readings=u)
+    back = read_take(tmp_path / "t")  # a readings take with a projective rig reads like any other
+    assert [c.kind for c in back.rig.cameras] == ["projective"] * 12
+    name = back.bodies[0].name
+    truth = back.truth[name]
+
+    def rmse(res):
+        tr = res.tracks[name]
+        return float(np.sqrt(np.mean(np.sum((tr.position[tr.valid] - truth[tr.valid, :3]) ** 2, axis=1))))
+
+    one = track_reevaluated(back, passes=1)
+    three = track_reevaluated(back, passes=3)
+    assert rmse(three) < 1e-6 < rmse(one)  # planes at v = 0 are off by the curve term; re-evaluated they are exact

@@ -177,3 +177,49 @@ def self_calibrate_files(
     res = self_calibrate(take, rig, b, poses, refine=refine, fix=fix, frame_step=frame_step, **options)
     write_rig(res.rig, out, nominal)
     return res
+
+
+def reevaluate_planes(take, result):
+    """``take`` with the planes of distorting cameras re-evaluated at the markers' tracked positions.
+
+    A projective camera with distortion (:mod:`graphmocap.core.projective`) turns a reading into a plane that
+    depends on where along the focal line the marker is; tracking starts from planes evaluated at ``v = 0``.
+    This re-derives each such plane at ``R X + t`` of ``result``'s pose of the marker's body in that frame
+    (rows without a pose keep their plane), so a second tracking pass uses planes at the current estimate.
+    """
+    from dataclasses import replace
+
+    from graphmocap.core.geometry import quat_to_rotmat
+
+    obs = take.observations
+    if obs.reading is None or take.rig is None:
+        return take
+    normal, offset = obs.normal.copy(), obs.offset.copy()
+    for b in take.bodies:
+        tr = result.tracks.get(b.name)
+        if tr is None:
+            continue
+        idx = b.index_of(obs.marker)
+        for cam in take.rig.cameras:
+            if not getattr(cam, "has_distortion", False):
+                continue
+            rows = np.flatnonzero((idx >= 0) & (obs.camera == cam.id))
+            rows = rows[tr.valid[obs.frame[rows]]]
+            if not rows.size:
+                continue
+            f = obs.frame[rows]
+            R = quat_to_rotmat(tr.quat[f])
+            X = np.einsum("nab,nb->na", R, b.points[idx[rows]]) + tr.position[f]  # p = R X + t
+            normal[rows], offset[rows] = cam.plane_of(obs.reading[rows], X)
+    return replace(take, observations=replace(obs, normal=normal, offset=offset))
+
+
+def track_reevaluated(take, method: str = "baseline", settings: dict | None = None, passes: int = 2):
+    """Track ``take`` ``passes`` times, re-evaluating distorting cameras' planes at the previous pass's poses."""
+    from graphmocap.tools.track import run_method
+
+    res = run_method(take, method, settings)
+    for _ in range(passes - 1):
+        take = reevaluate_planes(take, res)
+        res = run_method(take, method, settings)
+    return res
