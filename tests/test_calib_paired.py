@@ -214,3 +214,49 @@ def test_tracking_with_distorting_projective_cameras_reevaluates_planes(tmp_path
     one = track_reevaluated(back, passes=1)
     three = track_reevaluated(back, passes=3)
     assert rmse(three) < 1e-6 < rmse(one)  # planes at v = 0 are off by the curve term; re-evaluated they are exact
+
+
+def test_calibrate_cli_from_a_readings_take_and_c3d(tmp_path, capsys):
+    from graphmocap.cli.import_ndi import main as import_main
+    from graphmocap.core.model import RigidBody
+    from graphmocap.io.export import write_c3d
+    from graphmocap.io.schema import write_bodies
+
+    rng = np.random.default_rng(7)
+    cams = _bar()
+    rig = Rig(tuple(cams))
+    write_rig(rig, tmp_path / "rig.yaml")
+    (t,) = _trials(rng, cams, n_frames=(80,), markers=4)
+    raw = np.where(np.isnan(t.readings), MISSING_VALUE, t.readings).astype(np.float32)
+    write_ndi(tmp_path / "R.S05", NdiFile(raw, 100.0))
+    # geometry does not matter for paired calibration, but a take's bodies carry its markers
+    write_bodies([RigidBody("wand", np.arange(1, 5), np.eye(4, 3))], tmp_path / "b.yaml")
+    assert (
+        import_main(
+            [
+                "ndi",
+                str(tmp_path / "R.S05"),
+                "--rig",
+                str(tmp_path / "rig.yaml"),
+                "--bodies",
+                str(tmp_path / "b.yaml"),
+                "--out",
+                str(tmp_path / "take"),
+            ]
+        )
+        == 0
+    )
+    write_c3d(tmp_path / "p.c3d", [f"wand:{i}" for i in range(1, 5)], t.points, 100.0)
+    out = tmp_path / "cal.yaml"
+    assert (
+        cli_main(
+            ["calibrate", "--readings", str(tmp_path / "take"), "--points", str(tmp_path / "p.c3d"), "--out", str(out)]
+        )
+        == 0
+    )
+    text = capsys.readouterr().out
+    assert "fit on frames [0, 60), checked on the remaining 20" in text
+    got, _ = read_rig(out)
+    X = t.points.reshape(-1, 3)
+    for a, b in zip(cams, got.cameras, strict=True):  # float32 readings: ~1e-4 px
+        assert np.max(np.abs(a.reading_of(X)[0] - b.reading_of(X)[0])) < 1e-2
