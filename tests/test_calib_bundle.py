@@ -266,3 +266,16 @@ def test_calibrate_cli_self_calibration(tmp_path, capsys):
     assert all(c["rms_after_m"] < c["rms_before_m"] for c in rep["cameras"] if c["refined"])
     assert main([*args, "--fix", "0,99", "--out", str(out)]) == 2
     assert "not in the rig" in capsys.readouterr().err
+
+
+def test_schur_covariances_equal_the_dense_ones_without_a_motion_prior():
+    take, rig = _take(30, motion=WIDE)
+    body = take.bodies[0]
+    pert = _perturb(rig, {0, 1, 2, 3}, np.random.default_rng(8))
+    kw = dict(fix=[0, 1, 2, 3], frame_step=3, q_rotation=None, q_translation=None)
+    dense = self_calibrate(take, pert, body, take.truth[body.name], **kw)
+    schur = self_calibrate(take, pert, body, take.truth[body.name], dense_limit=0, **kw)
+    for a, b in zip(dense.cameras, schur.cameras, strict=True):
+        if a.refined:
+            np.testing.assert_allclose(b.std_pose, a.std_pose, rtol=1e-6)
+            np.testing.assert_allclose(b.std_intrinsics, a.std_intrinsics, rtol=1e-6)

@@ -245,6 +245,60 @@ def _covariances(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, warnin
     return cov_of
 
 
+def _camera_covariances(
+    graph: gtsam.NonlinearFactorGraph, values: gtsam.Values, warnings: list[str], dense_limit: int = 3000
+):
+    """Camera-parameter covariances (``cov(key)`` → block): exact and dense for a small system, else with
+    each frame's pose eliminated from its planes (Schur complement ``S = Σ_k A_cᵀA_c − A_cᵀA_x (A_xᵀA_x)⁻¹ A_xᵀA_c``
+    plus the camera priors) and the loose motion prior left out, which makes them slightly conservative."""
+    total = sum(_dim(values, k) for k in values.keys())
+    if total <= dense_limit:
+        return _covariances(graph, values, warnings)
+    cam_keys = sorted(k for k in values.keys() if gtsam.Symbol(k).chr() in (ord("c"), ord("k")))
+    offs, col = {}, 0
+    for k in cam_keys:
+        offs[k] = (col, col + _dim(values, k))
+        col += _dim(values, k)
+    S = np.zeros((col, col))
+    for i in range(graph.size()):
+        fac = graph.at(i)
+        keys = list(fac.keys())
+        chars = [gtsam.Symbol(k).chr() for k in keys]
+        if ord("v") in chars:
+            continue  # the motion prior: left out
+        A, _ = fac.linearize(values).jacobian()
+        idx, c = [], 0
+        xcols = None
+        for k, ch in zip(keys, chars, strict=True):
+            d = _dim(values, k)
+            if ch == ord("x"):
+                xcols = slice(c, c + d)
+            else:
+                idx += list(range(*offs[k]))
+            c += d
+        cols = [j for j in range(A.shape[1]) if xcols is None or not (xcols.start <= j < xcols.stop)]
+        Ac = A[:, cols]
+        Hcc = Ac.T @ Ac
+        if xcols is not None:
+            Ax = A[:, xcols]
+            Hxc = Ax.T @ Ac
+            Hcc = Hcc - Hxc.T @ np.linalg.solve(Ax.T @ Ax, Hxc)  # eliminate the frame's pose
+        S[np.ix_(idx, idx)] += Hcc
+    try:
+        L = np.linalg.cholesky(S)
+        Li = np.linalg.inv(L)
+        cov = Li.T @ Li
+    except np.linalg.LinAlgError:
+        warnings.append("the information matrix is singular: no covariances (a parameter the take does not determine)")
+        return None
+
+    def cov_of(key: int) -> np.ndarray:
+        a, b = offs[key]
+        return cov[a:b, a:b]
+
+    return cov_of
+
+
 def _dim(values: gtsam.Values, key: int) -> int:
     return 2 if gtsam.Symbol(key).chr() == ord("k") else 6
 
@@ -278,6 +332,7 @@ def self_calibrate(
     min_planes: int = 20,
     min_rotation_deg: float = 5.0,
     max_iterations: int = 100,
+    dense_limit: int = 3000,
 ) -> BundleResult:
     """Bundle-adjust ``rig`` over ``take`` (see the module docstring).
 
@@ -300,6 +355,8 @@ def self_calibrate(
     focal_line_sigma_m : prior sigma holding the unobservable shift along a lone camera's focal line
     min_planes : a camera with fewer planes is not refined
     min_rotation_deg : below this rotation spread of the body the take is reported as translation-only
+    dense_limit : up to this many variables' dimensions the covariances are the exact dense inverse; above,
+        the frames' poses are eliminated from their planes and the motion prior is left out
 
     Raises
     ------
@@ -503,7 +560,7 @@ def self_calibrate(
         ) from None
     err1 = float(graph.error(result))
     rms1 = plane_rms(result)
-    cov_of = _covariances(graph, result, warnings)
+    cov_of = _camera_covariances(graph, result, warnings, dense_limit)
     new_cams = []
     out_cams: list[BundleCamera] = []
     for cid, cam in cams.items():
