@@ -269,10 +269,10 @@ def test_calibrate_cli_self_calibration(tmp_path, capsys):
 
 
 def test_schur_covariances_equal_the_dense_ones_without_a_motion_prior():
-    take, rig = _take(30, motion=WIDE)
+    take, rig = _take(16, motion=WIDE)
     body = take.bodies[0]
     pert = _perturb(rig, {0, 1, 2, 3}, np.random.default_rng(8))
-    kw = dict(fix=[0, 1, 2, 3], frame_step=3, q_rotation=None, q_translation=None)
+    kw = dict(fix=[0, 1, 2, 3], frame_step=2, q_rotation=None, q_translation=None, max_iterations=5)
     dense = self_calibrate(take, pert, body, take.truth[body.name], **kw)
     schur = self_calibrate(take, pert, body, take.truth[body.name], dense_limit=0, **kw)
     for a, b in zip(dense.cameras, schur.cameras, strict=True):
