@@ -279,3 +279,20 @@ def test_schur_covariances_equal_the_dense_ones_without_a_motion_prior():
         if a.refined:
             np.testing.assert_allclose(b.std_pose, a.std_pose, rtol=1e-6)
             np.testing.assert_allclose(b.std_intrinsics, a.std_intrinsics, rtol=1e-6)
+
+
+def test_bundle_adjustment_of_projective_cameras():
+    take, rig = _take(60, motion=WIDE)
+    fixed = {0, 1, 2, 3}
+    pert = _perturb(rig, fixed, np.random.default_rng(9))
+    proj = Rig(tuple(ProjectiveCamera.from_linear(c) for c in pert.cameras))
+    body = take.bodies[0]
+    res = self_calibrate(
+        take, proj, body, take.truth[body.name], fix=sorted(fixed), frame_step=2, q_rotation=None, q_translation=None
+    )
+    X = np.random.default_rng(3).uniform([-0.8, -0.8, 0.5], [0.8, 0.8, 1.5], (50, 3))
+    for c0, c1 in zip(rig.cameras, res.rig.cameras, strict=True):
+        assert isinstance(c1, ProjectiveCamera)
+        u0, vis = c0.reading_of(X)
+        u1, _ = c1.reading_of(X)
+        assert np.max(np.abs(u1[vis] - u0[vis])) < 1e-6  # the same readings as the true camera
