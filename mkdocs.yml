@@ -59,14 +59,15 @@ nav:
   - Studies (Dask): studies.md
   - Real data:
       - real-data.md
+      - Point markers: points.md
+      - Calibration and NDI files: calibration.md
       # the integrator adds the pages written on other branches here:
       # - Lighthouse: lighthouse.md
-      # - NDI: ndi.md
-      # - Calibration: calibration.md
-      # - Point markers: points.md
       # - Timed planes: timed-planes.md
   - Results: results.md
   - API reference: api.md
-  - Architecture: architecture.md
+  - Architecture:
+      - architecture.md
+      - The engine split: layout.md
   - Contributing: contributing.md
   - Changelog: changelog.md
