@@ -12,7 +12,7 @@ Layers (imports go one way, downwards; ``docs/architecture.md`` has the table):
 
 from pathlib import Path as _Path
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"  # the one source of the version: pyproject reads it, `graphmocap --version` prints it
 
 # pyproject maps the checkout's top-level factors/ (and configs/) folders into this package. Run from a
 # checkout (``python -m pytest`` puts the checkout, not site-packages, first on the import path) the

@@ -7,12 +7,26 @@ import dataclasses
 import numpy as np
 import pytest
 from _live import readings_of, scenario_take
+from _tolerance import EPS, assert_close
 
 from graphmocap.core.readings import RigPlanes, planes_from_readings
 from graphmocap.engine.frames import BodyFrames
 from graphmocap.live.decode import FrameDecoder, pack, unpack
 from graphmocap.live.layout import SourceLayout, layout_for_take, take_samples
 from graphmocap.sim import ring_rig
+
+# Planes of readings computed two ways (the compiled decoder's plain loop, BLAS gemm in plane_of, numpy's stacked
+# matmul in RigPlanes) agree to rounding only. n_c = (1, 0, a)/‖·‖ carries ≤ 2u relative error (sqrt, divide) in
+# each path, n = R n_c is a 3-term dot product of unit vectors (error ≤ γ₃ ≈ 3u each): |Δn| ≤ 2·(2u) + 2·3u = 5 eps.
+NORMAL_ATOL = 5 * EPS
+# d = n·c: Δn·c (≤ 5 eps·‖c‖₁ ≤ 5√3 eps·‖c‖) plus each path's own rounding of the sum (γ₃‖c‖ each): ≤ 12 eps·‖c‖ (m)
+OFFSET_ATOL_PER_M = 12 * EPS
+
+
+def _offset_atol(rig, cameras):
+    """(N,) the offset tolerance (m) of planes of ``cameras``: 12 eps times the distance of the camera from the origin."""
+    dist = {c.id: float(np.linalg.norm(c.position)) for c in rig.cameras}
+    return OFFSET_ATOL_PER_M * np.array([dist[int(c)] for c in cameras])
 
 
 def _rows(take, readings):
@@ -68,6 +82,7 @@ def test_decode_flags_non_finite_and_bad_frame():
     assert layout.decode(x).frame < -1  # not a frame number
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize(
     ("scenario", "form"), [("wrong_ids", "readings"), ("optotrak_strobed", "readings"), ("default", "planes")]
 )
@@ -97,19 +112,28 @@ def test_frame_decoder_gives_the_offline_planes(scenario, form):
             assert (got.frame, got.time) == (want.frame, want.time)
             key_w = np.lexsort((want.offsets, want.markers, want.cameras))
             key_g = np.lexsort((got.offsets, got.markers, got.cameras))
-            for name in ("normals", "points", "sigmas", "cameras", "markers", "times"):
+            # copies and the same IEEE operations in both paths: exact
+            for name in ("points", "sigmas", "cameras", "markers", "times"):
                 np.testing.assert_array_equal(getattr(got, name)[key_g], getattr(want, name)[key_w], err_msg=name)
+            # the pipe is a copy of the float64 buffer: exact
+            for name in ("normals", "offsets", "points", "sigmas", "cameras", "markers", "times"):
                 np.testing.assert_array_equal(getattr(via_pipe, name), getattr(got, name), err_msg=name)
-            # d = n·c: BLAS's summation order depends on the batch (also between offline subsets)
-            np.testing.assert_allclose(got.offsets[key_g], want.offsets[key_w], rtol=0, atol=1e-15)
-            np.testing.assert_array_equal(via_pipe.offsets, got.offsets)
+            if form == "planes":  # the planes form copies the source's (n, d): exact
+                np.testing.assert_array_equal(got.normals[key_g], want.normals[key_w])
+                np.testing.assert_array_equal(got.offsets[key_g], want.offsets[key_w])
+            else:  # readings: the compiled pass against plane_of's BLAS products (also batch-dependent summation)
+                assert_close(got.normals[key_g], want.normals[key_w], atol=NORMAL_ATOL, what="normals")
+                atol = _offset_atol(take.rig, got.cameras[key_g])
+                assert_close(got.offsets[key_g], want.offsets[key_w], atol=atol, what="offsets")
             n_planes += got.n
     assert n_planes > 5 * take.n_frames  # the comparison saw planes
 
 
+@pytest.mark.crossimpl
 def test_compiled_readings_pass_equals_the_numpy_path():
-    """The readings form's compiled pass (the live default) gives the numpy path's FrameSet bit for bit,
-    with readings of cameras not in the rig, markers on no body and non-finite readings mixed in."""
+    """The readings form's compiled pass (the live default) gives the numpy path's FrameSet (the same planes,
+    in the same order; normals and offsets to rounding), with readings of cameras not in the rig, markers on no
+    body and non-finite readings mixed in."""
     from graphmocap.live.layout import DecodedFrame
 
     take = scenario_take("wrong_ids", 20, seed=5)
@@ -134,8 +158,11 @@ def test_compiled_readings_pass_equals_the_numpy_path():
             a, bad_a = fast.planes(dec, layout.frame_time(k))
             b, bad_b = slow.planes(dec, layout.frame_time(k))
             assert bad_a == bad_b
-            for name in ("bounds", "normals", "offsets", "points", "sigmas", "times", "cameras", "markers"):
+            # grouping, copies, min/max clips and one IEEE addition (times): exact
+            for name in ("bounds", "points", "sigmas", "times", "cameras", "markers"):
                 np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+            assert_close(a.normals, b.normals, atol=NORMAL_ATOL, what=f"frame {k} normals")
+            assert_close(a.offsets, b.offsets, atol=_offset_atol(take.rig, b.cameras), what=f"frame {k} offsets")
             assert a.time == b.time
 
 
@@ -159,7 +186,7 @@ def test_decoder_applies_the_plane_sigma_scale_as_offline():
     for k in range(take.n_frames):
         a, _ = fast.planes(fast.decode(samples[k]), layout.frame_time(k))
         b, _ = slow.planes(slow.decode(samples[k]), layout.frame_time(k))
-        np.testing.assert_array_equal(a.sigmas, b.sigmas)
+        np.testing.assert_array_equal(a.sigmas, b.sigmas)  # one multiply and min/max clips in both: exact
         for j in range(n_b):
             want, got = offline[j][k], a.body(j, k)
             np.testing.assert_array_equal(np.sort(got.sigmas), np.sort(want.sigmas))
@@ -186,6 +213,7 @@ def test_live_configs_take_the_offline_noise_scale(tmp_path):
     assert fixed[bodies[0].name].plane_sigma_scale == 2.0  # a number in the settings wins
 
 
+@pytest.mark.crossimpl
 def test_rig_planes_match_planes_from_readings():
     rig = ring_rig(3)
     rng = np.random.default_rng(7)
@@ -196,9 +224,10 @@ def test_rig_planes_match_planes_from_readings():
     geo = RigPlanes(rig, nominal)
     index = geo.index(camera)
     got = geo.planes(index, u)
-    np.testing.assert_array_equal(got[0], want[0])  # normals bit-identical
-    np.testing.assert_allclose(got[1], want[1], rtol=0, atol=1e-14)
-    np.testing.assert_array_equal(got[2], want[2])
+    # stacked matmul (RigPlanes) against BLAS gemm (plane_of): to rounding
+    assert_close(got[0], want[0], atol=NORMAL_ATOL, what="normals")
+    assert_close(got[1], want[1], atol=_offset_atol(rig, camera), what="offsets")
+    np.testing.assert_array_equal(got[2], want[2])  # sigmas: the same expression per camera
     assert geo.index(np.array([10**6, int(rig.ids[-1])])).tolist() == [-1, len(rig) - 1]
 
 

@@ -12,6 +12,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from graphmocap import __version__
 from graphmocap.cli import bench, compare, demo, evaluate, export, info, live, replay, simulate, study, sweep, track
 from graphmocap.cli.common import CliError
 
@@ -26,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="graphmocap",
         description="6-DoF rigid-body tracking from one-dimensional (linear) cameras.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
     for module in SUBCOMMANDS:
         module.register(sub)

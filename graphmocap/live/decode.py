@@ -17,9 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from llvmlite import ir
-from numba import njit, types
-from numba.extending import intrinsic
+from numba import njit
 
 from graphmocap.core.model import Rig, RigidBody
 from graphmocap.core.readings import RigPlanes
@@ -35,24 +33,13 @@ _SIGMA_MIN, _SIGMA_MAX, _SCALED_SIGMA_MIN = SIGMA_MIN_M, SIGMA_MAX_M, SCALED_SIG
 _HEADER = 3  # packed: row, time, number of bodies; then the bodies' plane counts, then the columns
 
 
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """``a·b + c`` rounded once (LLVM's ``fma``): the arithmetic of the BLAS kernel behind ``n_c @ Rᵀ``."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        d = ir.DoubleType()
-        return builder.call(builder.module.declare_intrinsic("llvm.fma", [d], ir.FunctionType(d, [d, d, d])), args)
-
-    return sig, codegen
-
-
 @njit(cache=True)
 def _readings_frame(
     camera, marker, u, dt, time, cam_sorted, cam_order, rotation, position, u0, f, cam_sigma,
     ids, owner, points, default_sigma, sigma_scale, n_bodies,
 ):  # fmt: skip
-    """The readings form of :meth:`FrameDecoder.planes` in one compiled pass (same arithmetic, same order).
+    """The readings form of :meth:`FrameDecoder.planes` in one compiled pass (the same formulas and order of
+    planes; the floating-point results equal the numpy path's to rounding, a few ulps, not bit for bit).
 
     Per reading of a rig camera: ``n_c = (1, 0, −(u−u0)/f)/‖·‖``, ``n = R n_c``, ``d = n·c``, ``σ`` of the
     camera; kept when finite and its marker is on a tracked body; then grouped by body (stable: decode
@@ -76,11 +63,12 @@ def _readings_frame(
         a = -(u[i] - u0[c]) / f[c]
         norm = np.sqrt(1.0 + 0.0 + a * a)  # = np.linalg.norm of (1, 0, a)
         n0, n1, n2 = 1.0 / norm, 0.0 / norm, a / norm
-        # n = R n_c, each row summed as BLAS sums n_c @ Rᵀ (fused, in index order): bit-identical to plane_of
-        nx = _fma(n2, rotation[c, 0, 2], _fma(n1, rotation[c, 0, 1], n0 * rotation[c, 0, 0]))
-        ny = _fma(n2, rotation[c, 1, 2], _fma(n1, rotation[c, 1, 1], n0 * rotation[c, 1, 0]))
-        nz = _fma(n2, rotation[c, 2, 2], _fma(n1, rotation[c, 2, 1], n0 * rotation[c, 2, 0]))
-        d = _fma(nz, position[c, 2], _fma(ny, position[c, 1], nx * position[c, 0]))  # d = n·c
+        # n = R n_c in plain arithmetic: equal to plane_of's BLAS product to rounding (a 3-term dot product
+        # differs by at most 2·γ₃ ≈ 3 eps between two summation/FMA orders), not bit for bit
+        nx = n0 * rotation[c, 0, 0] + n1 * rotation[c, 0, 1] + n2 * rotation[c, 0, 2]
+        ny = n0 * rotation[c, 1, 0] + n1 * rotation[c, 1, 1] + n2 * rotation[c, 1, 2]
+        nz = n0 * rotation[c, 2, 0] + n1 * rotation[c, 2, 1] + n2 * rotation[c, 2, 2]
+        d = nx * position[c, 0] + ny * position[c, 1] + nz * position[c, 2]  # d = n·c
         nrm[i, 0], nrm[i, 1], nrm[i, 2], off[i] = nx, ny, nz, d
         if not (np.isfinite(nx) and np.isfinite(ny) and np.isfinite(nz) and np.isfinite(d)):
             bad += 1
