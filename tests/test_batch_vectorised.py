@@ -7,6 +7,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+from _tolerance import EPS, assert_close
 
 from graphmocap.core.result import BodyTrack
 from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem, track_batch
@@ -116,13 +117,24 @@ def test_one_pass_output_equals_record_frame(hard_take, frames):
     assert len(ref.flagged) > 50 and new.flagged == ref.flagged  # the wrong IDs, in frame order
 
 
-def test_quaternions_are_gtsams_bit_for_bit():
+# A unit quaternion from Eigen's conversion (Shepperd's branches keep s = √(·) ≥ 1, so no cancellation is amplified):
+# each component takes ≤ 4 roundings of O(1) values in each implementation, |Δq| ≤ 2·4u = 4 eps.
+QUAT_ATOL = 4 * EPS
+
+
+@pytest.mark.crossimpl
+def test_quaternions_are_gtsams():
     rng = np.random.default_rng(5)
     poses = [gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3) * s), np.zeros(3)) for s in (0.1, 1.0, 3.0) * 200]
     poses += [gtsam.Pose3(gtsam.Rot3.Rx(np.pi), np.zeros(3)), gtsam.Pose3(gtsam.Rot3.Rz(np.pi - 1e-9), np.zeros(3))]
     R = np.array([p.rotation().matrix() for p in poses])
     ref = np.array([pose_to_row(p)[3:] for p in poses])
+    # the whole-take pass and pose_to_row run the same compiled function (_quat_into): exact
     np.testing.assert_array_equal(rotation_quaternions(R), ref)
+    # against GTSAM's own Rot3.toQuaternion (Eigen, compiled elsewhere), sign rule qw >= 0: to rounding
+    eig = np.array([[q.x(), q.y(), q.z(), q.w()] for q in (p.rotation().toQuaternion() for p in poses)])
+    eig[eig[:, 3] < 0] *= -1.0
+    assert_close(rotation_quaternions(R), eig, atol=QUAT_ATOL, what="quaternions vs Rot3.toQuaternion")
     assert (np.trace(R, axis1=1, axis2=2) <= 0).sum() > 100  # both of Eigen's branches
 
 

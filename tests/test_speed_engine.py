@@ -5,6 +5,7 @@ from __future__ import annotations
 import gtsam
 import numpy as np
 import pytest
+from _tolerance import EPS, assert_close
 
 from graphmocap.engine.batch import build_batch_problem, gtsam_optimize, track_batch
 from graphmocap.engine.config import SmootherConfig
@@ -58,6 +59,7 @@ def _assert_lagged_is_gtsam_marginal(est, window) -> None:
     np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize("kernel", ["cauchy", "huber", "tukey", "geman_mcclure", "none"])
 def test_compiled_refine_matches_numpy_reference(kernel):
     rng = np.random.default_rng(2)
@@ -83,6 +85,7 @@ def test_compiled_refine_matches_numpy_reference(kernel):
     assert n_in == 85 or kernel == "none"
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize("kernel", ["none", "huber", "cauchy", "tukey", "geman_mcclure"])
 def test_compiled_plane_diagnostics_match_numpy(kernel):
     """The recorder's per-frame diagnostics (used, flagged, residual RMS, mask) from the compiled pass equal
@@ -225,9 +228,10 @@ def test_compression_switch(ring):
     _ = V  # (keys of the velocity states are part of the chain above)
 
 
+@pytest.mark.crossimpl
 def test_compiled_pose_row_matches_rotmat_to_quat():
-    """``pose_to_row``'s compiled quaternion is GTSAM's ``toQuaternion`` bit for bit (sign rule qw >= 0) and the
-    numpy Shepperd reference to 1e-15, on random rotations and on the half-turns of every branch."""
+    """``pose_to_row``'s compiled quaternion is GTSAM's ``toQuaternion`` (sign rule qw >= 0) and the numpy
+    Shepperd reference to rounding (4 eps, 1e-15), on random rotations and on the half-turns of every branch."""
     from graphmocap.core.geometry import rotmat_to_quat
     from graphmocap.engine.graph import pose_to_row
 
@@ -241,7 +245,8 @@ def test_compiled_pose_row_matches_rotmat_to_quat():
         np.testing.assert_allclose(row[3:], rotmat_to_quat(R), atol=1e-15)
         q = gtsam.Rot3(R).toQuaternion()
         ref = np.array([q.x(), q.y(), q.z(), q.w()])
-        np.testing.assert_array_equal(row[3:], -ref if ref[3] < 0 else ref)
+        # Eigen's conversion, re-implemented: ≤ 4 roundings of O(1) values per component in each, 2·4u = 4 eps
+        assert_close(row[3:], -ref if ref[3] < 0 else ref, atol=4 * EPS, what="quaternion vs Rot3.toQuaternion")
         assert row[6] >= 0.0
 
 
