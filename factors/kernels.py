@@ -27,6 +27,7 @@ GTSAM factor with ``noiseModel.Robust`` (GTSAM's robust error *is* ``ρ`` of the
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import gtsam
 import numpy as np
@@ -203,7 +204,8 @@ def gtsam_mestimator(kernel: str, kernel_param: float | None = None) -> gtsam.no
     me = gtsam.noiseModel.mEstimator
     if name == "none":
         return None
-    return {"huber": me.Huber, "cauchy": me.Cauchy, "tukey": me.Tukey, "geman_mcclure": me.GemanMcClure}[name].Create(k)
+    cls: Any = {"huber": me.Huber, "cauchy": me.Cauchy, "tukey": me.Tukey, "geman_mcclure": me.GemanMcClure}[name]
+    return cls.Create(k)  # (each class has its own Create; the stubs' common base has none)
 
 
 def robust_noise_model(sigma: float, kernel: str = "none", kernel_param: float | None = None) -> gtsam.noiseModel.Base:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import gtsam
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["PointOnPlaneFactor", "check_plane_arrays"]
 
@@ -21,7 +22,7 @@ _UNIT_TOL = 1e-6
 
 
 def check_plane_arrays(
-    normals: np.ndarray, offsets: np.ndarray, points_body: np.ndarray
+    normals: ArrayLike, offsets: ArrayLike, points_body: ArrayLike
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Validate and convert plane data to float arrays ``(N, 3), (N,), (N, 3)``.
 
