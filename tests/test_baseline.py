@@ -109,6 +109,7 @@ def test_F_is_the_gradient_and_its_analytic_jacobian_matches_differences():
         assert f == pytest.approx(full, rel=1e-9, abs=1e-15)
 
 
+@pytest.mark.crossimpl
 @needs_numba
 def test_numba_newton_and_exact_jacobian_match_numpy():
     from graphmocap.perframe import _kernels as K
@@ -189,6 +190,7 @@ def test_solve_frames_batch_matches_single_and_padding():
         np.testing.assert_allclose(batch.residuals[k, : len(d)], single.residuals, atol=1e-12)
 
 
+@pytest.mark.crossimpl
 @needs_numba
 def test_solve_frames_numba_and_numpy_agree():
     rng = np.random.default_rng(18)
@@ -453,6 +455,7 @@ def test_multiple_bodies_independent_and_unknown_ids_ignored():
         assert np.all(tr.planes_used == 12 * b.n_markers)
 
 
+@pytest.mark.crossimpl
 @needs_numba
 def test_numba_and_numpy_backends_agree():
     rng = np.random.default_rng(16)

@@ -33,6 +33,8 @@ from graphmocap.sim.bodies import plate_6
 from graphmocap.sim.rigs import document_rig
 from graphmocap.sim.simulate import simulate
 
+pytestmark = pytest.mark.crossimpl  # every test here compares a compiled whole-take pass with its per-frame reference
+
 Q = {"q_rotation": 0.5, "q_translation": 0.05}
 JUMP_AT = 150
 
@@ -122,7 +124,6 @@ def test_one_pass_output_equals_record_frame(hard_take, frames):
 QUAT_ATOL = 4 * EPS
 
 
-@pytest.mark.crossimpl
 def test_quaternions_are_gtsams():
     rng = np.random.default_rng(5)
     poses = [gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(size=3) * s), np.zeros(3)) for s in (0.1, 1.0, 3.0) * 200]

@@ -100,6 +100,7 @@ def _degenerate_planes(case: str, pose: gtsam.Pose3, rng: np.random.Generator):
 # kernels
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("k", [0.5, 1.0, None, 3.0, 10.0])
 def test_kernels_equal_gtsam_mestimators(kernel: str, k: float | None) -> None:
@@ -144,6 +145,7 @@ def test_point_on_plane_value_and_numerical_jacobian(case: str) -> None:
         np.testing.assert_allclose(A * s[i], Jn, rtol=0, atol=1e-8)
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize("case", sorted(POSES))
 def test_point_on_plane_equals_gtsam_geometry(case: str) -> None:
     """Cross-check against GTSAM's own geometry: Pose3.transformFrom (with its Jacobian) and OrientedPlane3.

@@ -245,6 +245,7 @@ def test_default_workers_and_body_split():
         assert all(p[1] == q[0] for p, q in zip(parts, parts[1:], strict=False)) and max(sizes) - min(sizes) <= 1
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize(
     ("scenario", "mode"), [("default", "none"), ("optotrak_strobed", "marker"), ("default", "slot")]
 )

@@ -115,6 +115,7 @@ def test_compiled_plane_diagnostics_match_numpy(kernel):
     assert rms == pytest.approx(np.sqrt(np.mean(r[~flagged_ref] ** 2)), rel=1e-12)
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize("threshold", [None, 1e-2, 1e-4], ids=["default", "newest-relinearising", "relinearising"])
 def test_lagged_covariance_matches_gtsam_marginals(ring, threshold, monkeypatch):
     """The information-form mirror gives ISAM2's own marginal of the lagged pose, also across a gap.
@@ -202,6 +203,7 @@ def test_chain_window_reeliminates_only_the_top(ring):
     assert max(counts[False]) >= 0.65 * window_variables  # ISAM2's batch step: every factor re-linearised
 
 
+@pytest.mark.crossimpl
 def test_batch_chain_marginals_match_gtsam(ring):
     for compressed in (True, False):
         cfg = SmootherConfig(compressed_factors=compressed, **Q)

@@ -215,6 +215,7 @@ def test_unusual_but_valid_csv(tmp_path: Path, engine: str) -> None:
     assert np.array_equal(obs.normal[2], [-1.0, 0.0, 0.0])
 
 
+@pytest.mark.crossimpl
 @pytest.mark.skipif(not HAVE_NUMBA, reason="numba missing")
 def test_numba_float_conversion_is_exact() -> None:
     """The compiled decimal → double conversion equals Python's float() bit for bit, also near ties."""
@@ -239,15 +240,17 @@ def test_numba_float_conversion_is_exact() -> None:
     table = csv.parse(data, 0, len(data), "numba")
     assert table.error is None
     ref = np.array([float(t) for t in tokens])
+    # two implementations, yet exact by definition: IEEE decimal → double is correctly rounded (one answer)
     assert np.array_equal(table.floats[:, 0].view(np.int64), ref.view(np.int64))
 
 
+@pytest.mark.crossimpl
 def test_engines_agree_on_a_written_take(tmp_path: Path) -> None:
     take, _ = make_take(np.random.default_rng(10))
     write_take(take, tmp_path)
     a = read_take(tmp_path, engine="numpy").observations
     b = read_take(tmp_path, engine="python").observations
-    for f in OBS_FIELDS:
+    for f in OBS_FIELDS:  # two parsers, exact by definition (correctly rounded decimal → double)
         assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
 
 

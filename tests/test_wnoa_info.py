@@ -38,6 +38,7 @@ def _gtsam_information(T0, v0, T1, v1, dt) -> tuple[np.ndarray, np.ndarray]:
     return lin.information()[np.ix_(idx, idx)], f.noiseModel().information()
 
 
+@pytest.mark.crossimpl
 @pytest.mark.parametrize(
     ("spin", "speed"),
     [(0.0, 0.0), (1e-9, 0.0), (1e-4, 1.0), (0.1, 1.0), (3.0, 0.5), (20.0, 2.0), (300.0, 1.0)],
