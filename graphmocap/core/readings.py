@@ -85,10 +85,10 @@ class RigPlanes:
 
     The per-frame form of :func:`planes_from_readings` (``graphmocap live`` converts hundreds of readings per
     frame at hundreds of frames per second): the same arithmetic, with each reading's camera looked up
-    in arrays built once instead of a loop over the cameras. Normals and sigmas are bit-identical to
-    :func:`planes_from_readings`; offsets ``d = n·c`` agree to rounding (≲ 1e-15 m: BLAS sums the three
-    products in an order that depends on the batch, so even :func:`planes_from_readings` of a subset
-    differs from the whole at that level).
+    in arrays built once instead of a loop over the cameras. Sigmas are identical to :func:`planes_from_readings`;
+    normals ``n = R n_c`` and offsets ``d = n·c`` agree to rounding (a few ulps: a stacked matmul here, BLAS
+    there, whose summation order and fused multiply-adds depend on the CPU and on the batch, so even
+    :func:`planes_from_readings` of a subset may differ from the whole at that level).
 
     Parameters
     ----------

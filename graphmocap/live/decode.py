@@ -4,9 +4,10 @@
 everything :class:`~graphmocap.engine.frames.FramePlanes` needs (body-frame marker points, sigmas with
 the configured default, measurement times). The geometry (per camera, per marker) is gathered once at
 start, so a frame costs a fixed handful of numpy calls however many bodies and cameras there are —
-and no per-frame :class:`~graphmocap.core.model.Take`. The planes equal those of the offline path
+and no per-frame :class:`~graphmocap.core.model.Take`. The planes are those of the offline path
 (:func:`~graphmocap.core.readings.planes_from_readings` and :class:`~graphmocap.engine.frames.BodyFrames`
-on a take), in the same order per body.
+on a take), in the same order per body: the same points, sigmas, times and IDs; normals and offsets of the
+readings form to rounding (a few ulps, computed in another order than BLAS computes them).
 
 A :class:`FrameSet` (or the slice of it for a few bodies) packs into one flat ``float64`` buffer
 (:func:`pack`/:func:`unpack`) to go to a shard worker (:mod:`graphmocap.live.shards`).
