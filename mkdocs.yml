@@ -64,7 +64,9 @@ nav:
       # the integrator adds the pages written on other branches here:
       # - Lighthouse: lighthouse.md
       # - Timed planes: timed-planes.md
-  - Results: results.md
+  - Results:
+      - results.md
+      - Portability: portability.md
   - API reference: api.md
   - Architecture:
       - architecture.md
