@@ -143,30 +143,37 @@ def CameraPlaneFrameFactor(  # noqa: N802 - named like a GTSAM factor
     used_groups = np.unique(group_of[used])
     keys = [int(body_key)]
     gslot: dict[int, int] = {}
-    for g in used_groups:
-        if group_keys[g] is not None:
-            gslot[int(g)] = len(keys)
-            keys.append(int(group_keys[g]))
+    for g in used_groups.tolist():
+        gk = group_keys[g]
+        if gk is not None:
+            gslot[g] = len(keys)
+            keys.append(int(gk))
     kslot: dict[int, int] = {}
-    for j in used:
-        if intrinsics_keys[j] is not None:
-            kslot[int(j)] = len(keys)
-            keys.append(int(intrinsics_keys[j]))
+    for j in used.tolist():
+        ik = intrinsics_keys[j]
+        if ik is not None:
+            kslot[j] = len(keys)
+            keys.append(int(ik))
     gp = group_of[cam]
-    Ro = np.stack([offsets[j].rotation().matrix() for j in cam])
-    to = np.stack([offsets[j].translation() for j in cam])
+    Ro = np.stack([offsets[j].rotation().matrix() for j in cam.tolist()])
+    to = np.stack([offsets[j].translation() for j in cam.tolist()])
     rows_g = {g: np.flatnonzero(gp == g) for g in gslot}
     rows_k = {j: np.flatnonzero(cam == j) for j in kslot}
     Rg_c = np.stack([group_poses[g].rotation().matrix() for g in gp])
     tg_c = np.stack([group_poses[g].translation() for g in gp])
     k_c = np.asarray(intrinsics, float)[cam].copy()
     k_s = np.ones(len(intrinsics_keys)) if intrinsics_scale is None else np.asarray(intrinsics_scale, float)
-    dist = [] if undistort is None else [(int(j), np.flatnonzero(cam == j)) for j in used if undistort[j] is not None]
+    # (undistortion function, its planes' rows) per camera that distorts
+    dist: list[tuple[Callable[[np.ndarray, np.ndarray], np.ndarray], np.ndarray]] = []
+    for j in used.tolist():
+        fn = None if undistort is None else undistort[j]
+        if fn is not None:
+            dist.append((fn, np.flatnonzero(cam == j)))
 
     def undist(uu: np.ndarray, q: np.ndarray) -> np.ndarray:
         out = uu.copy()
-        for j, rows in dist:
-            out[rows] = undistort[j](uu[rows], q[rows])
+        for fn, rows in dist:
+            out[rows] = fn(uu[rows], q[rows])
         return out
 
     def error_func(this: gtsam.CustomFactor, values: gtsam.Values, jacobians) -> np.ndarray:
@@ -186,6 +193,7 @@ def CameraPlaneFrameFactor(  # noqa: N802 - named like a GTSAM factor
         z = e / sig  # whitened residual
         sw = np.sqrt(weight(z, kernel, kernel_param)) / sig  # √w(z)/σ: the re-weighted whitening
         if want:
+            assert Jb is not None and Jg is not None and Jk is not None  # computed when want is set
             jacobians[0] = Jb * sw[:, None]
             for g, slot in gslot.items():
                 J = np.zeros((n, 6))
