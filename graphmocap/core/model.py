@@ -45,13 +45,21 @@ class RigidBody:
     name : str
     marker_ids : (M,) int64 array, unique
     points : (M, 3) float array, marker positions in the body frame (metres)
+    normals : (M, 3) float array or None, optional unit facing directions of the markers (body frame; e.g.
+        Lighthouse photodiodes). Trackers ignore them; a simulator may use them for visibility.
     """
 
     name: str
     marker_ids: np.ndarray
     points: np.ndarray
+    normals: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
+        if self.normals is not None:
+            nrm = np.asarray(self.normals, dtype=float).reshape(-1, 3)
+            if nrm.shape[0] != np.asarray(self.points).reshape(-1, 3).shape[0] or not np.all(np.isfinite(nrm)):
+                raise ModelError(f"body {self.name!r}: normals must be finite, one per marker")
+            object.__setattr__(self, "normals", nrm)
         ids = np.asarray(self.marker_ids, dtype=np.int64).reshape(-1)
         pts = np.asarray(self.points, dtype=float).reshape(-1, 3)
         if ids.shape[0] != pts.shape[0]:

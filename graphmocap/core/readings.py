@@ -12,7 +12,7 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from graphmocap.core.model import Rig
+from graphmocap.core.model import LinearCamera, Rig
 
 __all__ = [
     "DEFAULT_NOMINAL_RANGE_M",
@@ -20,6 +20,7 @@ __all__ = [
     "nominal_range_for",
     "planes_from_readings",
     "readings_from_planes",
+    "reading_sigma",
 ]
 
 #: Range (m) used for the sigma of raw readings when a camera gives no ``nominal_range_m``.
@@ -34,6 +35,15 @@ def nominal_range_for(nominal_range_m: float | Mapping[int, float] | None, cam_i
     if isinstance(nominal_range_m, Mapping):
         return float(nominal_range_m.get(cam_id, DEFAULT_NOMINAL_RANGE_M))
     return float(nominal_range_m)
+
+
+def reading_sigma(cam, nominal_range_m: float) -> float:
+    """Plane sigma (m) of a raw reading of ``cam`` at the nominal range: ``noise_px / f · r`` for the pixel
+    :class:`LinearCamera`; other camera kinds answer through their own ``reading_sigma(r)``."""
+    own = getattr(cam, "reading_sigma", None)
+    if own is not None:
+        return float(own(nominal_range_m))
+    return cam.noise_px / cam.focal_length_px * nominal_range_m  # σ ≈ σ_u·r/f
 
 
 def planes_from_readings(
@@ -73,7 +83,7 @@ def planes_from_readings(
         n, d = cam.plane_of(u[rows])
         normals[rows] = n
         offsets[rows] = d
-        sigma[rows] = cam.noise_px / cam.focal_length_px * nominal_range_for(nominal_range_m, cam.id)  # σ ≈ σ_u·r/f
+        sigma[rows] = reading_sigma(cam, nominal_range_for(nominal_range_m, cam.id))
         covered[rows] = True
     if not np.all(covered):
         raise ValueError(f"planes_from_readings: camera {int(camera[~covered][0])} is not in the rig")
@@ -101,6 +111,11 @@ class RigPlanes:
         self._order = np.argsort(ids, kind="stable")
         self._sorted_ids = ids[self._order]
         cams = rig.cameras
+        # cameras of another kind (no focal length): planes through their own plane_of, camera by camera
+        self._rig, self._nominal = rig, nominal_range_m
+        self._generic = any(not isinstance(c, LinearCamera) for c in cams)
+        if self._generic:
+            cams = ()
         self._rotation = np.stack([c.rotation for c in cams]) if cams else np.zeros((0, 3, 3))  # (C, 3, 3)
         self._position = np.stack([c.position for c in cams]) if cams else np.zeros((0, 3))  # (C, 3) world
         self._u0 = np.array([c.principal_point_px for c in cams], float)
@@ -109,6 +124,12 @@ class RigPlanes:
         self._sigma = np.array(
             [c.noise_px / c.focal_length_px * nominal_range_for(nominal_range_m, c.id) for c in cams], float
         )
+
+    @property
+    def generic(self) -> bool:
+        """The rig has cameras of another kind than the pixel :class:`LinearCamera` (no vectorised arrays:
+        :meth:`planes` goes camera by camera and :meth:`arrays` is empty)."""
+        return self._generic
 
     def arrays(self) -> tuple[np.ndarray, ...]:
         """The gathered geometry: sorted camera IDs, their position in ``rig.cameras``, rotations (C, 3, 3),
@@ -129,6 +150,9 @@ class RigPlanes:
         Returns ``normals`` (N, 3), ``offsets`` (N,) m, ``sigma`` (N,) m as :func:`planes_from_readings`.
         """
         u = np.asarray(u, float).reshape(-1)
+        if self._generic:
+            ids = self._rig.ids[np.asarray(index, np.int64).reshape(-1)]
+            return planes_from_readings(self._rig, ids, u, self._nominal)
         n_c = np.stack([np.ones_like(u), np.zeros_like(u), -(u - self._u0[index]) / self._f[index]], axis=1)
         n_c /= np.linalg.norm(n_c, axis=1, keepdims=True)  # n_c = (1, 0, −(u−u0)/f)/‖·‖
         n = (self._rotation[index] @ n_c[:, :, None])[:, :, 0]  # n = R n_c

@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from graphmocap.core.geometry import quat_to_rotmat, rotmat_to_quat
+from graphmocap.core.lighthouse import FCAL_KEYS, KIND, FactoryCal, LighthouseCamera
 from graphmocap.core.model import LinearCamera, Rig, RigidBody
 from graphmocap.core.readings import DEFAULT_NOMINAL_RANGE_M, nominal_range_for
 from graphmocap.io.tum import QUAT_NORM_TOL
@@ -80,7 +81,7 @@ def read_bodies(path: str | Path, *, display: str | None = None) -> tuple[RigidB
         line = seq.lines[i]
         if not isinstance(entry, YMap):
             doc.fail(line, f"bodies[{i}] must be a mapping with name and markers, got {kind_of(entry)}")
-        doc.keys(entry, f"bodies[{i}]: ", ("name", "markers"))
+        doc.keys(entry, f"bodies[{i}]: ", ("name", "markers"), ("normals",))
         name = entry["name"]
         nline = entry.lines["name"]
         if not isinstance(name, str) or not name.strip():
@@ -109,24 +110,45 @@ def read_bodies(path: str | Path, *, display: str | None = None) -> tuple[RigidB
             ids.append(mid_i)
         if len(ids) < 3:
             doc.fail(entry.line, f"{where}has {len(ids)} marker(s); a body needs at least 3 to fix a 6-DoF pose")
-        bodies.append(RigidBody(name, np.array(ids, dtype=np.int64), np.array(pts, dtype=float)))
+        normals = _read_normals(doc, entry, ids, where) if "normals" in entry else None
+        bodies.append(RigidBody(name, np.array(ids, dtype=np.int64), np.array(pts, dtype=float), normals))
     return tuple(bodies)
 
 
+def _read_normals(doc: YamlDoc, entry: YMap, ids: list[int], where: str) -> np.ndarray:
+    """The optional ``normals: {ID: [nx, ny, nz]}`` of a body: one per marker, in marker order."""
+    nm = doc.mapping(entry, "normals", where)
+    got: dict[int, np.ndarray] = {}
+    for mid, xyz in nm.items():
+        mline = nm.lines[mid]
+        mid_i = doc.as_integer(mid, mline, f"{where}normal ID")
+        if mid_i not in ids:
+            doc.fail(mline, f"{where}normal for marker {mid_i}, which the body does not have")
+        if not isinstance(xyz, YSeq) or len(xyz) != 3:
+            doc.fail(mline, f"{where}normal {mid_i} must be [nx, ny, nz], got {kind_of(xyz)}")
+        got[mid_i] = np.array(
+            [doc.as_number(x, xyz.lines[k], f"{where}normal {mid_i}[{k}]") for k, x in enumerate(xyz)]
+        )
+    missing = [i for i in ids if i not in got]
+    if missing:
+        doc.fail(entry.lines["normals"], f"{where}normals: marker {missing[0]} has none (give one per marker)")
+    return np.array([got[i] for i in ids], dtype=float)
+
+
 def write_bodies(bodies: tuple[RigidBody, ...] | list[RigidBody], path: str | Path) -> None:
-    """Write ``bodies.yaml`` (marker order kept, coordinates repr-exact)."""
-    doc = {
-        "bodies": [
-            {
-                "name": b.name,
-                "markers": {
-                    int(i): [float(v) for v in p] for i, p in zip(b.marker_ids.tolist(), b.points, strict=True)
-                },
+    """Write ``bodies.yaml`` (marker order kept, coordinates repr-exact; ``normals`` when the body has them)."""
+    entries = []
+    for b in bodies:
+        e: dict = {
+            "name": b.name,
+            "markers": {int(i): [float(v) for v in p] for i, p in zip(b.marker_ids.tolist(), b.points, strict=True)},
+        }
+        if b.normals is not None:
+            e["normals"] = {
+                int(i): [float(v) for v in n] for i, n in zip(b.marker_ids.tolist(), b.normals, strict=True)
             }
-            for b in bodies
-        ]
-    }
-    dump_yaml(doc, Path(path))
+        entries.append(e)
+    dump_yaml({"bodies": entries}, Path(path))
 
 
 def read_rig(path: str | Path, *, display: str | None = None) -> tuple[Rig, dict[int, float]]:
@@ -161,12 +183,20 @@ def read_rig(path: str | Path, *, display: str | None = None) -> tuple[Rig, dict
         line = seq.lines[i]
         if not isinstance(c, YMap):
             doc.fail(line, f"cameras[{i}] must be a mapping, got {kind_of(c)}")
-        doc.keys(c, f"cameras[{i}]: ", required, optional)
+        kind = c.get("kind")
+        if kind is not None and kind not in CAMERA_KINDS:
+            doc.fail(c.lines["kind"], f"cameras[{i}]: unknown camera kind {kind!r} (known: {', '.join(CAMERA_KINDS)})")
+        if kind is None:
+            doc.keys(c, f"cameras[{i}]: ", required, optional)
         cid = doc.integer(c, "id", f"cameras[{i}]: ")
         if cid in seen:
             doc.fail(c.lines["id"], f"duplicate camera id {cid} (first on line {seen[cid]})")
         seen[cid] = c.lines["id"]
         where = f"camera {cid}: "
+        if kind is not None:  # another camera model: its own reader (kind-keyed)
+            cam, nominal[cid] = CAMERA_KINDS[kind][0](doc, c, where, max_range)
+            cams.append(cam)
+            continue
         position = doc.vector(c, "position", 3, where)
         rotation = _read_rotation(doc, c, where)
         focal = doc.number(c, "focal_length_px", where, positive=True)
@@ -219,12 +249,14 @@ def write_rig(rig: Rig, path: str | Path, nominal_range_m: float | Mapping[int, 
     common = ranges.pop() if len(ranges) == 1 else None
     cams = []
     for c in rig.cameras:
-        q = rotmat_to_quat(c.rotation)
-        q_list = [float(v) for v in q]
-        if np.array_equal(quat_to_rotmat(np.array(q_list)), c.rotation):
-            rot: list = q_list
-        else:  # the quaternion would not give the same matrix back bit-exactly: store the matrix
-            rot = [[float(v) for v in row] for row in c.rotation]
+        rot = _rotation_entry(c.rotation)
+        kind = getattr(c, "kind", None)
+        if kind in CAMERA_KINDS:  # another camera model: its own writer (kind-keyed)
+            entry = CAMERA_KINDS[kind][1](c, rot, nominal_range_for(nominal_range_m, int(c.id)))
+            if common is None:
+                entry["max_range_m"] = float(c.max_range_m)
+            cams.append(entry)
+            continue
         entry: dict = {
             "id": int(c.id),
             "position": [float(v) for v in c.position],
@@ -243,6 +275,78 @@ def write_rig(rig: Rig, path: str | Path, nominal_range_m: float | Mapping[int, 
         doc["max_range_m"] = float(common)
     doc["cameras"] = cams
     dump_yaml(doc, Path(path))
+
+
+def _rotation_entry(R: np.ndarray) -> list:
+    """``rotation`` of a camera entry: ``[qx, qy, qz, qw]``, or the 3×3 matrix when the quaternion would not give
+    the same matrix back bit-exactly."""
+    q_list = [float(v) for v in rotmat_to_quat(R)]
+    if np.array_equal(quat_to_rotmat(np.array(q_list)), R):
+        return q_list
+    return [[float(v) for v in row] for row in R]
+
+
+# ------------------------------------------------------------------------- lighthouse cameras
+_LH_REQUIRED = ("kind", "id", "station", "generation", "axis", "position", "rotation")
+_LH_OPTIONAL = ("fcal", "noise_rad", "nominal_range_m", "max_range_m", "fov_rad")
+
+
+def _read_lighthouse(doc: YamlDoc, c: YMap, where: str, max_range: float) -> tuple[LighthouseCamera, float]:
+    """One ``kind: lighthouse`` entry (see :mod:`graphmocap.core.lighthouse`); returns the camera and its
+    nominal range (m)."""
+    doc.keys(c, where, _LH_REQUIRED, _LH_OPTIONAL)
+    station = doc.integer(c, "station", where, min_value=0)
+    gen = doc.integer(c, "generation", where)
+    if gen not in (1, 2):
+        doc.fail(c.lines["generation"], f"{where}generation must be 1 or 2, got {gen}")
+    axis = doc.integer(c, "axis", where)
+    if axis not in (0, 1):
+        doc.fail(c.lines["axis"], f"{where}axis must be 0 or 1, got {axis}")
+    position = doc.vector(c, "position", 3, where)
+    rotation = _read_rotation(doc, c, where)
+    terms: dict[str, float] = {}
+    if "fcal" in c:
+        fc = doc.mapping(c, "fcal", where)
+        doc.keys(fc, f"{where}fcal: ", (), FCAL_KEYS)
+        terms = {k: doc.number(fc, k, f"{where}fcal.") for k in fc}
+    noise = doc.number(c, "noise_rad", where, default=0.0, nonneg=True)
+    nominal = doc.number(c, "nominal_range_m", where, default=DEFAULT_NOMINAL_RANGE_M, positive=True)
+    cam_range = doc.number(c, "max_range_m", where, default=max_range, positive=True, allow_inf=True)
+    fov = doc.number(c, "fov_rad", where, default=float(LighthouseCamera.fov_rad), positive=True)
+    cam = LighthouseCamera(
+        doc.integer(c, "id", where),
+        position,
+        rotation,
+        gen,
+        axis,
+        station,
+        FactoryCal(**terms),
+        noise,
+        cam_range,
+        fov,
+    )
+    return cam, nominal
+
+
+def _write_lighthouse(c: LighthouseCamera, rot: list, nominal: float) -> dict:
+    """The ``rig.yaml`` entry of a lighthouse camera (values repr-exact)."""
+    return {
+        "kind": KIND,
+        "id": int(c.id),
+        "station": int(c.station),
+        "generation": int(c.generation),
+        "axis": int(c.axis),
+        "position": [float(v) for v in c.position],
+        "rotation": rot,
+        "fcal": c.fcal.as_dict(),
+        "noise_rad": float(c.noise_rad),
+        "nominal_range_m": float(nominal),
+        "fov_rad": float(c.fov_rad),
+    }
+
+
+#: Camera kinds other than the default pixel LinearCamera: ``kind → (reader, writer)``.
+CAMERA_KINDS = {KIND: (_read_lighthouse, _write_lighthouse)}
 
 
 # ------------------------------------------------------------------------- shipped config files

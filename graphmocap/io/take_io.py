@@ -206,8 +206,9 @@ def _read_observations(
         ids = rig.ids
         order = np.argsort(ids)
         ci = order[np.clip(np.searchsorted(ids[order], camera), 0, len(ids) - 1)]  # unknown IDs are reported above
-        f_px = np.array([c.focal_length_px for c in rig.cameras])[ci]
-        u0_px = np.array([c.principal_point_px for c in rig.cameras])[ci]
+        # cameras of another kind read their value directly (angles): f = 1, u0 = 0 for this check
+        f_px = np.array([getattr(c, "focal_length_px", 1.0) for c in rig.cameras])[ci]
+        u0_px = np.array([getattr(c, "principal_point_px", 0.0) for c in rig.cameras])[ci]
         with np.errstate(invalid="ignore", over="ignore"):
             a = (u - u0_px) / f_px  # plane_of normalises (1, 0, −a): a² must stay finite
             off_sensor = np.isfinite(u) & ~np.isfinite(a * a)

@@ -292,7 +292,7 @@ class FrameDecoder:
         self._sigma_scale = scale
         # the readings form's arrays for the compiled pass (:func:`_readings_frame`)
         self._compiled = None
-        if self.geometry is not None:
+        if self.geometry is not None and not self.geometry.generic:  # other camera kinds: the numpy pass
             self._compiled = (
                 *self.geometry.arrays(),
                 self._ids,
