@@ -12,13 +12,27 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from graphmocap.cli import bench, compare, demo, evaluate, export, info, live, replay, simulate, study, sweep, track
+from graphmocap.cli import (
+    bench,
+    compare,
+    demo,
+    evaluate,
+    export,
+    import_cmd,
+    info,
+    live,
+    replay,
+    simulate,
+    study,
+    sweep,
+    track,
+)
 from graphmocap.cli.common import CliError
 
 __all__ = ["main", "entry", "build_parser", "SUBCOMMANDS"]
 
 #: The subcommand modules, in the order ``graphmocap --help`` lists them.
-SUBCOMMANDS = (simulate, info, track, evaluate, bench, compare, demo, sweep, export, replay, live, study)
+SUBCOMMANDS = (simulate, info, track, evaluate, bench, compare, demo, sweep, export, replay, live, study, import_cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:

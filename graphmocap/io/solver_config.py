@@ -11,11 +11,11 @@ from graphmocap.io.configs import config_path
 __all__ = ["load_solver_config", "DEFAULT_SOLVER_CONFIG"]
 
 DEFAULT_SOLVER_CONFIG = "solvers/default.yaml"
-_SECTIONS = ("baseline", "smoother")
+_SECTIONS = ("baseline", "smoother", "lighthouse")
 
 
 def load_solver_config(path: str | Path | None = None) -> dict:
-    """Read a solver settings YAML: a mapping with optional sections ``baseline`` and ``smoother``.
+    """Read a solver settings YAML: a mapping with optional sections ``baseline``, ``smoother`` and ``lighthouse``.
 
     ``None`` loads the shipped default. Errors name the file.
     """

@@ -30,12 +30,30 @@ def run_method(
     method : ``baseline``, ``fixed-lag`` or ``batch``
     settings : dict, optional
         Solver settings with optional sections ``baseline`` and ``smoother`` (the layout of
-        ``configs/solvers/*.yaml``).
+        ``configs/solvers/*.yaml``), and ``lighthouse`` (``calibration``: ``full`` (default), ``base``,
+        ``ideal`` or ``off``; ``max_passes``; ``tol_rad``) for takes of Lighthouse angles, which are tracked
+        inside :func:`graphmocap.tools.lighthouse_cal.track_calibrated`.
     direction : baseline only: ``forward``, ``backward`` or ``both``
     lag_s : fixed-lag window (s), overrides the settings
     progress : callable taking a number of frames done, for progress bars
     """
     settings = settings or {}
+    lh = dict(settings.get("lighthouse") or {})
+    if lh.get("calibration", "full") != "off":
+        from graphmocap.tools.lighthouse_cal import has_lighthouse, needs_correction, track_calibrated
+
+        if has_lighthouse(take):  # Lighthouse angles: the factory calibration loop around the method
+            mode = str(lh.get("calibration", "full"))
+            if mode == "full" and not needs_correction(take):
+                mode = "base"
+            inner = dict(settings, lighthouse={"calibration": "off"})
+            return track_calibrated(
+                take,
+                lambda t: run_method(t, method, inner, direction=direction, lag_s=lag_s, progress=progress),
+                mode=mode,
+                max_passes=int(lh.get("max_passes", 4)),
+                tol_rad=float(lh.get("tol_rad", 1e-6)),
+            )
     if method == "baseline":
         from graphmocap.baseline import BaselineConfig, track_baseline
 
