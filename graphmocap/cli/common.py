@@ -35,14 +35,14 @@ def parse_methods(text: str) -> list[str]:
     return ms
 
 
-def run_compare(take, methods, settings, lag, name, quiet):
+def run_compare(take, methods, settings, lag, name, quiet, reference=None):
     """:func:`graphmocap.tools.compare.compare` with a progress bar on a terminal (none when ``quiet``)."""
     from graphmocap.cli.progress import progress_bar
     from graphmocap.tools.compare import compare
 
     total = take.n_frames * max(1, len(take.bodies)) * len(methods)
     with progress_bar(total, "compare", enabled=False if quiet else None) as bar:
-        return compare(take, methods, settings, lag_s=lag, name=name, progress=lambda m, n: bar(n))
+        return compare(take, methods, settings, lag_s=lag, name=name, progress=lambda m, n: bar(n), reference=reference)
 
 
 def emit_comparison(take, comp, as_json: bool, plot: str | None) -> None:

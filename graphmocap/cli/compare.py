@@ -23,9 +23,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the subcommand with the parsed ``args``; returns the exit code."""
-    from graphmocap.io.take_io import read_take
+    from graphmocap.io.take_io import read_reference, read_take
 
     take = read_take(args.take)
-    comp = run_compare(take, parse_methods(args.methods), load_settings(args.config), args.lag, args.take, args.json)
+    reference = read_reference(args.take)  # the recording's own poses (reference/), compared, never tracked
+    comp = run_compare(
+        take, parse_methods(args.methods), load_settings(args.config), args.lag, args.take, args.json, reference
+    )
     emit_comparison(take, comp, args.json, args.plot)
     return 0

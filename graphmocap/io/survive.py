@@ -80,7 +80,7 @@ DEFAULT_NOISE_RAD = 5e-4
 #: Marker ID = MARKER_STRIDE · device index + sensor.
 MARKER_STRIDE = 100
 #: Folder of the recording's own poses inside the take.
-REFERENCE_DIR = "reference"
+REFERENCE_DIR = "reference"  # = graphmocap.io.take_io.REFERENCE_DIR
 _TIMECODE_TOL_S = 0.25
 
 

@@ -19,6 +19,9 @@ Folder layout
     into planes with :meth:`LinearCamera.plane_of` of the camera in ``rig.yaml``. ``frame`` is the
     integer frame index, ``time`` the moment that plane was measured (s). A frame without rows is still
     a frame.
+``reference/<body>.tum`` (optional)
+    Another system's poses of the body (e.g. a libsurvive recording's own solution), TUM lines; read only
+    by :func:`read_reference` for comparisons (``compare``, ``evaluate``), never by :func:`read_take`.
 ``truth/<body>.tum`` (optional)
     TUM lines ``time tx ty tz qx qy qz qw`` (body → world, ``x_world = R x_body + t``). Each line is
     matched to the nearest frame time within ``0.25 / rate_hz``; frames without a line get NaN rows.
@@ -66,12 +69,13 @@ from graphmocap.core.readings import planes_from_readings
 from graphmocap.io.errors import TakeFormatError
 from graphmocap.io.fast_csv import CsvParser, read_csv_file
 from graphmocap.io.schema import BODIES_FILE, RIG_FILE, read_bodies, read_rig, write_bodies, write_rig
-from graphmocap.io.tum import read_tum_rows, write_tum
+from graphmocap.io.tum import read_tum, read_tum_rows, write_tum
 from graphmocap.io.yaml_doc import YamlDoc, dump_yaml, plain_yaml, to_plain
 
 __all__ = [
     "read_take",
     "read_take_with_readings",
+    "read_reference",
     "write_take",
     "read_take_yaml",
     "write_take_yaml",
@@ -88,6 +92,7 @@ __all__ = [
 TAKE_FILE = "take.yaml"
 OBS_FILE = "observations.csv"
 TRUTH_DIR = "truth"
+REFERENCE_DIR = "reference"
 
 PLANE_COLUMNS = ("frame", "time", "camera", "marker", "nx", "ny", "nz", "d")
 PLANE_SIGMA_COLUMNS = PLANE_COLUMNS + ("sigma",)
@@ -338,6 +343,20 @@ def _read_truth(folder: Path, bodies: tuple[RigidBody, ...], n_frames: int, rate
 # ----------------------------------------------------------------------------------------------
 # public entry points
 # ----------------------------------------------------------------------------------------------
+
+
+def read_reference(folder: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The take's ``reference/<body>.tum`` files: another system's poses of its bodies (e.g. libsurvive's),
+    for comparison only — :func:`read_take` does not read them, so no tracker sees them.
+
+    Returns
+    -------
+    body name → (times (P,) s, poses (P, 7) ``[tx, ty, tz, qx, qy, qz, qw]``); empty without the folder.
+    """
+    rdir = Path(folder) / REFERENCE_DIR
+    if not rdir.is_dir():
+        return {}
+    return {f.stem: read_tum(f, display=f"{REFERENCE_DIR}/{f.name}") for f in sorted(rdir.glob("*.tum"))}
 
 
 def read_take(folder: str | Path, *, engine: str = "auto") -> Take:

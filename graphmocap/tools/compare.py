@@ -81,6 +81,7 @@ def compare(
     lag_s: float | None = None,
     name: str | None = None,
     progress: Callable[[str, int], None] | None = None,
+    reference: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
 ) -> Comparison:
     """Run ``methods`` on ``take`` and measure each against the truth.
 
@@ -92,7 +93,9 @@ def compare(
     fixed-lag ``latency_ms_p50``/``latency_ms_p99`` (per-frame update), ``ratio_to_baseline``
     (translation RMSE ÷ the baseline's), the per-frame efficiency ``crlb_ratio_*``, ``frames_over_5x``,
     ``frames_over_20x`` (:func:`graphmocap.core.metrics.crlb_ratio_stats`), and ``crlb`` (per-frame
-    Cramér–Rao bound RMS) when the take has truth and plane sigmas (or a rig).
+    Cramér–Rao bound RMS) when the take has truth and plane sigmas (or a rig). With ``reference`` (body →
+    (times, (P, 7) poses), e.g. :func:`graphmocap.io.take_io.read_reference`; never given to a tracker)
+    each row also gets the :data:`graphmocap.tools.reference.REFERENCE_KEYS` agreement figures.
     """
     _warm_up()
     results: dict[str, TrackResult] = {}
@@ -135,6 +138,10 @@ def compare(
                 lat = results["fixed-lag"].tracks[body.name].extra["latency_s"]
                 row["latency_ms_p50"] = float(np.percentile(lat, 50) * 1e3)
                 row["latency_ms_p99"] = float(np.percentile(lat, 99) * 1e3)
+            if reference and body.name in reference:
+                from graphmocap.tools.reference import reference_agreement
+
+                row.update(reference_agreement(track, *reference[body.name]))
             entry[m] = row
         if truth is not None and "baseline" in entry:
             base = entry["baseline"].get("rmse_translation_mm")

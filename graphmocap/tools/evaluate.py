@@ -22,18 +22,30 @@ def evaluate_track(track: BodyTrack, truth: np.ndarray, bound_m: np.ndarray | No
     return out
 
 
-def evaluate_result(result: TrackResult, truth: dict[str, np.ndarray], take: Take | None = None) -> dict:
+def evaluate_result(
+    result: TrackResult,
+    truth: dict[str, np.ndarray],
+    take: Take | None = None,
+    reference: dict[str, tuple[np.ndarray, np.ndarray]] | None = None,
+) -> dict:
     """Per-body error statistics of ``result`` against ``truth`` (body name → (F, 7)).
 
     With ``take`` (the take the result was tracked on) each body also gets the CRLB-ratio statistics.
 
     Returns
     -------
-    ``{"method": str, "bodies": {name: summary}}``; bodies without truth are skipped.
+    ``{"method": str, "bodies": {name: summary}}``; bodies without truth are skipped. With ``reference``
+    (body → (times, poses), the recording's own poses) also ``"reference": {name: figures}``
+    (:func:`graphmocap.tools.reference.result_agreement`).
     """
     bodies = {}
     for name, track in result.tracks.items():
         if name in truth:
             fc = frame_bounds(take, name) if take is not None else None
             bodies[name] = evaluate_track(track, truth[name], None if fc is None else fc["translation_m"])
-    return {"method": result.method, "bodies": bodies}
+    out = {"method": result.method, "bodies": bodies}
+    if reference:
+        from graphmocap.tools.reference import result_agreement
+
+        out["reference"] = result_agreement(result, reference)
+    return out

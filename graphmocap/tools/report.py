@@ -95,7 +95,12 @@ _EVALUATE = (
 def evaluate_table(report: dict) -> str:
     """``graphmocap evaluate``: error statistics per body of :func:`graphmocap.tools.evaluate.evaluate_result`."""
     rows = [{"body": name, **s} for name, s in report["bodies"].items()]
-    return "\n".join(text_table(_EVALUATE, rows, rule=False))
+    lines = text_table(_EVALUATE, rows, rule=False)
+    from graphmocap.tools.reference import reference_lines  # lazy: reference.py builds on this module
+
+    for name, s in report.get("reference", {}).items():
+        lines += ["", f"body {name}"] + reference_lines({report.get("method", "?"): s})
+    return "\n".join(lines)
 
 
 _COMPARISON = (
@@ -142,6 +147,9 @@ def comparison_table(report: dict) -> str:
         lines += ["", f"body {body}"] + text_table(_COMPARISON, rows)
         if "crlb" in entry:
             lines += _efficiency_lines(entry)
+        from graphmocap.tools.reference import reference_lines  # lazy: reference.py builds on this module
+
+        lines += reference_lines(entry)
     return "\n".join(lines)
 
 
