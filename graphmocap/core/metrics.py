@@ -10,7 +10,7 @@ import numpy as np
 from graphmocap.core.geometry import quat_to_rotmat, relative_twist
 from graphmocap.core.result import BodyTrack
 
-__all__ = ["pose_errors", "summarize", "nees", "crlb_ratios", "crlb_ratio_stats", "EFFICIENCY_LIMITS"]
+__all__ = ["pose_errors", "summarize", "nees", "crlb_ratios", "crlb_ratio_stats", "EFFICIENCY_LIMITS", "jitter"]
 
 
 def pose_errors(est: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -170,3 +170,39 @@ def crlb_ratio_stats(track: BodyTrack, truth: np.ndarray, bound_m: np.ndarray) -
     out["solved_crlb_ratio_max"] = float(solved.max()) if solved.size else nan
     out["solved_frames_over_20x"] = int(np.count_nonzero(solved > EFFICIENCY_LIMITS[1]))
     return out
+
+
+def jitter(times: np.ndarray, position: np.ndarray, quat: np.ndarray, fraction: float = 0.6) -> dict:
+    """Stationary jitter of a pose series over the last ``fraction`` of its own time span.
+
+    Parameters
+    ----------
+    times : (F,) s
+    position : (F, 3) m (NaN rows: no pose, skipped)
+    quat : (F, 4) ``[qx, qy, qz, qw]``
+    fraction : the window is ``t ≥ t_end − fraction·(t_end − t_start)`` over the rows with a pose
+
+    Returns
+    -------
+    ``position_rms_mm`` (RMS distance from the mean position), ``rotation_rms_deg`` (RMS angle from the
+    mean orientation: the normalised sign-aligned quaternion mean), ``frames``; NaN with no frame.
+    """
+    times = np.asarray(times, float).reshape(-1)
+    position = np.asarray(position, float).reshape(-1, 3)
+    quat = np.asarray(quat, float).reshape(-1, 4)
+    ok = np.isfinite(times) & np.all(np.isfinite(position), axis=1) & np.all(np.isfinite(quat), axis=1)
+    if not ok.any():
+        return {"position_rms_mm": float("nan"), "rotation_rms_deg": float("nan"), "frames": 0}
+    t0, t1 = times[ok].min(), times[ok].max()
+    ok &= times >= t1 - fraction * (t1 - t0)
+    p, q = position[ok], quat[ok] / np.linalg.norm(quat[ok], axis=1, keepdims=True)
+    d = np.linalg.norm(p - p.mean(axis=0), axis=1)
+    q = q * np.where(q @ q[0] < 0, -1.0, 1.0)[:, None]  # one hemisphere
+    qm = q.mean(axis=0)
+    qm /= np.linalg.norm(qm)
+    _, ang = pose_errors(np.c_[p, q], np.c_[p, np.broadcast_to(qm, q.shape)])
+    return {
+        "position_rms_mm": float(np.sqrt(np.mean(d * d)) * 1e3),  # √(Σ|p − p̄|²/n)
+        "rotation_rms_deg": float(np.rad2deg(np.sqrt(np.mean(ang * ang)))),
+        "frames": int(ok.sum()),
+    }
