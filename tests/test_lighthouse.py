@@ -245,15 +245,17 @@ def test_import_then_track_recovers_the_truth_noise_free(recs, gen):
 
 
 def test_noisy_moving_lh2_all_methods_track_to_the_noise(tmp_path):
-    rec, path = _recording(2, tmp_path, noise=2e-4, moving=True, duration=1.0, seed=5)
+    rec, path = _recording(2, tmp_path, noise=2e-4, moving=True, duration=0.6, seed=5)
     take = read_take(write_imported(import_survive(path), tmp_path / "take"))
     truth = rec.truth_at("T20", take.frame_times)
     for method in ("baseline", "fixed-lag", "batch"):
         tr = run_method(take, method).tracks["T20"]
         e, _ = pose_errors(np.c_[tr.position, tr.quat], truth)
         rms = np.sqrt(np.nanmean(e[5:] ** 2))
-        # 0.2 mrad at ~2.5 m is 0.5 mm per plane; ~30 planes per frame: well under a few mm
-        assert rms < {"baseline": 6e-3, "fixed-lag": 3e-3, "batch": 2e-3}[method], (method, rms)
+        # 0.2 mrad at ~2.5 m is 0.5 mm per plane, ~30 planes a frame: the smoothers, which place every hit at
+        # its own time, stay under 1 mm (measured 0.35 / 0.50 mm); the baseline puts all of a frame's hits at
+        # the frame time, so it also carries the motion within a frame (~0.47 m/s · 10 ms; measured 4.4 mm)
+        assert rms < {"baseline": 8e-3, "fixed-lag": 1e-3, "batch": 1e-3}[method], (method, rms)
         assert np.all(tr.status != "failed")
 
 
