@@ -474,7 +474,7 @@ def import_survive(
             tt, p = tt[keep], p[keep]
         order = np.argsort(tt, kind="stable")
         tt, p = tt[order], p[order]
-        last = np.append(np.diff(tt) > 0, True)  # repeated host times: the last line of each
+        last = np.append(np.diff(tt) > 0, True) if tt.size else np.zeros(0, bool)  # repeated host times: the last
         tt, p = tt[last], p[last]
         quat = p[:, [4, 5, 6, 3]]  # [qx, qy, qz, qw] from qw qx qy qz
         quat /= np.linalg.norm(quat, axis=1, keepdims=True)
