@@ -427,3 +427,30 @@ def test_compare_json_has_reference_keys(recs, tmp_path, capsys):
     row = rep["bodies"]["T20"]["baseline"]
     assert row["reference_frames"] > 10 and row["reference_rms_mm"] < 1e-6
     assert {"reference_p95_mm", "reference_rot_rms_deg"} <= set(row)
+
+
+def test_rig_planes_of_a_lighthouse_rig_match_planes_from_readings():
+    from graphmocap.core.readings import RigPlanes
+
+    cams = lighthouse_stations(2)[0].cameras(2, 5e-4) + lighthouse_stations(2)[1].cameras(2, 5e-4)
+    rig = Rig(tuple(cams))
+    rp = RigPlanes(rig, 2.5)
+    assert rp.generic
+    cam_ids = np.array([3, 0, 2, 1, 3])
+    u = np.array([0.1, -0.2, 0.05, 0.3, -0.01])
+    n, d, s = rp.planes(rp.index(cam_ids), u)
+    n0, d0, s0 = planes_from_readings(rig, cam_ids, u, 2.5)
+    np.testing.assert_array_equal(n, n0)
+    np.testing.assert_array_equal(d, d0)
+    np.testing.assert_array_equal(s, s0)
+    assert np.allclose(s, 5e-4 * 2.5)
+
+
+def test_one_station_frames_are_counted(recs):
+    from graphmocap.tools.lighthouse_cal import one_station_frames
+
+    _, path = recs[2]
+    both = import_survive(path).take
+    one = import_survive(path, stations=[1]).take
+    assert one_station_frames(one)["T20"] == int(np.sum(np.bincount(one.observations.frame) >= 6))
+    assert one_station_frames(both)["T20"] < both.n_frames // 4

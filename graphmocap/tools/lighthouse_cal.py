@@ -37,6 +37,7 @@ __all__ = [
     "lighthouse_planes",
     "track_calibrated",
     "angle_residuals",
+    "one_station_frames",
 ]
 
 #: ``full``: the outer loop; ``base``: phase and tilt only (one pass); ``ideal``: no calibration term at all.
@@ -196,7 +197,27 @@ def track_calibrated(
     res.seconds = _time.perf_counter() - t0
     res.info = dict(res.info)
     res.info["lighthouse_calibration"] = {"mode": mode, "passes": passes, "max_change_rad": changes}
+    res.info["lighthouse_one_station_frames"] = one_station_frames(take)
     return res
+
+
+def one_station_frames(take: Take) -> dict[str, int]:
+    """Per body, the frames whose planes (6 or more) all come from one station: nearly degenerate in depth for
+    LH2 (all planes pass through one centre; only the body's own size fixes the range)."""
+    obs = take.observations
+    st_of = {c.id: getattr(c, "station", c.id) for c in take.rig.cameras}
+    station = np.array([st_of.get(int(c), -1) for c in obs.camera], np.int64)
+    out = {}
+    for body in take.bodies:
+        rows = np.flatnonzero(np.isin(obs.marker, body.marker_ids))
+        fr, st = obs.frame[rows], station[rows]
+        n = np.bincount(fr, minlength=take.n_frames)
+        lo = np.full(take.n_frames, np.iinfo(np.int64).max)
+        hi = np.full(take.n_frames, -1)
+        np.minimum.at(lo, fr, st)
+        np.maximum.at(hi, fr, st)
+        out[body.name] = int(np.sum((n >= 6) & (lo == hi)))
+    return out
 
 
 def angle_residuals(take: Take, result: TrackResult, *, calibrated: bool = True) -> dict[int, dict]:
