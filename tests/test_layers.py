@@ -8,6 +8,7 @@ nothing above it; io and plots sit above the pure layers, tools / live / study a
 from __future__ import annotations
 
 import ast
+import keyword
 from pathlib import Path
 
 import pytest
@@ -142,4 +143,7 @@ def test_one_cli_module_per_subcommand() -> None:
     assert {m.__name__.rsplit(".", 1)[1] for m in SUBCOMMANDS} == modules
     assert all(callable(getattr(m, "register", None)) for m in SUBCOMMANDS)
     sub = next(a for a in build_parser()._actions if a.dest == "command")
-    assert set(sub.choices) == modules  # each module registers the subcommand of its own name
+    # each module registers the subcommand of its own name (``<keyword>_cmd.py`` for a Python keyword: import)
+    assert set(sub.choices) == {
+        m.removesuffix("_cmd") if keyword.iskeyword(m.removesuffix("_cmd")) else m for m in modules
+    }
