@@ -55,10 +55,24 @@ def data_dir(arg: str | None) -> Path:
     raise SystemExit("no Lighthouse recordings found (give --data or GRAPHMOCAP_LIGHTHOUSE_DIR)")
 
 
+class TrackError(Exception):
+    """A method raised on a take: recorded in the figures (``error``) instead of ending the run."""
+
+
 def _track(take, method: str, calibration: str = "full"):
     t0 = time.perf_counter()
-    res = run_method(take, method, {"lighthouse": {"calibration": calibration}})
+    try:
+        res = run_method(take, method, {"lighthouse": {"calibration": calibration}})
+    except Exception as exc:  # an engine failure is a figure too: say which, go on with the next method
+        raise TrackError(f"{type(exc).__name__}: {exc}") from exc
     return res, time.perf_counter() - t0
+
+
+def _guard(fn, *args) -> dict:
+    try:
+        return fn(*args)
+    except TrackError as exc:
+        return {"error": str(exc)}
 
 
 def rest_section(d: Path, name: str, methods) -> dict:
@@ -68,21 +82,25 @@ def rest_section(d: Path, name: str, methods) -> dict:
     for b, (tt, pp) in imp.reference.items():
         out["reference_jitter"][b] = jitter(tt, pp[:, :3], pp[:, 3:])
     for m in methods:
-        res, sec = _track(take, m, "full")
-        ideal, _ = _track(take, m, "ideal")
-        row = {
-            "residual_with_model": angle_residuals(take, res),
-            "residual_without_model": angle_residuals(take, ideal, calibrated=False),
-            "passes": res.info["lighthouse_calibration"]["passes"],
-            "frames_per_second": take.n_frames / sec,
-            "bodies": {},
-        }
-        for b, tr in res.tracks.items():
-            row["bodies"][b] = {"jitter": jitter(tr.time, tr.position, tr.quat), "status": _status(tr)}
-            if b in imp.reference:
-                row["bodies"][b].update(reference_agreement(tr, *imp.reference[b]))
-        out["methods"][m] = row
+        out["methods"][m] = _guard(_rest_row, take, imp, m)
     return out
+
+
+def _rest_row(take, imp, m) -> dict:
+    res, sec = _track(take, m, "full")
+    ideal, _ = _track(take, m, "ideal")
+    row = {
+        "residual_with_model": angle_residuals(take, res),
+        "residual_without_model": angle_residuals(take, ideal, calibrated=False),
+        "passes": res.info["lighthouse_calibration"]["passes"],
+        "frames_per_second": take.n_frames / sec,
+        "bodies": {},
+    }
+    for b, tr in res.tracks.items():
+        row["bodies"][b] = {"jitter": jitter(tr.time, tr.position, tr.quat), "status": _status(tr)}
+        if b in imp.reference:
+            row["bodies"][b].update(reference_agreement(tr, *imp.reference[b]))
+    return row
 
 
 def _status(tr) -> dict:
@@ -95,15 +113,19 @@ def yank_section(d: Path, methods) -> dict:
     take = imp.take
     out: dict = {"frames": take.n_frames, "methods": {}}
     for m in methods:
-        res, sec = _track(take, m)
-        tr = res.tracks["T20"]
-        out["methods"][m] = {
-            **reference_agreement(tr, *imp.reference["T20"]),
-            "residual_with_model": angle_residuals(take, res),
-            "status": _status(tr),
-            "frames_per_second": take.n_frames / sec,
-        }
+        out["methods"][m] = _guard(_yank_row, take, imp, m)
     return out
+
+
+def _yank_row(take, imp, m) -> dict:
+    res, sec = _track(take, m)
+    tr = res.tracks["T20"]
+    return {
+        **reference_agreement(tr, *imp.reference["T20"]),
+        "residual_with_model": angle_residuals(take, res),
+        "status": _status(tr),
+        "frames_per_second": take.n_frames / sec,
+    }
 
 
 def split_section(d: Path, methods) -> dict:
@@ -112,42 +134,50 @@ def split_section(d: Path, methods) -> dict:
     b = import_survive(rec, stations="2,3").take
     out: dict = {"frames": [a.n_frames, b.n_frames], "methods": {}}
     for m in methods:
-        ra, _ = _track(a, m)
-        rb, _ = _track(b, m)
-        ta, tb = ra.tracks["WM0"], rb.tracks["WM0"]
-        ka = np.rint(ta.time * a.rate_hz).astype(np.int64)
-        kb = np.rint(tb.time * b.rate_hz).astype(np.int64)
-        common, ia, ib = np.intersect1d(ka, kb, return_indices=True)
-        pa, pb = ta.position[ia], tb.position[ib]
-        ok = np.all(np.isfinite(pa), axis=1) & np.all(np.isfinite(pb), axis=1) & ta.valid[ia] & tb.valid[ib]
-        diff = np.linalg.norm(pa - pb, axis=1)
-        mid = 0.5 * (pa + pb)
-        speed = np.full(mid.shape[0], np.nan)
-        speed[1:-1] = np.linalg.norm(mid[2:] - mid[:-2], axis=1) * a.rate_hz / 2  # central difference
-        rest = ok & (speed < 0.05)
-        moving = ok & (speed >= 0.05)
-        out["methods"][m] = {
-            "rms_diff_rest_mm": float(np.sqrt(np.mean(diff[rest] ** 2)) * 1e3) if rest.any() else None,
-            "rms_diff_moving_mm": float(np.sqrt(np.mean(diff[moving] ** 2)) * 1e3) if moving.any() else None,
-            "frames_rest": int(rest.sum()),
-            "frames_moving": int(moving.sum()),
-            "status_01": _status(ta),
-            "status_23": _status(tb),
-        }
+        out["methods"][m] = _guard(_split_row, a, b, m)
     return out
+
+
+def _split_row(a, b, m) -> dict:
+    ra, _ = _track(a, m)
+    rb, _ = _track(b, m)
+    ta, tb = ra.tracks["WM0"], rb.tracks["WM0"]
+    ka = np.rint(ta.time * a.rate_hz).astype(np.int64)
+    kb = np.rint(tb.time * b.rate_hz).astype(np.int64)
+    common, ia, ib = np.intersect1d(ka, kb, return_indices=True)
+    pa, pb = ta.position[ia], tb.position[ib]
+    ok = np.all(np.isfinite(pa), axis=1) & np.all(np.isfinite(pb), axis=1) & ta.valid[ia] & tb.valid[ib]
+    diff = np.linalg.norm(pa - pb, axis=1)
+    mid = 0.5 * (pa + pb)
+    speed = np.full(mid.shape[0], np.nan)
+    speed[1:-1] = np.linalg.norm(mid[2:] - mid[:-2], axis=1) * a.rate_hz / 2  # central difference
+    rest = ok & (speed < 0.05)
+    moving = ok & (speed >= 0.05)
+    return {
+        "rms_diff_rest_mm": float(np.sqrt(np.mean(diff[rest] ** 2)) * 1e3) if rest.any() else None,
+        "rms_diff_moving_mm": float(np.sqrt(np.mean(diff[moving] ** 2)) * 1e3) if moving.any() else None,
+        "frames_rest": int(rest.sum()),
+        "frames_moving": int(moving.sum()),
+        "status_01": _status(ta),
+        "status_23": _status(tb),
+    }
 
 
 def haagh_section(d: Path, methods) -> dict:
     take = import_survive(d / "haagh-tracking.rec.gz").take
     out: dict = {"frames": take.n_frames, "bodies": [b.name for b in take.bodies], "methods": {}}
     for m in methods:
-        res, sec = _track(take, m)
-        out["methods"][m] = {
-            "status": {n: _status(tr) for n, tr in res.tracks.items()},
-            "frames_with_a_status": {n: int(tr.status.size) for n, tr in res.tracks.items()},
-            "frames_per_second": take.n_frames / sec,
-        }
+        out["methods"][m] = _guard(_haagh_row, take, m)
     return out
+
+
+def _haagh_row(take, m) -> dict:
+    res, sec = _track(take, m)
+    return {
+        "status": {n: _status(tr) for n, tr in res.tracks.items()},
+        "frames_with_a_status": {n: int(tr.status.size) for n, tr in res.tracks.items()},
+        "frames_per_second": take.n_frames / sec,
+    }
 
 
 def one_station_section(d: Path, names) -> dict:
@@ -204,6 +234,9 @@ def _print(results: dict) -> None:
                 continue
             print(f"\n== {name} ({sec['frames']} frames)")
             for m, row in sec["methods"].items():
+                if "error" in row:
+                    print(f"  {m:10s} ERROR {row['error']}")
+                    continue
                 if "residual_with_model" in row:
                     for st, r in row["residual_with_model"].items():
                         wo = row.get("residual_without_model", {}).get(st, {})
@@ -249,16 +282,18 @@ def main() -> None:
     only = set(args.only.split(","))
     results: dict = {}
     t0 = time.perf_counter()
-    if "rest" in only:
-        results["rest"] = {n: rest_section(d, n, methods) for n in ("lh1_test_cal", "lh2_test_cal")}
-    if "yank" in only:
-        results["yank"] = yank_section(d, methods)
-    if "split" in only:
-        results["split"] = split_section(d, methods)
-    if "haagh" in only:
-        results["haagh"] = haagh_section(d, methods)
-    if "one_station" in only:
-        results["one_station"] = one_station_section(d, ("lh2_test_cal", "index-yank-up-down", "haagh-tracking"))
+    sections = {
+        "rest": lambda: {n: rest_section(d, n, methods) for n in ("lh1_test_cal", "lh2_test_cal")},
+        "yank": lambda: yank_section(d, methods),
+        "split": lambda: split_section(d, methods),
+        "haagh": lambda: haagh_section(d, methods),
+        "one_station": lambda: _guard(one_station_section, d, ("lh2_test_cal", "index-yank-up-down", "haagh-tracking")),
+    }
+    for key, run in sections.items():
+        if key in only:
+            results[key] = run()
+            if args.out:  # partial results survive a later failure
+                Path(args.out).write_text(json.dumps(results, indent=1, default=float))
     results["seconds"] = time.perf_counter() - t0
     _print(results)
     if args.out:
