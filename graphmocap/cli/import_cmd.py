@@ -35,7 +35,9 @@ def _register_survive(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--config", default=None, help="libsurvive config JSON (default: RECORDING + .json)")
     p.add_argument("--devices", default=None, help="devices to keep, e.g. T20,KN0 (default: all)")
     p.add_argument("--stations", default=None, help="station indices to keep, e.g. 0,1 (default: all)")
-    p.add_argument("--span", default=None, help="START,END seconds of the recording to keep")
+    p.add_argument(
+        "--span", default=None, help="START,END seconds from the start of the recording (its first line) to keep"
+    )
     p.add_argument(
         "--rate",
         type=float,

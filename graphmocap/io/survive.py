@@ -207,6 +207,7 @@ def _parse(path: Path, display: str, warns: list[str]) -> dict:
     issues = _Issues(display)
     gens: set[int] = set()
     n_lines = 0
+    first_host: float | None = None  # the recording's start (host clock of its first line)
     for ln, text in _read_lines(path, display, warns):
         n_lines = ln
         parts = text.split()
@@ -215,6 +216,11 @@ def _parse(path: Path, display: str, warns: list[str]) -> dict:
                 issues.add("short", ln)
             continue
         kind = parts[2]
+        if first_host is None:
+            try:
+                first_host = float(parts[0]) if math.isfinite(float(parts[0])) else None
+            except ValueError:
+                pass
         if kind not in ("A", "B", "POSE", "CONFIG"):
             continue
         dev = parts[1]
@@ -265,7 +271,15 @@ def _parse(path: Path, display: str, warns: list[str]) -> dict:
         if kind in ("A", "B") and not (0 <= hits[dev][-1][5] < (1 << 32)):
             hits[dev].pop()
             issues.add(kind, ln)
-    return {"hits": hits, "configs": configs, "poses": poses, "issues": issues, "gens": gens, "lines": n_lines}
+    return {
+        "hits": hits,
+        "configs": configs,
+        "poses": poses,
+        "issues": issues,
+        "gens": gens,
+        "lines": n_lines,
+        "start": first_host or 0.0,
+    }
 
 
 def _head_frame(cfg: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -319,7 +333,7 @@ def import_survive(
     config : its libsurvive config (default ``rec`` + ``.json``)
     devices : device names to keep (default: every device with a CONFIG line and hits)
     stations : station indices to keep (default: all of the config)
-    span : ``(start, end)`` seconds of the recording's host clock to keep
+    span : ``(start, end)`` seconds from the start of the recording (the host time of its first line) to keep
     rate_hz : frame rate (default :data:`DEFAULT_RATE_HZ` of the generation)
     noise_rad : angle noise written to the rig (rad)
 
@@ -350,6 +364,8 @@ def import_survive(
     if len(gens) > 1:
         raise SurviveError(f"{display}: both LH1 (A) and LH2 (B) sweep lines; one generation per recording")
     gen = gens.pop()
+    if span is not None:  # seconds from the start of the recording (its first line's host time)
+        span = (span[0] + parsed["start"], span[1] + parsed["start"])
 
     # devices: with a CONFIG and hits, in CONFIG order
     configs = parsed["configs"]
