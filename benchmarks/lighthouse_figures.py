@@ -13,8 +13,9 @@ Sections (each a key of the JSON written to ``--out``, each printed as a table):
 ``split``     tracker-bad-tracking imported twice, stations {0,1} and {2,3}: RMS difference of the two tracks per
               method, at rest (speed < 0.05 m/s) and moving.
 ``haagh``     haagh-tracking: three bodies; the status count of every frame of each.
-``one_station`` every LH2 take: frames whose planes all come from one station — their status and the CRLB at the
-              batch solution (largest translation std, m: the depth direction) beside two-station frames'.
+              In ``split`` and ``haagh`` the batch row also has ``one_station``: frames whose planes all come from
+              one station — their status and the CRLB at the batch solution (largest translation std: the depth
+              direction) beside the two-station frames'.
 ``speed``     frames/s per method (take frames ÷ wall-clock seconds of the whole calibrated run).
 
 Reads the recordings from ``--data`` (default ``$GRAPHMOCAP_LIGHTHOUSE_DIR``, else ``<repo>/../shared/data/lighthouse``,
@@ -128,11 +129,11 @@ def _yank_row(take, imp, m) -> dict:
     }
 
 
-def split_section(d: Path, methods) -> dict:
+def split_section(d: Path, methods, span=None) -> dict:
     rec = d / "tracker-bad-tracking.rec.gz"
-    a = import_survive(rec, stations="0,1").take
-    b = import_survive(rec, stations="2,3").take
-    out: dict = {"frames": [a.n_frames, b.n_frames], "methods": {}}
+    a = import_survive(rec, stations="0,1", span=span).take
+    b = import_survive(rec, stations="2,3", span=span).take
+    out: dict = {"frames": [a.n_frames, b.n_frames], "span": span, "methods": {}}
     for m in methods:
         out["methods"][m] = _guard(_split_row, a, b, m)
     return out
@@ -153,7 +154,11 @@ def _split_row(a, b, m) -> dict:
     speed[1:-1] = np.linalg.norm(mid[2:] - mid[:-2], axis=1) * a.rate_hz / 2  # central difference
     rest = ok & (speed < 0.05)
     moving = ok & (speed >= 0.05)
+    extra = {}
+    if m == "batch":
+        extra = {"one_station_01": _one_station(a, ra), "one_station_23": _one_station(b, rb)}
     return {
+        **extra,
         "rms_diff_rest_mm": float(np.sqrt(np.mean(diff[rest] ** 2)) * 1e3) if rest.any() else None,
         "rms_diff_moving_mm": float(np.sqrt(np.mean(diff[moving] ** 2)) * 1e3) if moving.any() else None,
         "frames_rest": int(rest.sum()),
@@ -163,9 +168,9 @@ def _split_row(a, b, m) -> dict:
     }
 
 
-def haagh_section(d: Path, methods) -> dict:
-    take = import_survive(d / "haagh-tracking.rec.gz").take
-    out: dict = {"frames": take.n_frames, "bodies": [b.name for b in take.bodies], "methods": {}}
+def haagh_section(d: Path, methods, span=None) -> dict:
+    take = import_survive(d / "haagh-tracking.rec.gz", span=span).take
+    out: dict = {"frames": take.n_frames, "span": span, "bodies": [b.name for b in take.bodies], "methods": {}}
     for m in methods:
         out["methods"][m] = _guard(_haagh_row, take, m)
     return out
@@ -173,55 +178,50 @@ def haagh_section(d: Path, methods) -> dict:
 
 def _haagh_row(take, m) -> dict:
     res, sec = _track(take, m)
+    extra = {"one_station": _one_station(take, res)} if m == "batch" else {}
     return {
+        **extra,
         "status": {n: _status(tr) for n, tr in res.tracks.items()},
         "frames_with_a_status": {n: int(tr.status.size) for n, tr in res.tracks.items()},
         "frames_per_second": take.n_frames / sec,
     }
 
 
-def one_station_section(d: Path, names) -> dict:
-    """Frames whose planes come from one station only, at the batch solution: status and CRLB depth std."""
+def _one_station(take, res) -> dict:
+    """Frames whose planes all come from one station, at ``res`` (the batch solution): their status, and the
+    CRLB there (largest translation std, the depth direction) beside the two-station frames'."""
+    fin, _ = lighthouse_planes(take, marker_positions(take, res), "full")
+    obs = fin.observations
+    st_of = {c.id: c.station for c in take.rig.cameras}
     out = {}
-    for name in names:
-        take = import_survive(d / f"{name}.rec.gz").take
-        res, _ = _track(take, "batch")
-        fin, _ = lighthouse_planes(take, marker_positions(take, res), "full")
-        obs = fin.observations
-        st_of = {c.id: c.station for c in take.rig.cameras}
-        for body in take.bodies:
-            tr = res.tracks[body.name]
-            rows = np.flatnonzero(np.isin(obs.marker, body.marker_ids))
-            fr = obs.frame[rows]
-            bounds = np.searchsorted(fr, np.arange(take.n_frames + 1))
-            one, two = [], []
-            stat_one: dict[str, int] = {}
-            for k in range(take.n_frames):
-                r = rows[bounds[k] : bounds[k + 1]]
-                if r.size < 6 or not tr.valid[k]:
-                    continue
-                stations = {st_of[int(c)] for c in obs.camera[r]}
-                R = quat_to_rotmat(tr.quat[k])
-                cov = pose_crlb(
-                    obs.normal[r], body.points[body.index_of(obs.marker[r])], obs.sigma[r], R, tr.position[k]
-                )
-                depth = (
-                    float(np.sqrt(np.max(np.linalg.eigvalsh(cov[3:, 3:]))))
-                    if np.all(np.isfinite(cov))
-                    else float("inf")
-                )
-                if len(stations) == 1:
-                    one.append(depth)
-                    stat_one[str(tr.status[k])] = stat_one.get(str(tr.status[k]), 0) + 1
-                else:
-                    two.append(depth)
-            out[f"{name}/{body.name}"] = {
-                "one_station_frames": len(one),
-                "one_station_status": stat_one,
-                "one_station_crlb_depth_mm_median": float(np.median(one) * 1e3) if one else None,
-                "two_station_frames": len(two),
-                "two_station_crlb_depth_mm_median": float(np.median(two) * 1e3) if two else None,
-            }
+    for body in take.bodies:
+        tr = res.tracks[body.name]
+        rows = np.flatnonzero(np.isin(obs.marker, body.marker_ids))
+        bounds = np.searchsorted(obs.frame[rows], np.arange(take.n_frames + 1))
+        one, two = [], []
+        stat_one: dict[str, int] = {}
+        for k in range(take.n_frames):
+            r = rows[bounds[k] : bounds[k + 1]]
+            if r.size < 6 or not tr.valid[k]:
+                continue
+            stations = {st_of[int(c)] for c in obs.camera[r]}
+            R = quat_to_rotmat(tr.quat[k])
+            pts = body.points[body.index_of(obs.marker[r])]
+            cov = pose_crlb(obs.normal[r], pts, obs.sigma[r], R, tr.position[k])
+            ok = np.all(np.isfinite(cov))
+            depth = float(np.sqrt(np.max(np.linalg.eigvalsh(cov[3:, 3:])))) if ok else float("inf")
+            if len(stations) == 1:
+                one.append(depth)
+                stat_one[str(tr.status[k])] = stat_one.get(str(tr.status[k]), 0) + 1
+            else:
+                two.append(depth)
+        out[body.name] = {
+            "one_station_frames": len(one),
+            "one_station_status": stat_one,
+            "one_station_crlb_depth_mm_median": float(np.median(one) * 1e3) if one else None,
+            "two_station_frames": len(two),
+            "two_station_crlb_depth_mm_median": float(np.median(two) * 1e3) if two else None,
+        }
     return out
 
 
@@ -265,16 +265,22 @@ def _print(results: dict) -> None:
                         f"  {m:10s} vs POSE RMS {row['reference_rms_mm']:.2f} mm p95 {row['reference_p95_mm']:.2f} rot {row['reference_rot_rms_deg']:.3f} deg, {row['reference_frames']} frames"
                     )
                 print(f"  {m:10s} {row['frames_per_second']:.1f} frames/s")
-    for key in ("split", "haagh", "one_station"):
+    for key in ("split", "haagh"):
         if key in results:
             print(f"\n== {key}\n" + json.dumps(results[key], indent=1))
+
+
+def _span(text: str | None):
+    return None if not text else tuple(float(v) for v in text.split(","))
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=None)
     ap.add_argument("--out", default=None, help="write the figures as JSON here")
-    ap.add_argument("--only", default="rest,yank,split,haagh,one_station")
+    ap.add_argument("--only", default="rest,yank,split,haagh")
+    ap.add_argument("--split-span", default=None, help="START,END s of tracker-bad-tracking (default: all)")
+    ap.add_argument("--haagh-span", default=None, help="START,END s of haagh-tracking (default: all)")
     ap.add_argument("--methods", default=",".join(METHODS))
     args = ap.parse_args()
     d = data_dir(args.data)
@@ -285,9 +291,8 @@ def main() -> None:
     sections = {
         "rest": lambda: {n: rest_section(d, n, methods) for n in ("lh1_test_cal", "lh2_test_cal")},
         "yank": lambda: yank_section(d, methods),
-        "split": lambda: split_section(d, methods),
-        "haagh": lambda: haagh_section(d, methods),
-        "one_station": lambda: _guard(one_station_section, d, ("lh2_test_cal", "index-yank-up-down", "haagh-tracking")),
+        "split": lambda: split_section(d, methods, _span(args.split_span)),
+        "haagh": lambda: haagh_section(d, methods, _span(args.haagh_span)),
     }
     for key, run in sections.items():
         if key in only:
