@@ -12,21 +12,8 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from graphmocap.cli import (
-    bench,
-    compare,
-    demo,
-    evaluate,
-    export,
-    import_cmd,
-    info,
-    live,
-    replay,
-    simulate,
-    study,
-    sweep,
-    track,
-)
+import graphmocap.cli.import_cmd as import_cmd  # `import` is a keyword: the module is import_cmd
+from graphmocap.cli import bench, compare, demo, evaluate, export, info, live, replay, simulate, study, sweep, track
 from graphmocap.cli.common import CliError
 
 __all__ = ["main", "entry", "build_parser", "SUBCOMMANDS"]
