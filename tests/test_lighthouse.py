@@ -454,3 +454,16 @@ def test_one_station_frames_are_counted(recs):
     one = import_survive(path, stations=[1]).take
     assert one_station_frames(one)["T20"] == int(np.sum(np.bincount(one.observations.frame) >= 6))
     assert one_station_frames(both)["T20"] < both.n_frames // 4
+
+
+def test_evaluate_without_truth_reports_the_reference(recs, tmp_path, capsys):
+    _, path = recs[2]
+    take = tmp_path / "ev"
+    assert main(["import", "survive", str(path), "--out", str(take), "--span", "0,0.4"]) == 0
+    assert main(["track", str(take), "--method", "baseline", "--out", str(tmp_path / "res")]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(tmp_path / "res"), str(take), "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["bodies"] == {} and rep["reference"]["T20"]["reference_frames"] > 10
+    assert main(["evaluate", str(tmp_path / "res"), str(take)]) == 0
+    assert "agreement with the recording's own poses" in capsys.readouterr().out
