@@ -12,6 +12,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+import graphmocap.cli.import_cmd as import_cmd  # `import` is a keyword: the module is import_cmd
 from graphmocap import __version__
 from graphmocap.cli import (
     bench,
@@ -33,7 +34,22 @@ from graphmocap.cli.common import CliError
 __all__ = ["main", "entry", "build_parser", "SUBCOMMANDS"]
 
 #: The subcommand modules, in the order ``graphmocap --help`` lists them.
-SUBCOMMANDS = (simulate, info, track, evaluate, bench, compare, demo, sweep, export, replay, live, study, calibrate)
+SUBCOMMANDS = (
+    simulate,
+    info,
+    track,
+    evaluate,
+    bench,
+    compare,
+    demo,
+    sweep,
+    export,
+    replay,
+    live,
+    study,
+    import_cmd,
+    calibrate,
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
