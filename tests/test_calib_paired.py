@@ -73,7 +73,7 @@ def test_projective_rig_yaml_round_trip_and_planes_from_readings(tmp_path):
     assert np.array_equal(s, s2)
     text = (tmp_path / "rig.yaml").read_text().replace("matrix:", "matrixx:", 1)
     (tmp_path / "bad.yaml").write_text(text)
-    with pytest.raises(ValueError, match=r"bad\.yaml:\d+: cameras\[0\]: unknown key 'matrixx'"):
+    with pytest.raises(ValueError, match=r"bad\.yaml:\d+: camera 0: unknown key 'matrixx'"):
         read_rig(tmp_path / "bad.yaml", display="bad.yaml")
 
 

@@ -16,7 +16,7 @@ import numpy as np
 from graphmocap.core.metrics import pose_errors
 from graphmocap.core.result import BodyTrack, TrackResult
 from graphmocap.sim.motion import slerp
-from graphmocap.tools.report import Column, text_table
+from graphmocap.tools.report import REFERENCE_KEYS, reference_lines
 
 __all__ = [
     "REFERENCE_KEYS",
@@ -27,7 +27,6 @@ __all__ = [
     "reference_lines",
 ]
 
-REFERENCE_KEYS = ("reference_rms_mm", "reference_p95_mm", "reference_rot_rms_deg", "reference_frames")
 #: Largest gap (s) between the two reference samples a frame is interpolated between.
 MAX_GAP_S = 0.1
 
@@ -93,27 +92,3 @@ def reference_agreement(
 def result_agreement(result: TrackResult, reference: dict[str, tuple[np.ndarray, np.ndarray]]) -> dict[str, dict]:
     """``{body: figures}`` for the bodies of ``result`` that have a reference."""
     return {n: reference_agreement(tr, *reference[n]) for n, tr in result.tracks.items() if n in reference}
-
-
-_COLUMNS = (
-    Column("method", "method", 20, left=True),
-    Column("reference_rms_mm", "RMS mm", 10, ".2f"),
-    Column("reference_p95_mm", "p95 mm", 10, ".2f"),
-    Column("reference_rot_rms_deg", "rot RMS deg", 12, ".3f"),
-    Column("reference_frames", "frames", 8, "d"),
-)
-
-
-def reference_lines(entry: dict) -> list[str]:
-    """Text lines of the table "agreement with the recording's own poses" of one body's ``{method: row}``
-    (empty when no row has reference figures)."""
-    rows = [
-        {"method": m, **{k: r.get(k) for k in REFERENCE_KEYS}}
-        for m, r in entry.items()
-        if isinstance(r, dict) and "reference_frames" in r
-    ]
-    if not rows:
-        return []
-    return ["agreement with the recording's own poses (reference/, interpolated at the frame times)"] + text_table(
-        _COLUMNS, rows
-    )

@@ -10,7 +10,16 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-__all__ = ["Column", "text_table", "info_table", "evaluate_table", "comparison_table", "sweep_table"]
+__all__ = [
+    "Column",
+    "text_table",
+    "info_table",
+    "evaluate_table",
+    "comparison_table",
+    "sweep_table",
+    "REFERENCE_KEYS",
+    "reference_lines",
+]
 
 
 @dataclass(frozen=True)
@@ -96,7 +105,6 @@ def evaluate_table(report: dict) -> str:
     """``graphmocap evaluate``: error statistics per body of :func:`graphmocap.tools.evaluate.evaluate_result`."""
     rows = [{"body": name, **s} for name, s in report["bodies"].items()]
     lines = text_table(_EVALUATE, rows, rule=False)
-    from graphmocap.tools.reference import reference_lines  # lazy: reference.py builds on this module
 
     for name, s in report.get("reference", {}).items():
         lines += ["", f"body {name}"] + reference_lines({report.get("method", "?"): s})
@@ -147,7 +155,6 @@ def comparison_table(report: dict) -> str:
         lines += ["", f"body {body}"] + text_table(_COMPARISON, rows)
         if "crlb" in entry:
             lines += _efficiency_lines(entry)
-        from graphmocap.tools.reference import reference_lines  # lazy: reference.py builds on this module
 
         lines += reference_lines(entry)
     return "\n".join(lines)
@@ -175,3 +182,31 @@ def sweep_table(res: dict) -> str:
     rows = [{"cameras": n, **{k: v[i] for k, v in series.items()}} for i, n in enumerate(res["camera_counts"])]
     lines = [f"scenario: {res.get('scenario')}  translation RMSE (mm)"] + text_table(cols, rows)
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------ agreement with the recording's own poses
+#: The JSON keys of the agreement with a take's reference/ poses (:mod:`graphmocap.tools.reference`).
+REFERENCE_KEYS = ("reference_rms_mm", "reference_p95_mm", "reference_rot_rms_deg", "reference_frames")
+
+_REFERENCE_COLUMNS = (
+    Column("method", "method", 20, left=True),
+    Column("reference_rms_mm", "RMS mm", 10, ".2f"),
+    Column("reference_p95_mm", "p95 mm", 10, ".2f"),
+    Column("reference_rot_rms_deg", "rot RMS deg", 12, ".3f"),
+    Column("reference_frames", "frames", 8, "d"),
+)
+
+
+def reference_lines(entry: dict) -> list[str]:
+    """Text lines of the table "agreement with the recording's own poses" of one body's ``{method: row}``
+    (empty when no row has reference figures)."""
+    rows = [
+        {"method": m, **{k: r.get(k) for k in REFERENCE_KEYS}}
+        for m, r in entry.items()
+        if isinstance(r, dict) and "reference_frames" in r
+    ]
+    if not rows:
+        return []
+    return ["agreement with the recording's own poses (reference/, interpolated at the frame times)"] + text_table(
+        _REFERENCE_COLUMNS, rows
+    )
