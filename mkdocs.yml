@@ -59,10 +59,10 @@ nav:
   - Studies (Dask): studies.md
   - Real data:
       - real-data.md
+      - Lighthouse: lighthouse.md
       - Point markers: points.md
       - Calibration and NDI files: calibration.md
       # the integrator adds the pages written on other branches here:
-      # - Lighthouse: lighthouse.md
       # - Timed planes: timed-planes.md
   - Results:
       - results.md

@@ -225,7 +225,11 @@ def cli_help() -> dict[str, str]:
 
     parser = build_parser()
     subs = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
-    return {name: sp.format_help() for name, sp in subs.choices.items()}
+    out = {name: sp.format_help() for name, sp in subs.choices.items()}
+    for name, sp in subs.choices.items():  # nested formats (`graphmocap import survive ...`): "import survive"
+        for nested in (a for a in sp._actions if isinstance(a, argparse._SubParsersAction)):
+            out.update({f"{name} {fmt}": fp.format_help() for fmt, fp in nested.choices.items()})
+    return out
 
 
 def test_docs_name_commands():
@@ -238,6 +242,9 @@ def test_every_documented_command_and_option_exists(cli_help: dict[str, str]):
         if sub not in cli_help:
             problems.append(f"{where}: no subcommand {sub!r}")
             continue
+        words = rest.split()
+        if words and f"{sub} {words[0]}" in cli_help:  # a nested format: its own options
+            sub = f"{sub} {words[0]}"
         known = set(_OPT.findall(cli_help[sub]))
         problems += [f"{where}: graphmocap {sub} has no option {o}" for o in _OPT.findall(rest) if o not in known]
     assert not problems, "\n".join(problems)
@@ -245,6 +252,7 @@ def test_every_documented_command_and_option_exists(cli_help: dict[str, str]):
 
 def test_every_subcommand_is_documented(cli_help: dict[str, str]):
     named = {sub for _, sub, _ in _mentions()}
+    cli_help = {k: v for k, v in cli_help.items() if " " not in k}  # top-level subcommands
     assert set(cli_help) <= named, f"subcommands the docs never show: {sorted(set(cli_help) - named)}"
 
 

@@ -2,7 +2,8 @@
 
 One sub-subcommand per format, from :data:`IMPORTERS` (format name → ``(register, run)``); a new format
 adds its pair there. ``graphmocap import survive REC.rec.gz --out TAKE`` reads a libsurvive playback file
-(SteamVR Lighthouse sweep hits, :mod:`graphmocap.io.survive`).
+(SteamVR Lighthouse sweep hits, :mod:`graphmocap.io.survive`); ``graphmocap import ndi RAW --rig RIG.yaml
+--bodies B.yaml --out TAKE`` an NDI raw file (:mod:`graphmocap.cli.import_ndi`).
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import sys
 from collections.abc import Callable
 
 from graphmocap.cli.common import CliError
+from graphmocap.cli.import_ndi import register_ndi, run_ndi
 
 __all__ = ["register", "run", "IMPORTERS"]
 
@@ -76,6 +78,7 @@ def _run_survive(args: argparse.Namespace) -> int:
 #: Format name → (add its sub-parser, run it).
 IMPORTERS: dict[str, tuple[Callable[[argparse._SubParsersAction], None], Callable[[argparse.Namespace], int]]] = {
     "survive": (_register_survive, _run_survive),
+    "ndi": (register_ndi, run_ndi),
 }
 
 

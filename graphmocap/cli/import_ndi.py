@@ -1,7 +1,7 @@
 """``graphmocap import ndi RAW --rig RIG.yaml --bodies B.yaml --out TAKE``: an NDI raw file as a readings take.
 
 The ``import`` subcommand (``cli/import_cmd.py``) wires this in with :func:`register_ndi` / :func:`run_ndi`;
-until then :func:`main` runs it on its own (``python -m graphmocap.cli.import_ndi RAW ...``).
+:func:`main` runs it on its own as well (``python -m graphmocap.cli.import_ndi ndi RAW ...``).
 """
 
 from __future__ import annotations
