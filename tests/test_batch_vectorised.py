@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from _tolerance import EPS, assert_close
 
+from graphmocap.core.geometry import rotmat_to_quat
 from graphmocap.core.result import BodyTrack
 from graphmocap.engine.batch import build_batch_problem, prior_conflicts, solve_problem, track_batch
 from graphmocap.engine.batch.output import record_frames
@@ -23,7 +24,6 @@ from graphmocap.engine.graph import (
     prior_conflict,
     reacquired_plane_factors,
     record_frame,
-    rotation_quaternions,
     strobe_split,
 )
 from graphmocap.engine.init import init_pass
@@ -131,12 +131,12 @@ def test_quaternions_are_gtsams():
     poses += [gtsam.Pose3(gtsam.Rot3.Rx(np.pi), np.zeros(3)), gtsam.Pose3(gtsam.Rot3.Rz(np.pi - 1e-9), np.zeros(3))]
     R = np.array([p.rotation().matrix() for p in poses])
     ref = np.array([pose_to_row(p)[3:] for p in poses])
-    # the whole-take pass and pose_to_row run the same compiled function (_quat_into): exact
-    np.testing.assert_array_equal(rotation_quaternions(R), ref)
+    # rotmat_to_quat (the whole-take pass) and pose_to_row run the same compiled kernel (quat_into): exact
+    np.testing.assert_array_equal(rotmat_to_quat(R), ref)
     # against GTSAM's own Rot3.toQuaternion (Eigen, compiled elsewhere), sign rule qw >= 0: to rounding
     eig = np.array([[q.x(), q.y(), q.z(), q.w()] for q in (p.rotation().toQuaternion() for p in poses)])
     eig[eig[:, 3] < 0] *= -1.0
-    assert_close(rotation_quaternions(R), eig, atol=QUAT_ATOL, what="quaternions vs Rot3.toQuaternion")
+    assert_close(rotmat_to_quat(R), eig, atol=QUAT_ATOL, what="quaternions vs Rot3.toQuaternion")
     assert (np.trace(R, axis1=1, axis2=2) <= 0).sum() > 100  # both of Eigen's branches
 
 

@@ -1,10 +1,11 @@
-"""Kernels shared across the layers.
+"""One routine each, shared across the layers, equal to a stated tolerance to the ones they replaced (kept
+below as references) — never bit for bit across implementations:
 
-* The one Cholesky routine (``perframe.kernels.cholesky_lower``) that the per-frame start and the fixed-lag
-  covariance mirror share: equal, to a stated tolerance, to the routine the mirror had before
-  (``engine/information.py``'s ``_cholesky12``, kept below as the reference) and to LAPACK's — never bit for
-  bit across implementations.
-* The per-frame kernels' settings: one named record (``perframe.kernels.SOLVER_PARAMS``)."""
+* the Cholesky ``perframe.kernels.cholesky_lower`` (the per-frame start and the fixed-lag covariance mirror):
+  against ``engine/information.py``'s former ``_cholesky12`` and LAPACK;
+* the rotation → quaternion conversion ``core.geometry.quat_into`` (``rotmat_to_quat``, the smoothers' pose
+  rows): against the former numpy ``rotmat_to_quat`` (Shepperd's method) and GTSAM's ``Rot3.toQuaternion``;
+* the per-frame kernels' settings record ``perframe.kernels.SOLVER_PARAMS``."""
 
 from __future__ import annotations
 
@@ -96,3 +97,78 @@ def test_kernels_read_the_record_by_name() -> None:
     assert moved[0][2] == 0
     np.testing.assert_allclose(moved[1][0], np.eye(3), atol=1e-9)
     np.testing.assert_allclose(moved[1][1], t_true, atol=1e-9)
+
+
+def shepperd_reference(R: np.ndarray) -> np.ndarray:
+    """The former ``core.geometry.rotmat_to_quat`` (Shepperd's method, normalised), kept as the reference.
+
+    Parameters
+    ----------
+    R : (..., 3, 3) array
+
+    Returns
+    -------
+    (..., 4) array
+    """
+    R = np.asarray(R, dtype=float)
+    shape = R.shape[:-2]
+    m = R.reshape(-1, 3, 3)
+    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
+    tr = m00 + m11 + m22
+    k = np.argmax(np.stack([m00, m11, m22, tr], axis=1), axis=1)
+    q = np.empty((m.shape[0], 4))
+    # every branch evaluated with a guarded sqrt; the largest-diagonal one is kept
+    s3 = 2.0 * np.sqrt(np.maximum(1.0 + tr, 1e-300))
+    s0 = 2.0 * np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-300))
+    s1 = 2.0 * np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 1e-300))
+    s2 = 2.0 * np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 1e-300))
+    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
+    a01, a02, a12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
+    cands = np.stack(
+        [
+            np.stack([0.25 * s0, a01 / s0, a02 / s0, d21 / s0], axis=1),
+            np.stack([a01 / s1, 0.25 * s1, a12 / s1, d02 / s1], axis=1),
+            np.stack([a02 / s2, a12 / s2, 0.25 * s2, d10 / s2], axis=1),
+            np.stack([d21 / s3, d02 / s3, d10 / s3, 0.25 * s3], axis=1),
+        ],
+        axis=0,
+    )
+    q = cands[k, np.arange(m.shape[0])]
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    q = np.where(q[:, 3:4] < 0, -q, q)
+    return q.reshape(shape + (4,))
+
+
+@pytest.mark.crossimpl
+def test_one_quaternion_conversion_equals_the_former_and_gtsams() -> None:
+    import gtsam
+
+    from graphmocap.core.geometry import rotmat_to_quat
+    from graphmocap.engine.graph import pose_rows, pose_to_row
+
+    rng = np.random.default_rng(23)
+    half = [np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    R = np.array(
+        [np.eye(3), *half]
+        + [gtsam.Rot3.Expmap(rng.normal(size=3) * s).matrix() for s in np.geomspace(1e-9, 3.14, 400)]
+        + [gtsam.Rot3.Expmap(a / np.linalg.norm(a) * (np.pi - 1e-9)).matrix() for a in rng.normal(size=(50, 3))]
+    )  # the identity, the half-turns of every branch, random rotations of all sizes, nearly half-turns
+    q = rotmat_to_quat(R)
+    assert q.shape == (len(R), 4) and np.all(q[:, 3] >= 0.0)
+    eps = np.finfo(float).eps
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, rtol=0, atol=4 * eps)
+    ref = shepperd_reference(R)
+    # equal up to the sign of a quaternion whose qw rounds to 0 (a half-turn: q and −q are the same rotation)
+    diff = np.minimum(np.abs(q - ref).max(axis=1), np.abs(q + ref).max(axis=1))
+    assert diff.max() <= 8 * eps
+    for Ri, qi in zip(R, q, strict=True):
+        g = gtsam.Rot3(Ri).toQuaternion()
+        gq = np.array([g.x(), g.y(), g.z(), g.w()])
+        assert min(np.abs(qi - gq).max(), np.abs(qi + gq).max()) <= 8 * eps
+    # the smoothers' pose rows hold the same conversion (one kernel: exact by definition)
+    t = rng.normal(size=(len(R), 3))
+    rows = pose_rows(R, t)
+    np.testing.assert_array_equal(rows[:, 3:], q)
+    np.testing.assert_array_equal(pose_to_row(gtsam.Pose3(gtsam.Rot3(R[7]), t[7])), rows[7])
+    # (..., 3, 3) shapes
+    assert rotmat_to_quat(R[:6].reshape(2, 3, 3, 3)).shape == (2, 3, 4)

@@ -231,8 +231,9 @@ def test_compression_switch(ring):
 
 @pytest.mark.crossimpl
 def test_compiled_pose_row_matches_rotmat_to_quat():
-    """``pose_to_row``'s compiled quaternion is GTSAM's ``toQuaternion`` (sign rule qw >= 0) and the numpy
-    Shepperd reference to rounding (4 eps, 1e-15), on random rotations and on the half-turns of every branch."""
+    """``pose_to_row``'s compiled quaternion is ``rotmat_to_quat``'s (the same kernel, ``core.geometry.quat_into``:
+    exact) and GTSAM's ``toQuaternion`` (sign rule qw >= 0) to rounding (4 eps), on random rotations and on the
+    half-turns of every branch."""
     from graphmocap.core.geometry import rotmat_to_quat
     from graphmocap.engine.graph import pose_to_row
 
@@ -243,7 +244,7 @@ def test_compiled_pose_row_matches_rotmat_to_quat():
         t = rng.normal(size=3)
         row = pose_to_row(gtsam.Pose3(gtsam.Rot3(R), t))
         np.testing.assert_array_equal(row[:3], t)
-        np.testing.assert_allclose(row[3:], rotmat_to_quat(R), atol=1e-15)
+        np.testing.assert_array_equal(row[3:], rotmat_to_quat(R))  # one kernel behind both: exact
         q = gtsam.Rot3(R).toQuaternion()
         ref = np.array([q.x(), q.y(), q.z(), q.w()])
         # Eigen's conversion, re-implemented: ≤ 4 roundings of O(1) values per component in each, 2·4u = 4 eps

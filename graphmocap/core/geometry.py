@@ -1,4 +1,4 @@
-"""Rotation and rigid-transform helpers (pure numpy).
+"""Rotation and rigid-transform helpers (pure: numpy, one numba kernel).
 
 Conventions used across graphmocap
 ----------------------------------
@@ -10,12 +10,16 @@ Conventions used across graphmocap
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+from numba import njit
 
 __all__ = [
     "skew",
     "quat_to_rotmat",
     "rotmat_to_quat",
+    "quat_into",
     "canonical_quat",
     "rotation_angle",
     "so3_exp",
@@ -75,9 +79,7 @@ def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
 
 
 def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
-    """Quaternions ``[qx, qy, qz, qw]`` (``qw >= 0``) from rotation matrices.
-
-    Uses the numerically stable branch on the largest diagonal term (Shepperd's method).
+    """Quaternions ``[qx, qy, qz, qw]`` (``qw >= 0``) from rotation matrices (:func:`quat_into`, compiled).
 
     Parameters
     ----------
@@ -89,30 +91,49 @@ def rotmat_to_quat(R: np.ndarray) -> np.ndarray:
     """
     R = np.asarray(R, dtype=float)
     shape = R.shape[:-2]
-    m = R.reshape(-1, 3, 3)
-    m00, m11, m22 = m[:, 0, 0], m[:, 1, 1], m[:, 2, 2]
-    tr = m00 + m11 + m22
-    k = np.argmax(np.stack([m00, m11, m22, tr], axis=1), axis=1)
+    m = np.ascontiguousarray(R.reshape(-1, 3, 3))
     q = np.empty((m.shape[0], 4))
-    # every branch evaluated with a guarded sqrt; the largest-diagonal one is kept
-    s3 = 2.0 * np.sqrt(np.maximum(1.0 + tr, 1e-300))
-    s0 = 2.0 * np.sqrt(np.maximum(1.0 + m00 - m11 - m22, 1e-300))
-    s1 = 2.0 * np.sqrt(np.maximum(1.0 - m00 + m11 - m22, 1e-300))
-    s2 = 2.0 * np.sqrt(np.maximum(1.0 - m00 - m11 + m22, 1e-300))
-    d21, d02, d10 = m[:, 2, 1] - m[:, 1, 2], m[:, 0, 2] - m[:, 2, 0], m[:, 1, 0] - m[:, 0, 1]
-    a01, a02, a12 = m[:, 0, 1] + m[:, 1, 0], m[:, 0, 2] + m[:, 2, 0], m[:, 1, 2] + m[:, 2, 1]
-    cands = np.stack(
-        [
-            np.stack([0.25 * s0, a01 / s0, a02 / s0, d21 / s0], axis=1),
-            np.stack([a01 / s1, 0.25 * s1, a12 / s1, d02 / s1], axis=1),
-            np.stack([a02 / s2, a12 / s2, 0.25 * s2, d10 / s2], axis=1),
-            np.stack([d21 / s3, d02 / s3, d10 / s3, 0.25 * s3], axis=1),
-        ],
-        axis=0,
-    )
-    q = cands[k, np.arange(m.shape[0])]
-    q = canonical_quat(q)
+    _quats_into(m, q)
     return q.reshape(shape + (4,))
+
+
+@njit(cache=True)
+def quat_into(M, out, o):
+    """``out[o:o+4]`` = ``[qx, qy, qz, qw]`` (``qw >= 0``) of the rotation block of ``M`` ((3, 3) or (4, 4)).
+
+    The one rotation → quaternion conversion of graphmocap (:func:`rotmat_to_quat`, and the smoothers' compiled
+    pose rows ``perframe.kernels.pose_row``): Eigen's, as GTSAM's ``Rot3.toQuaternion`` — the ``w`` branch when
+    the trace is positive, else the branch of the largest diagonal term (numerically stable either way).
+    Not normalised: for a rotation matrix ``|q| = 1`` to rounding."""
+    tr = M[0, 0] + (M[1, 1] + M[2, 2])  # (Eigen's summation order)
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0)
+        qw = 0.5 * s
+        s = 0.5 / s
+        qx, qy, qz = (M[2, 1] - M[1, 2]) * s, (M[0, 2] - M[2, 0]) * s, (M[1, 0] - M[0, 1]) * s
+    else:
+        i = 1 if M[1, 1] > M[0, 0] else 0
+        if M[2, 2] > M[i, i]:
+            i = 2
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = math.sqrt(M[i, i] - M[j, j] - M[k, k] + 1.0)
+        q = np.empty(3)
+        q[i] = 0.5 * s
+        s = 0.5 / s
+        qw = (M[k, j] - M[j, k]) * s
+        q[j] = (M[j, i] + M[i, j]) * s
+        q[k] = (M[k, i] + M[i, k]) * s
+        qx, qy, qz = q[0], q[1], q[2]
+    if qw < 0.0:  # canonical sign, as rotmat_to_quat
+        qx, qy, qz, qw = -qx, -qy, -qz, -qw
+    out[o], out[o + 1], out[o + 2], out[o + 3] = qx, qy, qz, qw
+
+
+@njit(cache=True)
+def _quats_into(R, out):
+    """``out`` (K, 4) = the quaternions of (K, 3, 3) rotations (:func:`quat_into` each)."""
+    for f in range(R.shape[0]):
+        quat_into(R[f], out[f], 0)
 
 
 def canonical_quat(q: np.ndarray) -> np.ndarray:

@@ -14,12 +14,13 @@ from gtsam.symbol_shorthand import V, X
 from numba import njit
 
 from graphmocap.core.crlb import pose_crlb
+from graphmocap.core.geometry import rotmat_to_quat
 from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import STROBE_TOL_S, FramePlanes
 from graphmocap.factors import StackedPlaneFactor, plane_residuals
 from graphmocap.factors.interp import InterpolatedPlaneFactor
 from graphmocap.factors.kernels import weight as robust_weight
-from graphmocap.perframe.kernels import pose_row, quaternion_rows
+from graphmocap.perframe.kernels import pose_row
 from graphmocap.perframe.robust import KERNEL_IDS, plane_diagnostics
 
 __all__ = [
@@ -27,7 +28,6 @@ __all__ = [
     "V",
     "pose3",
     "pose_to_row",
-    "rotation_quaternions",
     "pose_rows",
     "predict",
     "plane_factor",
@@ -63,22 +63,11 @@ def pose_to_row(pose: gtsam.Pose3) -> np.ndarray:
     return out
 
 
-def rotation_quaternions(R: np.ndarray) -> np.ndarray:
-    """(K, 4) ``[qx, qy, qz, qw]`` (``qw ≥ 0``) of (K, 3, 3) rotation matrices, as GTSAM's ``Rot3.toQuaternion``.
-
-    The kernel of :func:`graphmocap.engine.graph.pose_to_row` (Eigen's conversion), over every frame at once.
-    """
-    m = np.ascontiguousarray(np.asarray(R, float).reshape(-1, 3, 3))
-    q = np.empty((m.shape[0], 4))
-    quaternion_rows(m, q)
-    return q
-
-
 def pose_rows(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """(K, 7) ``[tx, ty, tz, qx, qy, qz, qw]`` of (K, 3, 3) rotations and (K, 3) translations (m)."""
     out = np.empty((len(t), 7))
     out[:, :3] = t
-    out[:, 3:] = rotation_quaternions(R)
+    out[:, 3:] = rotmat_to_quat(R)  # (the quaternion of pose_to_row, every frame at once)
     return out
 
 

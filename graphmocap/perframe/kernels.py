@@ -20,6 +20,8 @@ import math
 import numpy as np
 from numba import njit
 
+from graphmocap.core.geometry import quat_into
+
 #: The solve's settings, one numba record instead of positional index vectors (kernels read ``params.tol``).
 #: Build it with :func:`solver_params`; the baseline tracker's kernel
 #: (:func:`graphmocap.baseline._tracker_kernels.track_body`) reads the same record.
@@ -588,42 +590,7 @@ def cholesky_lower(A, L):
 
 
 @njit(cache=True)
-def _quat_into(M, out, o):
-    """``out[o:o+4]`` = ``[qx, qy, qz, qw]`` (``qw >= 0``) of the rotation block of ``M``, as GTSAM's
-    ``Rot3.toQuaternion`` (Eigen's conversion: the same branches and operations, so the same numbers)."""
-    tr = M[0, 0] + (M[1, 1] + M[2, 2])  # (Eigen's summation order)
-    if tr > 0.0:
-        s = math.sqrt(tr + 1.0)
-        qw = 0.5 * s
-        s = 0.5 / s
-        qx, qy, qz = (M[2, 1] - M[1, 2]) * s, (M[0, 2] - M[2, 0]) * s, (M[1, 0] - M[0, 1]) * s
-    else:
-        i = 1 if M[1, 1] > M[0, 0] else 0
-        if M[2, 2] > M[i, i]:
-            i = 2
-        j, k = (i + 1) % 3, (i + 2) % 3
-        s = math.sqrt(M[i, i] - M[j, j] - M[k, k] + 1.0)
-        q = np.empty(3)
-        q[i] = 0.5 * s
-        s = 0.5 / s
-        qw = (M[k, j] - M[j, k]) * s
-        q[j] = (M[j, i] + M[i, j]) * s
-        q[k] = (M[k, i] + M[i, k]) * s
-        qx, qy, qz = q[0], q[1], q[2]
-    if qw < 0.0:  # canonical sign, as rotmat_to_quat
-        qx, qy, qz, qw = -qx, -qy, -qz, -qw
-    out[o], out[o + 1], out[o + 2], out[o + 3] = qx, qy, qz, qw
-
-
-@njit(cache=True)
 def pose_row(M, out):
     """``out`` (7,) = ``[tx, ty, tz, qx, qy, qz, qw]`` (``qw >= 0``) of a (4, 4) pose matrix (m)."""
     out[0], out[1], out[2] = M[0, 3], M[1, 3], M[2, 3]
-    _quat_into(M, out, 3)
-
-
-@njit(cache=True)
-def quaternion_rows(R, out):
-    """``out`` (K, 4) = the quaternions ``[qx, qy, qz, qw]`` of (K, 3, 3) rotations (as :func:`pose_row`)."""
-    for f in range(R.shape[0]):
-        _quat_into(R[f], out[f], 0)
+    quat_into(M, out, 3)
