@@ -46,6 +46,7 @@ from graphmocap.engine.output import batch_marginals, frame_conflicts, record_fr
 from graphmocap.engine.qestimate import resolve_q
 from graphmocap.engine.snooping import add_rejected, snooping_threshold, solve_snooped, started_from
 from graphmocap.engine.strobe_start import strobe_corrected
+from graphmocap.engine.timed import TIMED_REFORMS, compressed_timing, reform, timed_start
 
 __all__ = [
     "solve_graduated",
@@ -428,6 +429,10 @@ def solve_body(
     frames, ip, scale = rescaled(raw, cfg, ip)
     if cfg.strobe_interpolation:
         ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # strobed frames start on their own timing
+    timed = frames  # (the planes with their own times; ``frames`` below: as the graph holds them)
+    if compressed_timing(cfg):
+        # timed planes moved to their frame times along the starts' twists: compressed frames (engine/timed.py)
+        frames, ip = timed_start(timed, ip, cfg, whole_take_passes)
     t1 = _time.perf_counter()
     problem = build_batch_problem(frames, cfg_b, ip)
     t2 = _time.perf_counter()
@@ -441,6 +446,15 @@ def solve_body(
     except RuntimeError:
         # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
         values, iters, err, converged = values0, 0, float("nan"), False
+    for _ in range(TIMED_REFORMS if frames is not timed and np.isfinite(err) else 0):
+        # the timed frames' priors re-formed at the smoothed twists, solved again from the solution
+        frames, ip = reform(timed, ip, values, problem.first, problem.last, cfg)
+        problem = build_batch_problem(frames, cfg_b, ip)
+        try:
+            values, it, err, conv = solve_problem(problem, started_from(problem.initial, values), cfg_b)
+        except RuntimeError:
+            break
+        iters, converged = iters + it, converged and conv
     loosened = None
     if cfg.adaptive_prior and np.isfinite(err):
         problem, values, extra, conv2, loosened = loosen_where_the_prior_conflicts(frames, cfg_b, ip, problem, values)

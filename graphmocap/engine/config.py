@@ -85,6 +85,10 @@ class SmootherConfig:
         output. Off: the robust M-estimate is the output.
     strobe_interpolation : bool
         Use WNOA interpolation for planes whose time differs from their frame time.
+    timed_planes : str
+        How such timed planes enter (with ``strobe_interpolation``): ``compressed`` — moved to the frame time
+        along the twist at the linearisation point, the frame then ONE compressed factor
+        (:mod:`graphmocap.engine.timed`); ``exact`` — stacked factors on GTSAM's WNOA interpolation.
     jump_m, jump_rad : float
         A well-determined frame this far (m, rad) from the motion-prior prediction is a jump of the body
         (teleport): the smoother restarts there instead of dragging the frames around it.
@@ -131,6 +135,7 @@ class SmootherConfig:
     graduated: bool | str = "auto"
     final_least_squares: bool = True
     strobe_interpolation: bool = True
+    timed_planes: str = "compressed"
     jump_m: float = 0.05
     jump_rad: float = 0.5
     max_predicted_s: float = 0.5
@@ -151,6 +156,8 @@ class SmootherConfig:
             raise ValueError(f"solver setting plane_sigma_scale must be positive, got {self.plane_sigma_scale}")
         else:
             self.plane_sigma_scale = float(self.plane_sigma_scale)
+        if self.timed_planes not in ("exact", "compressed"):
+            raise ValueError(f"solver setting timed_planes must be 'exact' or 'compressed', got {self.timed_planes!r}")
         if isinstance(self.graduated, str) and self.graduated != "auto":
             raise ValueError(f"solver setting graduated must be true, false or 'auto', got {self.graduated!r}")
         for name in ("q_rotation", "q_translation"):

@@ -38,7 +38,9 @@ from graphmocap.engine.graph import (
     strobed_whitened_residuals,
 )
 from graphmocap.engine.init import FrameInit, better_start, is_jump, newton_init
+from graphmocap.engine.timed import compensated_frame, compressed_timing, timed_factor
 from graphmocap.engine.window import ChainWindow
+from graphmocap.factors import plane_residuals
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker"]
 
@@ -122,6 +124,9 @@ class FixedLagTracker:
         # buffers of the compiled per-frame start (None: compression off, the general path only)
         self._fs = frame_start_for(self.cfg)
         self._q_psd = self.cfg.q_psd  # (the motion factors' PSD, built once)
+        # timed planes composed onto the frame time (engine/timed.py): frame -> its moved planes, for diagnostics
+        self._timed = compressed_timing(self.cfg)
+        self._timed_frames: dict[int, FramePlanes] = {}
         #: seconds spent so far in the per-frame start (Newton), building factors, the GTSAM update
         #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only);
         #: ``last_split``: the same for the last frame pushed
@@ -177,6 +182,12 @@ class FixedLagTracker:
         if self._last_in is not None and (k <= self._last_in[0] or t <= self._last_in[1]):
             raise ValueError(f"frames must arrive in order: got frame {k} at {t} s after frame {self._last_in[0]}")
         self._last_in = (k, t)
+        composed = self._timed and self.started and fp.strobed
+        fp_timed = fp  # (the planes with their own times)
+        if composed:
+            # timed planes moved to the frame time along the filter's twist (the motion prior's prediction):
+            # from here on an ordinary frame, compressed into one prior (engine/timed.py)
+            fp = self._compose(fp)
         if self.started:
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
         else:
@@ -243,7 +254,8 @@ class FixedLagTracker:
             for f in reacquired_plane_factors(xk, now, init.pose, self.cfg):
                 graph.add(f)
         elif comp is not None:
-            graph.add(comp.factor)
+            # (a composed frame: the Gaussian of its timed planes on X(k), V(k) at that optimum, engine/timed.py)
+            graph.add(timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg) if composed else comp.factor)
             pose0 = comp.pose  # the robust optimum: the graph starts where the frame's cost is least
         elif now.n:
             graph.add(plane_factor(xk, now, self.cfg))
@@ -259,7 +271,7 @@ class FixedLagTracker:
         last[1] = t_update - t_built
         info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
-            if comp is not None and not reacquiring and isinstance(self.smoother, ChainWindow):
+            if comp is not None and not reacquiring and not composed and isinstance(self.smoother, ChainWindow):
                 # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there is H
                 self.smoother.update(graph, values, {xk: t, vk: t}, known_information={0: comp.information})
             else:
@@ -271,7 +283,12 @@ class FixedLagTracker:
             return self._reset(fp, pose0, init.iterations, status)
         # (not for strobed frames, fp_init is not fp: their own optimum rests on the previous twist, and the
         # test fired on most of them — measured 0.053 -> 0.073 mm lagged RMSE on optotrak_strobed)
-        if init.ok and self.cfg.adaptive_prior and fp_init is fp and self._conflicts(k, comp, pose, fp, init.pose):
+        # (nor for composed frames, whose points rest on the previous twist in the same way, nor for a strobed
+        # frame pushed before the start: fp_init is fp there, and its late markers made the test fire on the
+        # second frame of every strobed take, which switched the lagged-covariance mirror off for good)
+        timed = self.cfg.strobe_interpolation and fp_timed.strobed
+        conflict_test = init.ok and self.cfg.adaptive_prior and fp_init is fp and not timed
+        if conflict_test and self._conflicts(k, comp, pose, fp, init.pose):
             pose, vel = self._loosen_newest_motion(graph.size() - 1, k, t, pose, vel, fp_init, init.pose)
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
         last[2] = _time.perf_counter() - t_update - mirror
@@ -372,6 +389,14 @@ class FixedLagTracker:
         status = "solved" if fp.n >= self.cfg.min_planes else "predicted"
         return self._after_update(k, t, pose, vel, status, iterations, measured=fp.n > 0)
 
+    def _compose(self, fp: FramePlanes) -> FramePlanes:
+        """Frame ``fp`` with its timed planes moved to the frame time along ``vel_last`` (kept for diagnostics)."""
+        fc = compensated_frame(fp, self.vel_last)
+        self._timed_frames[fp.frame] = fc
+        while len(self._timed_frames) > 2 * self.lag_frames + 8:  # (frames that left without diagnostics)
+            del self._timed_frames[next(iter(self._timed_frames))]
+        return fc
+
     def _lose(self) -> None:
         """Forget the body: the next well-determined frame starts a new track."""
         self.resets += 1
@@ -465,6 +490,15 @@ class FixedLagTracker:
         """
         if not (self.cfg.strobe_interpolation and fp.strobed) or not self._window:
             return None
+        fc = self._timed_frames.pop(k, None)
+        if fc is not None:
+            # a composed frame: its moved planes on its own pose, as its compressed prior holds them
+            try:
+                pose = self.smoother.calculateEstimatePose3(X(k))
+            except (RuntimeError, IndexError):
+                return None
+            _, later = strobe_split(fp)
+            return plane_residuals(pose, fc.normals[later], fc.offsets[later], fc.points[later]) / fc.sigmas[later]
         k1, t1 = self._window[0]  # the next frame's state: the strobed planes sit between the two
         try:
             values = gtsam.Values()

@@ -1,0 +1,385 @@
+"""Timed planes on the compressed fast path (both smoothers; pure: gtsam + numpy + numba).
+
+A plane measured ``δ = τ − t_k`` after its frame time ``t_k`` (a strobed marker, a Lighthouse hit) sees the
+body at ``T(τ)``, between the states of frames ``k`` and ``k + 1``. The exact path
+(``timed_planes: exact``) puts such planes on GTSAM's WNOA interpolation of the two states
+(:func:`graphmocap.engine.graph.interpolated_plane_factor`: a Python ``CustomFactor`` inside
+``gtsam.WnoaInterpFactorPose3``, called back for every linearisation). The compressed path
+(``timed_planes: compressed``, this module) composes the interpolation instead and moves every timed marker
+to the frame time: with the body twist ``ϖ(s)`` varying linearly over the frame interval ``Δt`` (the WNOA
+prior's mean is constant velocity; its interpolation between two states with twists ``ϖ_k``, ``ϖ_{k+1}`` is
+cubic in the pose, to second order this) ::
+
+    T(t_k + δ) ≈ T_k · Exp(ξ(δ)),   ξ(δ) = δ ϖ_k + δ²/(2Δt) (ϖ_{k+1} − ϖ_k)
+    n·(T(τ) X) − d = n·(T_k X') − d,   X' = Exp(ξ(δ)) · X
+
+so the timed planes become planes of the frame's own pose ``T_k`` with the points ``X'`` — an ordinary
+frame, which enters as ONE compressed prior on ``X(k)`` (:mod:`graphmocap.engine.compress`: its robust
+optimum and information, a built-in ``PriorFactorPose3``), with no Python factor per plane or per frame.
+The twists are those at the linearisation point: the fixed-lag smoother uses the filter's twist (the
+motion prior's prediction, ``ϖ_{k+1} = ϖ_k``); the batch smoother starts from the twists of the per-frame
+starts, solves, then re-forms every timed frame's compressed prior at the smoothed twists
+(:data:`TIMED_REFORMS` times) and solves again from there. What is left out is the dependence of
+``Exp(ξ(δ))`` on the twists (the velocity information in the timing of the planes, second order in ``δ``):
+measured accuracy in ``docs/timed-planes.md``.
+
+Any plane times within ``[t_k, t_{k+1})`` work (strobed, irregular per plane); a frame without a twist
+(no fixed neighbour) keeps its timed planes, and therefore the exact path.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from dataclasses import replace
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import V, X
+from numba import njit
+
+from graphmocap.engine.compress import compress_from, frame_start_for
+from graphmocap.engine.config import SmootherConfig
+from graphmocap.engine.frames import STROBE_TOL_S, BodyFrames, FramePlanes
+from graphmocap.engine.init import InitPass
+from graphmocap.perframe.robust import KERNEL_IDS, _weight_curvature
+
+__all__ = [
+    "TIMED_PLANES",
+    "TIMED_REFORMS",
+    "compressed_timing",
+    "se3_exp",
+    "compensate_points",
+    "compensated_frame",
+    "compensated_frames",
+    "start_twists",
+    "solution_twists",
+    "timed_start",
+    "reform",
+]
+
+#: ``smoother.timed_planes``: ``exact`` (WNOA-interpolated stacked factors) or ``compressed`` (this module).
+TIMED_PLANES = ("exact", "compressed")
+#: Batch: re-forms of the timed frames' compressed priors at the smoothed twists (each one more solve).
+TIMED_REFORMS = 1
+
+
+def compressed_timing(cfg: SmootherConfig) -> bool:
+    """Timed planes take the compressed path under ``cfg`` (interpolation on, compressed factors on)."""
+    return bool(cfg.strobe_interpolation and cfg.compressed_factors and cfg.timed_planes == "compressed")
+
+
+@njit(cache=True)
+def _exp_into(xi, R, t):
+    """``(R, t) = Exp(ξ)``, ``ξ = [ω, v]`` — GTSAM's ``Pose3.Expmap``: ``R = exp([ω]×)``, ``t = V(ω) v``."""
+    wx, wy, wz = xi[0], xi[1], xi[2]
+    th2 = wx * wx + wy * wy + wz * wz
+    th = math.sqrt(th2)
+    if th < 1e-6:  # series: A = 1 − θ²/6, B = 1/2 − θ²/24, C = 1/6 − θ²/120
+        a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
+    else:
+        a, b, c = math.sin(th) / th, (1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th)
+    W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
+    W2 = W @ W
+    for i in range(3):
+        for j in range(3):
+            eye = 1.0 if i == j else 0.0
+            R[i, j] = eye + a * W[i, j] + b * W2[i, j]  # R = I + A W + B W²
+    for i in range(3):
+        s = 0.0
+        for j in range(3):
+            eye = 1.0 if i == j else 0.0
+            s += (eye + b * W[i, j] + c * W2[i, j]) * xi[3 + j]  # t = (I + B W + C W²) v
+        t[i] = s
+
+
+@njit(cache=True)
+def _compensate(points, times, bounds, frame_times, w0, w1, have, tol, out_points, out_times):
+    """Every timed plane of the frames with a twist moved to its frame time (module docstring)."""
+    R = np.empty((3, 3))
+    tr = np.empty(3)
+    xi = np.empty(6)
+    n_frames = bounds.shape[0] - 1
+    for k in range(n_frames):
+        tk = frame_times[k]
+        dt_frame = frame_times[k + 1] - tk if k + 1 < n_frames else 1.0
+        for i in range(bounds[k], bounds[k + 1]):
+            d = times[i] - tk
+            if not have[k] or d <= tol:
+                out_times[i] = times[i]
+                for a in range(3):
+                    out_points[i, a] = points[i, a]
+                continue
+            acc = 0.0 if k + 1 >= n_frames else d * d / (2.0 * dt_frame)
+            for a in range(6):
+                xi[a] = d * w0[k, a] + acc * (w1[k, a] - w0[k, a])  # ξ(δ) = δ ϖ_k + δ²/(2Δt)(ϖ_{k+1} − ϖ_k)
+            _exp_into(xi, R, tr)
+            for a in range(3):  # X' = Exp(ξ)·X
+                out_points[i, a] = R[a, 0] * points[i, 0] + R[a, 1] * points[i, 1] + R[a, 2] * points[i, 2] + tr[a]
+            out_times[i] = tk
+
+
+@njit(cache=True)
+def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, kp, H, g):
+    """Robust cost of one frame's planes on ``T(τ) = T_k·Exp(ξ(δ))`` to second order at ``(T_k, ϖ_k[, ϖ_{k+1}])``.
+
+    Fills ``H`` (18, 18) ``= Σ ρ″(u) J Jᵀ`` and ``g`` (18,) ``= Σ ρ'(u) J`` (the gradient), ``J`` the plane's row
+    ``du/d[ξ_T, δϖ_k, δϖ_{k+1}]`` (right perturbations); returns ``Σ ρ(u)``. ``use_next`` False: the twist is
+    constant over the frame (``ϖ_{k+1} = ϖ_k``, the last 6 entries stay 0).
+    """
+    N = off.shape[0]
+    Rd = np.empty((3, 3))
+    td = np.empty(3)
+    xi = np.empty(6)
+    J = np.zeros(18)
+    rho_sum = 0.0
+    for a in range(18):
+        g[a] = 0.0
+        for b in range(18):
+            H[a, b] = 0.0
+    for i in range(N):
+        d = dts[i]
+        acc = d * d / (2.0 * dt_frame) if use_next else 0.0
+        for a in range(6):
+            xi[a] = d * w0[a] + acc * (w1[a] - w0[a])  # ξ(δ) = δ ϖ_k + δ²/(2Δt)(ϖ_{k+1} − ϖ_k)
+        _exp_into(xi, Rd, td)
+        Xp = np.empty(3)
+        for a in range(3):  # X' = Exp(ξ)·X
+            Xp[a] = Rd[a, 0] * X[i, 0] + Rd[a, 1] * X[i, 1] + Rd[a, 2] * X[i, 2] + td[a]
+        e = -off[i]
+        for a in range(3):  # e = n·(R X' + t) − d
+            e += nrm[i, a] * (R[a, 0] * Xp[0] + R[a, 1] * Xp[1] + R[a, 2] * Xp[2] + t[a])
+        u = e / sig[i]
+        rho, w, c = _weight_curvature(u, kid, kp)
+        rho_sum += rho
+        rn = np.empty(3)  # Rᵀn/σ
+        for a in range(3):
+            rn[a] = (R[0, a] * nrm[i, 0] + R[1, a] * nrm[i, 1] + R[2, a] * nrm[i, 2]) / sig[i]
+        J[0] = Xp[1] * rn[2] - Xp[2] * rn[1]  # J_ξ = [X' × Rᵀn, Rᵀn]/σ
+        J[1] = Xp[2] * rn[0] - Xp[0] * rn[2]
+        J[2] = Xp[0] * rn[1] - Xp[1] * rn[0]
+        J[3], J[4], J[5] = rn[0], rn[1], rn[2]
+        if d > 0.0:
+            tn = np.empty(3)  # R_τᵀn/σ = R_δᵀ Rᵀn/σ
+            for a in range(3):
+                tn[a] = Rd[0, a] * rn[0] + Rd[1, a] * rn[1] + Rd[2, a] * rn[2]
+            # J_τ = [X × R_τᵀn, R_τᵀn]/σ at the pose of time τ; du/dϖ_k = (δ − acc) J_τ, du/dϖ_{k+1} = acc J_τ
+            # (dExp(ξ) ≈ Exp(ξ)·Exp(dξ): the right Jacobian of ξ, |ξ| ≈ δ|ϖ| ≪ 1, taken as I)
+            jt0 = X[i, 1] * tn[2] - X[i, 2] * tn[1]
+            jt1 = X[i, 2] * tn[0] - X[i, 0] * tn[2]
+            jt2 = X[i, 0] * tn[1] - X[i, 1] * tn[0]
+            c0, c1 = d - acc, acc
+            J[6], J[7], J[8], J[9], J[10], J[11] = c0 * jt0, c0 * jt1, c0 * jt2, c0 * tn[0], c0 * tn[1], c0 * tn[2]
+            J[12], J[13], J[14], J[15], J[16], J[17] = c1 * jt0, c1 * jt1, c1 * jt2, c1 * tn[0], c1 * tn[1], c1 * tn[2]
+        else:
+            for a in range(6, 18):
+                J[a] = 0.0
+        m = 18 if use_next else 12
+        wu = w * u  # ρ'(u) = w u
+        for a in range(m):
+            g[a] += wu * J[a]  # ∇ = Σ ρ'(u) J
+            ca = c * J[a]
+            for b in range(a, m):
+                H[a, b] += ca * J[b]  # H = Σ ρ″(u) J Jᵀ (upper triangle)
+    for a in range(18):
+        for b in range(a):
+            H[a, b] = H[b, a]
+    return rho_sum
+
+
+def se3_exp(xi: np.ndarray) -> np.ndarray:
+    """(4, 4) ``Exp(ξ)`` of ``ξ = [ω, v]`` (rad, m), as ``gtsam.Pose3.Expmap`` (compiled; for tests)."""
+    R, t = np.empty((3, 3)), np.empty(3)
+    _exp_into(np.ascontiguousarray(xi, dtype=float), R, t)
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = R, t
+    return M
+
+
+def compensate_points(
+    points: np.ndarray,
+    times: np.ndarray,
+    bounds: np.ndarray,
+    frame_times: np.ndarray,
+    w0: np.ndarray,
+    w1: np.ndarray,
+    have: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Body points of timed planes moved to their frame time along the twist (module docstring).
+
+    Parameters
+    ----------
+    points : (P, 3) body-frame marker points (m), frame after frame
+    times : (P,) plane times (s), ``t_k ≤ τ < t_{k+1}``
+    bounds : (F + 1,) frame ``k``'s planes are rows ``bounds[k]:bounds[k + 1]``
+    frame_times : (F,) s
+    w0, w1 : (F, 6) body twists ``[ω, v]`` (rad/s, m/s) at frame ``k`` and at frame ``k + 1``
+    have : (F,) bool, frame ``k`` has a twist (else its planes are returned unchanged)
+
+    Returns
+    -------
+    points : (P, 3) ``X' = Exp(ξ(δ))·X`` for the timed planes of frames with a twist, else ``X``
+    times : (P,) the frame time for those planes, else the plane's own time
+    """
+    out_p = np.empty((points.shape[0], 3))
+    out_t = np.empty(points.shape[0])
+    _compensate(
+        np.ascontiguousarray(points, float), np.ascontiguousarray(times, float), np.ascontiguousarray(bounds, np.int64),
+        np.ascontiguousarray(frame_times, float), np.ascontiguousarray(w0, float), np.ascontiguousarray(w1, float),
+        np.ascontiguousarray(have, np.bool_), STROBE_TOL_S, out_p, out_t,
+    )  # fmt: skip
+    return out_p, out_t
+
+
+def compensated_frame(fp: FramePlanes, twist: np.ndarray) -> FramePlanes:
+    """Frame ``fp`` with its timed planes moved to the frame time at the constant body twist ``twist`` (6,)
+    (the fixed-lag smoother's prediction); ``fp`` itself when none is timed."""
+    if not fp.strobed:
+        return fp
+    w = np.asarray(twist, float).reshape(1, 6)
+    pts, tms = compensate_points(fp.points, fp.times, np.array([0, fp.n]), np.array([fp.time]), w, w, np.ones(1, bool))
+    return FramePlanes(fp.frame, fp.time, fp.normals, fp.offsets, pts, fp.sigmas, fp.cameras, fp.markers, tms)
+
+
+def compensated_frames(frames: BodyFrames, w0: np.ndarray, w1: np.ndarray, have: np.ndarray) -> BodyFrames:
+    """A copy of ``frames`` whose timed planes are moved to their frame times (:func:`compensate_points`)."""
+    planes = frames.all_planes()
+    pts, tms = compensate_points(planes.points, planes.times, frames.bounds, frames.frame_times, w0, w1, have)
+    out = copy.copy(frames)
+    out._points, out._times = pts, tms  # (BodyFrames.with_planes edits its copies the same way)
+    return out
+
+
+def start_twists(init: InitPass, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 6) twists of the per-frame starts (mean of the one-sided finite differences between fixed
+    neighbours, as :mod:`graphmocap.engine.strobe_start`) and (F,) bool where there is one."""
+    n = len(init.inits)
+    w = np.zeros((n, 6))
+    have = np.zeros(n, bool)
+    fd = np.full((n, 6), np.nan)  # fd[k]: Log(T_k⁻¹ T_{k+1}) / Δt between fixed, unjumped neighbours
+    for k in range(n - 1):
+        if init.ok[k] and init.ok[k + 1] and not init.jumps[k + 1]:
+            fd[k] = gtsam.Pose3.Logmap(init.inits[k].between(init.inits[k + 1])) / (times[k + 1] - times[k])
+    for k in range(n):
+        rates = [r for r in (fd[k - 1] if k > 0 else None, fd[k]) if r is not None and np.isfinite(r).all()]
+        if rates:
+            w[k] = np.mean(rates, axis=0)
+            have[k] = True
+    return w, have
+
+
+def solution_twists(values: gtsam.Values, first: int, last: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(F, 6) ``w0`` = ``V(k)``, (F, 6) ``w1`` = ``V(k + 1)`` (``V(k)`` at ``last``) of a solution, and (F,) have."""
+    w0 = np.zeros((n, 6))
+    have = np.zeros(n, bool)
+    for k in range(first, last + 1):
+        w0[k] = values.atVector(V(k))
+        have[k] = True
+    w1 = w0.copy()
+    w1[first:last] = w0[first + 1 : last + 1]
+    return w0, w1, have
+
+
+def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig, compiled_run: bool = True):
+    """The batch's start with the timed planes composed: ``(frames', init')``, the timed planes moved along the
+    twists of ``init``'s starts and every frame started again (all ordinary frames now: the compiled start,
+    compressed factors). ``(frames, init)`` unchanged when no frame has a timed plane."""
+    from graphmocap.engine.init import init_pass  # (init imports compress, as this module does)
+    from graphmocap.engine.output import strobed_frames
+
+    timed = strobed_frames(frames)
+    if not timed.any():
+        return frames, init
+    w, have = start_twists(init, frames.frame_times)
+    have &= timed
+    if not have.any():
+        return frames, init
+    fc = compensated_frames(frames, w, w, have)
+    init = init_pass(fc, cfg, compiled_run=compiled_run)
+    compressed = list(init.compressed) if init.compressed is not None else None
+    for k in np.flatnonzero(have) if compressed is not None else ():
+        comp = compressed[int(k)]
+        if comp is not None:  # the timed planes' Gaussian on X(k), V(k) at the frame's composed optimum
+            compressed[int(k)] = replace(comp, factor=timed_factor(int(k), frames[int(k)], comp.pose, w[k], cfg))
+    return fc, replace(init, compressed=compressed)
+
+
+def reform(
+    frames: BodyFrames, init: InitPass, values: gtsam.Values, first: int, last: int, cfg: SmootherConfig
+) -> tuple[BodyFrames, InitPass]:
+    """Re-form the timed frames' compressed priors at a solution ``values``: the timed planes of ``frames``
+    moved along the solution's twists, each timed frame compressed again
+    from its solved pose. A frame that no longer qualifies keeps its stacked factor (on the moved planes)."""
+    from graphmocap.engine.output import strobed_frames
+
+    n = frames.n_frames
+    timed = strobed_frames(frames)
+    w0, w1_of, have = solution_twists(values, first, last, n)
+    have &= timed
+    fc2 = compensated_frames(frames, w0, w1_of, have)
+    fs = frame_start_for(cfg)
+    inits = list(init.inits)
+    compressed = list(init.compressed) if init.compressed is not None else [None] * n
+    for k in np.flatnonzero(have & init.ok):
+        k = int(k)
+        pose = values.atPose3(X(k))
+        comp = compress_from(X(k), fs, fc2[k], pose, cfg)
+        if comp is not None:  # on X(k), V(k), V(k + 1): the twist's change over the frame as the graph has it
+            w1 = w1_of[k] if k < last else None
+            dt = frames.frame_times[k + 1] - frames.frame_times[k] if k < last else 1.0
+            comp = replace(comp, factor=timed_factor(k, frames[k], comp.pose, w0[k], cfg, w1, dt))
+        compressed[k] = comp
+        inits[k] = comp.pose if comp is not None else pose
+    return fc2, replace(init, inits=inits, compressed=compressed)
+
+
+def timed_factor(
+    k: int,
+    fp: FramePlanes,
+    pose: gtsam.Pose3,
+    w0: np.ndarray,
+    cfg: SmootherConfig,
+    w1: np.ndarray | None = None,
+    dt_frame: float = 1.0,
+) -> gtsam.LinearContainerFactor:
+    """Frame ``k``'s planes ``fp`` (with their own times) as ONE Gaussian factor on ``X(k), V(k)`` (and
+    ``V(k + 1)`` with ``w1``), formed at the linearisation point ``X(k) = pose``, ``V(k) = w0`` (``V(k + 1) = w1``).
+
+    The second-order model of the robust cost (:func:`_timed_system`) as a ``gtsam.HessianFactor``
+    (``½ δᵀHδ + ∇ᵀδ + Σρ``) inside ``gtsam.LinearContainerFactor``, which shifts it to first order when the
+    states move from that point (GTSAM's own code: nothing calls back into Python). ``pose`` should be the
+    frame's robust optimum on its composed planes, where ``H``'s pose block is the compressed prior's ``H``.
+
+    Parameters
+    ----------
+    k : frame index
+    fp : the frame's planes, times ``t_k ≤ τ < t_{k+1}``
+    pose : body → world at ``t_k``
+    w0, w1 : (6,) body twists ``[ω, v]`` (rad/s, m/s) at frames ``k`` and ``k + 1``
+    cfg : the smoother's kernel
+    dt_frame : ``t_{k+1} − t_k`` (s), with ``w1``
+    """
+    use_next = w1 is not None
+    M = pose.matrix()
+    H = np.empty((18, 18))
+    g = np.empty(18)
+    w0 = np.ascontiguousarray(w0, float)
+    w1c = np.ascontiguousarray(w1 if use_next else w0, float)
+    rho = _timed_system(
+        fp.normals, fp.offsets, fp.points, fp.sigmas, fp.times - fp.time, np.ascontiguousarray(M[:3, :3]),
+        np.ascontiguousarray(M[:3, 3]), w0, w1c, float(dt_frame), use_next, KERNEL_IDS[cfg.kernel],
+        float(cfg.kernel_param), H, g,
+    )  # fmt: skip
+    lin = gtsam.Values()
+    lin.insert(X(k), pose)
+    lin.insert(V(k), w0)
+    # HessianFactor error: ½ δᵀGδ − δᵀg_hf + ½f, so g_hf = −∇ and f = 2Σρ
+    if use_next:
+        lin.insert(V(k + 1), w1c)
+        hf = gtsam.HessianFactor(
+            X(k), V(k), V(k + 1), H[:6, :6], H[:6, 6:12], H[:6, 12:], -g[:6], H[6:12, 6:12], H[6:12, 12:],
+            -g[6:12], H[12:, 12:], -g[12:], 2.0 * rho,
+        )  # fmt: skip
+    else:
+        hf = gtsam.HessianFactor(X(k), V(k), H[:6, :6], H[:6, 6:12], -g[:6], H[6:12, 6:12], -g[6:12], 2.0 * rho)
+    return gtsam.LinearContainerFactor(hf, lin)
