@@ -427,12 +427,12 @@ def solve_body(
     ip = init_pass(raw, cfg, compiled_run=whole_take_passes)
     cfg_b = resolve_q(cfg, raw.frame_times, ip.poses(), ip.ok)
     frames, ip, scale = rescaled(raw, cfg, ip)
-    if cfg.strobe_interpolation:
+    if cfg.strobe_interpolation and not compressed_timing(cfg):
         ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # strobed frames start on their own timing
     timed = frames  # (the planes with their own times; ``frames`` below: as the graph holds them)
     if compressed_timing(cfg):
         # timed planes moved to their frame times along the starts' twists: compressed frames (engine/timed.py)
-        frames, ip = timed_start(timed, ip, cfg, whole_take_passes)
+        frames, ip = timed_start(timed, ip, cfg)
     t1 = _time.perf_counter()
     problem = build_batch_problem(frames, cfg_b, ip)
     t2 = _time.perf_counter()

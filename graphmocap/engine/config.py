@@ -175,6 +175,11 @@ class SmootherConfig:
                 raise ValueError(f"solver setting {name} must be positive, got {v}")
 
     @property
+    def timed_compressed(self) -> bool:
+        """Timed planes take the compressed path (``timed_planes: compressed``, interpolation and compression on)."""
+        return bool(self.strobe_interpolation and self.compressed_factors and self.timed_planes == "compressed")
+
+    @property
     def q_is_auto(self) -> bool:
         """Either PSD is still ``auto`` (to be estimated from the take)."""
         return isinstance(self.q_rotation, str) or isinstance(self.q_translation, str)

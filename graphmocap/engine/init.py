@@ -16,7 +16,7 @@ import numpy as np
 
 from graphmocap.engine.compress import Compressed, compress_from, fast_start, frame_start_for
 from graphmocap.engine.config import SmootherConfig
-from graphmocap.engine.frames import BodyFrames, FramePlanes
+from graphmocap.engine.frames import STROBE_TOL_S, BodyFrames, FramePlanes
 from graphmocap.engine.gaps import bridge_gap, fix_rates
 from graphmocap.engine.graph import X, pose3, predict
 from graphmocap.engine.output import pose_rows, strobed_frames
@@ -322,11 +322,16 @@ def _start_run_for(frames: BodyFrames, cfg: SmootherConfig, fs) -> RunState | No
         return None
     planes, bounds = frames.all_planes(), frames.bounds
     times = np.asarray(frames.frame_times, float)
-    # frames the compiled start takes (as fast_start: enough planes, none measured after the frame time)
-    eligible = (np.diff(bounds) >= cfg.min_planes) & ~strobed_frames(frames)
+    # frames the compiled start takes (as fast_start: enough planes, none measured after the frame time;
+    # timed planes composed onto the frame time: those too, engine/timed.py)
+    timed = cfg.timed_compressed and bool(strobed_frames(frames).any())
+    eligible = np.diff(bounds) >= cfg.min_planes
+    if not timed:
+        eligible &= ~strobed_frames(frames)
     return RunState(
         planes.normals, planes.offsets, planes.points, planes.sigmas, bounds, times, eligible, fs,
         cfg.jump_m, cfg.jump_rad, cfg.compress_min_planes, cfg.compress_min_inliers, MAX_INFORMATION_COND,
+        planes.times if timed else None, STROBE_TOL_S,
     )  # fmt: skip
 
 

@@ -66,7 +66,7 @@ TIMED_REFORMS = 1
 
 def compressed_timing(cfg: SmootherConfig) -> bool:
     """Timed planes take the compressed path under ``cfg`` (interpolation on, compressed factors on)."""
-    return bool(cfg.strobe_interpolation and cfg.compressed_factors and cfg.timed_planes == "compressed")
+    return cfg.timed_compressed
 
 
 @njit(cache=True)
@@ -79,17 +79,20 @@ def _exp_into(xi, R, t):
         a, b, c = 1.0 - th2 / 6.0, 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
     else:
         a, b, c = math.sin(th) / th, (1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th)
-    W = np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]])
-    W2 = W @ W
+    # W = [ω]×, W² = ωωᵀ − θ² I
+    W = ((0.0, -wz, wy), (wz, 0.0, -wx), (-wy, wx, 0.0))
+    w = (wx, wy, wz)
     for i in range(3):
         for j in range(3):
             eye = 1.0 if i == j else 0.0
-            R[i, j] = eye + a * W[i, j] + b * W2[i, j]  # R = I + A W + B W²
+            W2 = w[i] * w[j] - th2 * eye
+            R[i, j] = eye + a * W[i][j] + b * W2  # R = I + A W + B W²
     for i in range(3):
         s = 0.0
         for j in range(3):
             eye = 1.0 if i == j else 0.0
-            s += (eye + b * W[i, j] + c * W2[i, j]) * xi[3 + j]  # t = (I + B W + C W²) v
+            W2 = w[i] * w[j] - th2 * eye
+            s += (eye + b * W[i][j] + c * W2) * xi[3 + j]  # t = (I + B W + C W²) v
         t[i] = s
 
 
@@ -132,6 +135,10 @@ def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, 
     td = np.empty(3)
     xi = np.empty(6)
     J = np.zeros(18)
+    Xp = np.empty(3)
+    rn = np.empty(3)
+    tn = np.empty(3)
+    m = 18 if use_next else 12
     rho_sum = 0.0
     for a in range(18):
         g[a] = 0.0
@@ -143,7 +150,6 @@ def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, 
         for a in range(6):
             xi[a] = d * w0[a] + acc * (w1[a] - w0[a])  # ξ(δ) = δ ϖ_k + δ²/(2Δt)(ϖ_{k+1} − ϖ_k)
         _exp_into(xi, Rd, td)
-        Xp = np.empty(3)
         for a in range(3):  # X' = Exp(ξ)·X
             Xp[a] = Rd[a, 0] * X[i, 0] + Rd[a, 1] * X[i, 1] + Rd[a, 2] * X[i, 2] + td[a]
         e = -off[i]
@@ -152,16 +158,14 @@ def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, 
         u = e / sig[i]
         rho, w, c = _weight_curvature(u, kid, kp)
         rho_sum += rho
-        rn = np.empty(3)  # Rᵀn/σ
-        for a in range(3):
+        for a in range(3):  # Rᵀn/σ
             rn[a] = (R[0, a] * nrm[i, 0] + R[1, a] * nrm[i, 1] + R[2, a] * nrm[i, 2]) / sig[i]
         J[0] = Xp[1] * rn[2] - Xp[2] * rn[1]  # J_ξ = [X' × Rᵀn, Rᵀn]/σ
         J[1] = Xp[2] * rn[0] - Xp[0] * rn[2]
         J[2] = Xp[0] * rn[1] - Xp[1] * rn[0]
         J[3], J[4], J[5] = rn[0], rn[1], rn[2]
         if d > 0.0:
-            tn = np.empty(3)  # R_τᵀn/σ = R_δᵀ Rᵀn/σ
-            for a in range(3):
+            for a in range(3):  # R_τᵀn/σ = R_δᵀ Rᵀn/σ
                 tn[a] = Rd[0, a] * rn[0] + Rd[1, a] * rn[1] + Rd[2, a] * rn[2]
             # J_τ = [X × R_τᵀn, R_τᵀn]/σ at the pose of time τ; du/dϖ_k = (δ − acc) J_τ, du/dϖ_{k+1} = acc J_τ
             # (dExp(ξ) ≈ Exp(ξ)·Exp(dξ): the right Jacobian of ξ, |ξ| ≈ δ|ϖ| ≪ 1, taken as I)
@@ -174,7 +178,6 @@ def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, 
         else:
             for a in range(6, 18):
                 J[a] = 0.0
-        m = 18 if use_next else 12
         wu = w * u  # ρ'(u) = w u
         for a in range(m):
             g[a] += wu * J[a]  # ∇ = Σ ρ'(u) J
@@ -280,57 +283,63 @@ def solution_twists(values: gtsam.Values, first: int, last: int, n: int) -> tupl
     return w0, w1, have
 
 
-def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig, compiled_run: bool = True):
-    """The batch's start with the timed planes composed: ``(frames', init')``, the timed planes moved along the
-    twists of ``init``'s starts and every frame started again (all ordinary frames now: the compiled start,
-    compressed factors). ``(frames, init)`` unchanged when no frame has a timed plane."""
-    from graphmocap.engine.init import init_pass  # (init imports compress, as this module does)
-    from graphmocap.engine.output import strobed_frames
+def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tuple[BodyFrames, InitPass]:
+    """The batch's start with the timed planes composed: ``(frames', init')``, the timed planes of ``frames``
+    moved along the twists of ``init``'s starts (:func:`start_twists`) and every timed frame's compressed
+    factor replaced by the Gaussian of its timed planes on ``X(k), V(k)`` there (:func:`timed_factor`; a
+    timed frame the compiled start left to the general path is compressed from its start if it qualifies).
+    ``(frames, init)`` unchanged when no frame has a timed plane or compression is off."""
+    from graphmocap.engine.output import strobed_frames  # (output imports graph; init imports output)
 
     timed = strobed_frames(frames)
-    if not timed.any():
+    if not timed.any() or init.compressed is None:
         return frames, init
     w, have = start_twists(init, frames.frame_times)
     have &= timed
-    if not have.any():
-        return frames, init
     fc = compensated_frames(frames, w, w, have)
-    init = init_pass(fc, cfg, compiled_run=compiled_run)
-    compressed = list(init.compressed) if init.compressed is not None else None
-    for k in np.flatnonzero(have) if compressed is not None else ():
-        comp = compressed[int(k)]
-        if comp is not None:  # the timed planes' Gaussian on X(k), V(k) at the frame's composed optimum
-            compressed[int(k)] = replace(comp, factor=timed_factor(int(k), frames[int(k)], comp.pose, w[k], cfg))
-    return fc, replace(init, compressed=compressed)
+    fs = frame_start_for(cfg)
+    compressed = list(init.compressed)
+    inits = list(init.inits)
+    for k in np.flatnonzero(have & init.ok):
+        k = int(k)
+        comp = compressed[k]
+        if comp is None:
+            comp = compress_from(X(k), fs, fc[k], inits[k], cfg)
+            if comp is None:
+                continue  # (keeps a stacked factor on its composed planes)
+            inits[k] = comp.pose
+        compressed[k] = replace(comp, factor=timed_factor(k, frames[k], comp.pose, w[k], cfg))
+    return fc, replace(init, inits=inits, compressed=compressed)
 
 
 def reform(
     frames: BodyFrames, init: InitPass, values: gtsam.Values, first: int, last: int, cfg: SmootherConfig
 ) -> tuple[BodyFrames, InitPass]:
-    """Re-form the timed frames' compressed priors at a solution ``values``: the timed planes of ``frames``
-    moved along the solution's twists, each timed frame compressed again
-    from its solved pose. A frame that no longer qualifies keeps its stacked factor (on the moved planes)."""
+    """Re-form the timed frames' Gaussians at a solution ``values``: the timed planes of ``frames`` moved along
+    the solution's twists, and each timed frame's factor formed at its solved state, on ``X(k), V(k),
+    V(k + 1)`` (the twist's change over the frame as the graph has it; ``X(k), V(k)`` at ``last``)."""
     from graphmocap.engine.output import strobed_frames
 
     n = frames.n_frames
-    timed = strobed_frames(frames)
-    w0, w1_of, have = solution_twists(values, first, last, n)
-    have &= timed
-    fc2 = compensated_frames(frames, w0, w1_of, have)
-    fs = frame_start_for(cfg)
+    w0, w1, have = solution_twists(values, first, last, n)
+    have &= strobed_frames(frames)
+    fc = compensated_frames(frames, w0, w1, have)
     inits = list(init.inits)
     compressed = list(init.compressed) if init.compressed is not None else [None] * n
-    for k in np.flatnonzero(have & init.ok):
+    times = frames.frame_times
+    for k in np.flatnonzero(have):
         k = int(k)
+        comp = compressed[k]
+        if comp is None:
+            continue
         pose = values.atPose3(X(k))
-        comp = compress_from(X(k), fs, fc2[k], pose, cfg)
-        if comp is not None:  # on X(k), V(k), V(k + 1): the twist's change over the frame as the graph has it
-            w1 = w1_of[k] if k < last else None
-            dt = frames.frame_times[k + 1] - frames.frame_times[k] if k < last else 1.0
-            comp = replace(comp, factor=timed_factor(k, frames[k], comp.pose, w0[k], cfg, w1, dt))
-        compressed[k] = comp
-        inits[k] = comp.pose if comp is not None else pose
-    return fc2, replace(init, inits=inits, compressed=compressed)
+        nxt = k < last
+        factor = timed_factor(
+            k, frames[k], pose, w0[k], cfg, w1[k] if nxt else None, times[k + 1] - times[k] if nxt else 1.0
+        )
+        compressed[k] = replace(comp, factor=factor, pose=pose)
+        inits[k] = pose
+    return fc, replace(init, inits=inits, compressed=compressed)
 
 
 def timed_factor(

@@ -15,7 +15,7 @@ A scenario YAML (paths relative to the configs root, see :func:`graphmocap.io.co
     wrong_id_rate: 0.0
     wrong_id_scope: any                  # any | same_body | other_body
     dropouts: {bursts: 4, length_s: [0.05, 0.2], max_planes: [0, 3, 5, 1]}
-    strobe: false
+    strobe: false                        # true (marker j at t + j·Δt/M) | irregular (every plane its own time)
     occlusion: {facing: {normals: z, max_angle_deg: 80}, spans: {per_marker_per_s: 0.1, length_s: [0.05, 0.3]}}
     motion:
       type: synthetic                    # or c3d
@@ -150,8 +150,8 @@ def load_scenario(path: str | Path) -> dict:
     _num(f"{_at(w, sc, 'wrong_id_rate')}: wrong_id_rate", out["wrong_id_rate"], lo=0, hi=1)
     if out["wrong_id_scope"] not in ("any", "same_body", "other_body"):
         raise ScenarioError(f"{_at(w, sc, 'wrong_id_scope')}: wrong_id_scope must be any, same_body or other_body")
-    if not isinstance(out["strobe"], bool):
-        raise ScenarioError(f"{_at(w, sc, 'strobe')}: strobe must be true or false")
+    if not isinstance(out["strobe"], bool) and out["strobe"] != "irregular":
+        raise ScenarioError(f"{_at(w, sc, 'strobe')}: strobe must be true, false or irregular")
     if out["dropouts"] is not None:
         if not isinstance(out["dropouts"], dict):
             raise ScenarioError(f"{_at(w, sc, 'dropouts')}: dropouts must be a mapping")

@@ -25,6 +25,11 @@ __all__ = ["se3_compose_exp", "se3_log_between", "start_run", "RunState", "S_TIM
 
 #: float slots of the run's state vector (besides the pose and the twist)
 S_TIME, S_OK, S_COUNT = range(3)
+#: Timed planes: the twist they are moved along is the finite-difference twist smoothed as
+#: ``c ← β c + (1 − β) ξ``. Unsmoothed, the recursion is unstable: an error in the twist moves the composed
+#: frame's pose by ~−0.7 Δt times it, which the next finite difference turns into a larger, opposite twist
+#: error (measured on ``strobed_24``: rotation errors growing 1.3× per frame, alternating in sign).
+TIMED_TWIST_SMOOTHING = 0.75
 
 
 @njit(cache=True)
@@ -102,7 +107,7 @@ def se3_log_between(R0, t0, R1, t1, xi):
 def start_run(
     nrm, off, X, sig, bounds, times, eligible, k_begin, R_prev, t_prev, twist, state, ip, fpar, kid, k, reject_k,
     jump_m, jump_rad, min_inl_planes, min_inl_frac, max_cond,
-    out_R, out_t, out_H, out_iter, out_jump, out_comp,
+    out_R, out_t, out_H, out_iter, out_jump, out_comp, ptimes, timed, tol, Xc, out_tw,
 ):  # fmt: skip
     """Compiled starts of frames ``k_begin, k_begin + 1, …`` until one needs the general path.
 
@@ -124,6 +129,10 @@ def start_run(
     least-squares solution), ``out_H`` the robust information, ``out_iter`` Newton iterations,
     ``out_jump`` the body jumped, ``out_comp`` the frame qualifies for its compressed factor.
 
+    ``timed`` (with ``ptimes`` (P,) the planes' own times, s): a plane measured ``δ = τ − t > tol`` after its
+    frame time is moved to the frame time along the smoothed twist first (:data:`TIMED_TWIST_SMOOTHING`),
+    ``X' = Exp(δ c)·X`` into ``Xc`` (P, 3), and ``out_tw`` (F, 6) keeps ``c`` (``graphmocap.engine.timed``).
+
     Returns
     -------
     The first frame not handled (``F`` when the run reached the end); frames before it are fixed.
@@ -135,6 +144,12 @@ def start_run(
     R_ls = np.empty((3, 3))
     t_ls = np.empty(3)
     f = np.zeros(6)
+    eye = np.eye(3)
+    zero = np.zeros(3)
+    Rd = np.empty((3, 3))
+    td = np.empty(3)
+    ctw = twist.copy()  # (timed: the twist the timed planes are moved along)
+    beta = TIMED_TWIST_SMOOTHING
     for kf in range(k_begin, F):
         if not eligible[kf]:
             return kf
@@ -143,8 +158,24 @@ def start_run(
             xi[p] = twist[p] * dt
         se3_compose_exp(R_prev, t_prev, xi, R_pred, t_pred)  # prediction T·Exp(Δt ξ)
         a, b = bounds[kf], bounds[kf + 1]
+        Xf = X[a:b]
+        if timed:
+            for p in range(6):
+                out_tw[kf, p] = ctw[p]
+            for i in range(a, b):
+                d = ptimes[i] - times[kf]
+                if d > tol:
+                    for p in range(6):
+                        xi[p] = ctw[p] * d
+                    se3_compose_exp(eye, zero, xi, Rd, td)  # Exp(δ ξ)
+                    for c in range(3):  # X' = Exp(δ ξ)·X
+                        Xc[i, c] = Rd[c, 0] * X[i, 0] + Rd[c, 1] * X[i, 1] + Rd[c, 2] * X[i, 2] + td[c]
+                else:
+                    for c in range(3):
+                        Xc[i, c] = X[i, c]
+            Xf = Xc[a:b]
         code, iters = frame_start(
-            nrm[a:b], off[a:b], X[a:b], sig[a:b], R_pred, t_pred, ip, fpar, kid, k, reject_k,
+            nrm[a:b], off[a:b], Xf, sig[a:b], R_pred, t_pred, ip, fpar, kid, k, reject_k,
             R_ls, t_ls, out_R[kf], out_t[kf], out_H[kf], f,
         )  # fmt: skip
         if code != OK:
@@ -162,6 +193,9 @@ def start_run(
                 twist[p] = xi[p] / (times[kf] - state[S_TIME])
         elif jump:
             twist[:] = 0.0
+        if timed:
+            for p in range(6):
+                ctw[p] = twist[p] if jump else beta * ctw[p] + (1.0 - beta) * twist[p]  # c ← β c + (1 − β) ξ
         R_prev[:, :] = out_R[kf]
         t_prev[:] = out_t[kf]
         state[S_TIME] = times[kf]
@@ -186,7 +220,8 @@ class RunState:
     """
 
     def __init__(self, normals, offsets, points, sigmas, bounds, times, eligible, fs: FrameStart,
-                 jump_m, jump_rad, min_inl_planes, min_inl_frac, max_cond) -> None:  # fmt: skip
+                 jump_m, jump_rad, min_inl_planes, min_inl_frac, max_cond, plane_times=None,
+                 tol: float = 1e-9) -> None:  # fmt: skip
         c = np.ascontiguousarray
         self.planes = (c(normals, float), c(offsets, float), c(points, float), c(sigmas, float))
         self.bounds = c(bounds, np.int64)
@@ -205,6 +240,13 @@ class RunState:
         self.t_prev = np.empty(3)
         self.twist = np.zeros(6)
         self.state = np.zeros(3)
+        # timed planes (``plane_times`` given): composed onto the frame time, points in ``Xc``, twists in ``tw``
+        self.timed = plane_times is not None
+        P = self.planes[1].shape[0]
+        self.ptimes = c(plane_times, float) if self.timed else np.zeros(0)
+        self.tol = float(tol)
+        self.Xc = np.zeros((P, 3)) if self.timed else np.zeros((0, 3))
+        self.tw = np.zeros((F, 6)) if self.timed else np.zeros((0, 6))
 
     def run(self, k_begin: int, R_prev, t_prev, twist, t_time: float, ok_prev: bool) -> int:
         """:func:`start_run` from frame ``k_begin`` with the recursion's state; returns the first frame not handled.
@@ -220,6 +262,7 @@ class RunState:
             start_run(
                 *self.planes, self.bounds, self.times, self.eligible, int(k_begin), self.R_prev, self.t_prev,
                 self.twist, self.state, fs.ip, fs.fp, fs.kid, fs.k, fs.reject_k, *self.params,
-                self.R, self.t, self.H, self.iterations, self.jump, self.compressed,
+                self.R, self.t, self.H, self.iterations, self.jump, self.compressed, self.ptimes, self.timed,
+                self.tol, self.Xc, self.tw,
             )
         )  # fmt: skip

@@ -81,7 +81,9 @@ def simulate(
           still carry usable weights)
         - ``wrong_id_rate`` (fraction of rows), ``wrong_id_scope``: ``any`` | ``same_body`` | ``other_body``
         - ``dropouts``: ``{bursts, length_s (s or [lo, hi]), max_planes (int or list), margin_s}``
-        - ``strobe`` (bool): marker ``j`` of ``M`` (across all bodies) is measured at ``t + j·Δt/M``
+        - ``strobe`` (bool): marker ``j`` of ``M`` (across all bodies) is measured at ``t + j·Δt/M``;
+          ``"irregular"``: every plane (frame, marker, camera) at its own time ``t + U[0, Δt)`` (as Lighthouse
+          sweep hits are), so within a frame the plane times are in no particular order
         - ``occlusion``: ``{facing: {normals: radial|z|..., max_angle_deg},
           spans: {per_marker_per_s, length_s: [lo, hi], camera_fraction}}``
         - ``label_swaps``: ``[{frame, a, b}]`` with marker IDs: in that frame the planes of ``a`` and
@@ -134,8 +136,12 @@ def simulate(
     body_of_col = np.concatenate([np.full(b.n_markers, k) for k, b in enumerate(bodies)])
     n_cols = len(ids)
     frame_times = start_time + np.arange(n_frames) / rate
-    strobe = bool(spec.get("strobe", False))
+    irregular = spec.get("strobe", False) == "irregular"
+    strobe = bool(spec.get("strobe", False)) and not irregular
     offsets = np.arange(n_cols) / (n_cols * rate) if strobe else np.zeros(n_cols)  # t_j = t + j·Δt/M
+    # irregular: plane (f, marker, camera) measured at t_f + U[0, Δt) (drawn only then: other takes keep their stream)
+    irr = rng.uniform(0.0, 1.0 / rate, (n_frames, n_cols, n_cams)) if irregular else None
+    P_cam = np.empty((n_frames, n_cols, n_cams, 3)) if irregular else None  # marker positions per camera
 
     truth: dict[str, np.ndarray] = {}
     P = np.empty((n_frames, n_cols, 3))  # marker world positions at their measuring times
@@ -151,6 +157,9 @@ def simulate(
                 t_j, R_j = t_f, R_f
             P[:, col] = np.einsum("fab,b->fa", R_j, b.points[j]) + t_j  # p = R X + t
             Rcol[:, col] = R_j
+            for ci in range(n_cams if irregular else 0):
+                t_c, R_c = mot.poses(frame_times + irr[:, col, ci])
+                P_cam[:, col, ci] = np.einsum("fab,b->fa", R_c, b.points[j]) + t_c  # p = R(τ) X + t(τ)
             col += 1
 
     # --- per-marker visibility independent of the camera: recorded gaps
@@ -195,10 +204,11 @@ def simulate(
     U = np.empty((n_frames, n_cols, n_cams))
     VIS = np.empty((n_frames, n_cols, n_cams), bool)
     for ci, cam in enumerate(cams):
-        u, vis = cam.reading_of(flat_P)
+        P_c = flat_P if P_cam is None else np.ascontiguousarray(P_cam[:, :, ci]).reshape(-1, 3)
+        u, vis = cam.reading_of(P_c)
         vis &= vis_marker.reshape(-1)
         if normals_w is not None:
-            vis &= facing_visible(flat_P, normals_w.reshape(-1, 3), cam.position, max_angle)
+            vis &= facing_visible(P_c, normals_w.reshape(-1, 3), cam.position, max_angle)
         if hidden is not None:
             vis &= ~hidden[ci].reshape(-1)
         U[:, :, ci] = u.reshape(n_frames, n_cols)
@@ -251,12 +261,12 @@ def simulate(
     sigma = np.empty(n_rows)
     by_cam = np.argsort(ci_of, kind="stable")
     bounds = np.searchsorted(ci_of[by_cam], np.arange(n_cams + 1))
-    pts = P[frame, col_of]
+    pts = P[frame, col_of] if P_cam is None else P_cam[frame, col_of, ci_of]
     for ci, cam in enumerate(cams):
         rows = by_cam[bounds[ci] : bounds[ci + 1]]
         normal[rows], offset[rows] = cam.plane_of(u_noisy[rows])
         sigma[rows] = cam.plane_sigma(pts[rows], None if sigma_px is None else float(sigma_px))
-    time = frame_times[frame] + offsets[col_of]
+    time = frame_times[frame] + (offsets[col_of] if irr is None else irr[frame, col_of, ci_of])
     true_marker = ids[col_of]
     reported = true_marker.copy()
 
@@ -321,7 +331,7 @@ def simulate(
         "occlusion_spans": span_list,
         "planes_per_frame": planes_per_frame,
         "markers_per_frame": markers_per_frame,
-        "strobe": strobe,
+        "strobe": "irregular" if irregular else strobe,
         "strobe_offsets_s": [[int(i), float(o)] for i, o in zip(ids, offsets, strict=True)],
     }
     return Take(
