@@ -121,7 +121,8 @@ def test_strobed_planes_are_tested_where_the_graph_puts_them() -> None:
     take = _take(150, seed=25, strobe=True)
     frames = BodyFrames(take, take.bodies[0])
     assert strobed_frames(frames).mean() > 0.9  # (the take is what it claims)
-    solve = solve_body(frames, SmootherConfig(covariance=False))
+    # (the exact path; the composed one: tests/test_timed_planes.py)
+    solve = solve_body(frames, SmootherConfig(covariance=False, timed_planes="exact"))
     k = snooping_threshold(frames.bounds[-1])
     last = take.n_frames - 1
     rejected, u = failed_planes(solve.frames, solve.values, 0, last, k, solve.cfg)

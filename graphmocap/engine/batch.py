@@ -433,6 +433,8 @@ def solve_body(
     if compressed_timing(cfg):
         # timed planes moved to their frame times along the starts' twists: compressed frames (engine/timed.py)
         frames, ip = timed_start(timed, ip, cfg)
+        if frames is not timed:
+            ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # (the frames left on the exact path, if any)
     t1 = _time.perf_counter()
     problem = build_batch_problem(frames, cfg_b, ip)
     t2 = _time.perf_counter()

@@ -490,11 +490,11 @@ class FixedLagTracker:
         """
         if not (self.cfg.strobe_interpolation and fp.strobed) or not self._window:
             return None
-        fc = self._timed_frames.pop(k, None)
-        if fc is not None:
-            # a composed frame: its moved planes on its own pose, as its compressed prior holds them
+        if self._timed_frames.pop(k, None) is not None:
+            # a composed frame: its timed planes on T_k·Exp(δ ϖ_k) at the window's estimate (its Gaussian's model)
             try:
                 pose = self.smoother.calculateEstimatePose3(X(k))
+                fc = compensated_frame(fp, self.smoother.calculateEstimateVector(V(k)))
             except (RuntimeError, IndexError):
                 return None
             _, later = strobe_split(fp)

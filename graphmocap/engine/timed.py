@@ -62,6 +62,9 @@ __all__ = [
 TIMED_PLANES = ("exact", "compressed")
 #: Batch: re-forms of the timed frames' compressed priors at the smoothed twists (each one more solve).
 TIMED_REFORMS = 1
+#: The Gaussian's information: the IRLS weights ``w = ρ'/u`` (True: what GTSAM's robust linearisation and the
+#: exact path use, positive for every plane the kernel keeps) or the curvature ``ρ″`` clipped at 0 (False).
+TIMED_IRLS = False
 
 
 def compressed_timing(cfg: SmootherConfig) -> bool:
@@ -123,7 +126,7 @@ def _compensate(points, times, bounds, frame_times, w0, w1, have, tol, out_point
 
 
 @njit(cache=True)
-def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, kp, H, g):
+def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, kp, irls, H, g):
     """Robust cost of one frame's planes on ``T(τ) = T_k·Exp(ξ(δ))`` to second order at ``(T_k, ϖ_k[, ϖ_{k+1}])``.
 
     Fills ``H`` (18, 18) ``= Σ ρ″(u) J Jᵀ`` and ``g`` (18,) ``= Σ ρ'(u) J`` (the gradient), ``J`` the plane's row
@@ -157,6 +160,8 @@ def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, 
             e += nrm[i, a] * (R[a, 0] * Xp[0] + R[a, 1] * Xp[1] + R[a, 2] * Xp[2] + t[a])
         u = e / sig[i]
         rho, w, c = _weight_curvature(u, kid, kp)
+        if irls:
+            c = w  # Gauss–Newton on the reweighted planes (Robust::WhitenSystem's linearisation)
         rho_sum += rho
         for a in range(3):  # Rᵀn/σ
             rn[a] = (R[0, a] * nrm[i, 0] + R[1, a] * nrm[i, 1] + R[2, a] * nrm[i, 2]) / sig[i]
@@ -288,6 +293,7 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
     moved along the twists of ``init``'s starts (:func:`start_twists`) and every timed frame's compressed
     factor replaced by the Gaussian of its timed planes on ``X(k), V(k)`` there (:func:`timed_factor`; a
     timed frame the compiled start left to the general path is compressed from its start if it qualifies).
+    A timed frame that does not qualify keeps its planes' own times (the exact path's factors).
     ``(frames, init)`` unchanged when no frame has a timed plane or compression is off."""
     from graphmocap.engine.output import strobed_frames  # (output imports graph; init imports output)
 
@@ -295,21 +301,24 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
     if not timed.any() or init.compressed is None:
         return frames, init
     w, have = start_twists(init, frames.frame_times)
-    have &= timed
+    have &= timed & init.ok
     fc = compensated_frames(frames, w, w, have)
     fs = frame_start_for(cfg)
     compressed = list(init.compressed)
     inits = list(init.inits)
-    for k in np.flatnonzero(have & init.ok):
+    for k in np.flatnonzero(have):
         k = int(k)
         comp = compressed[k]
         if comp is None:
             comp = compress_from(X(k), fs, fc[k], inits[k], cfg)
             if comp is None:
-                continue  # (keeps a stacked factor on its composed planes)
+                have[k] = False  # (keeps its timed planes: the exact path's factors)
+                continue
             inits[k] = comp.pose
         compressed[k] = replace(comp, factor=timed_factor(k, frames[k], comp.pose, w[k], cfg))
-    return fc, replace(init, inits=inits, compressed=compressed)
+    for k in np.flatnonzero(timed & ~have):
+        compressed[int(k)] = None  # (the compiled start's prior on composed planes: not for an exact-path frame)
+    return compensated_frames(frames, w, w, have), replace(init, inits=inits, compressed=compressed)
 
 
 def reform(
@@ -317,29 +326,30 @@ def reform(
 ) -> tuple[BodyFrames, InitPass]:
     """Re-form the timed frames' Gaussians at a solution ``values``: the timed planes of ``frames`` moved along
     the solution's twists, and each timed frame's factor formed at its solved state, on ``X(k), V(k),
-    V(k + 1)`` (the twist's change over the frame as the graph has it; ``X(k), V(k)`` at ``last``)."""
+    V(k + 1)`` (the twist's change over the frame as the graph has it; ``X(k), V(k)`` at ``last``). A timed
+    frame on the exact path stays on it."""
     from graphmocap.engine.output import strobed_frames
 
     n = frames.n_frames
     w0, w1, have = solution_twists(values, first, last, n)
-    have &= strobed_frames(frames)
-    fc = compensated_frames(frames, w0, w1, have)
+    have &= strobed_frames(frames) & init.ok
     inits = list(init.inits)
     compressed = list(init.compressed) if init.compressed is not None else [None] * n
     times = frames.frame_times
     for k in np.flatnonzero(have):
         k = int(k)
+        pose = values.atPose3(X(k))
         comp = compressed[k]
         if comp is None:
+            have[k] = False  # (a frame on the exact path stays there: its start did not qualify)
             continue
-        pose = values.atPose3(X(k))
         nxt = k < last
         factor = timed_factor(
             k, frames[k], pose, w0[k], cfg, w1[k] if nxt else None, times[k + 1] - times[k] if nxt else 1.0
         )
         compressed[k] = replace(comp, factor=factor, pose=pose)
         inits[k] = pose
-    return fc, replace(init, inits=inits, compressed=compressed)
+    return compensated_frames(frames, w0, w1, have), replace(init, inits=inits, compressed=compressed)
 
 
 def timed_factor(
@@ -377,7 +387,7 @@ def timed_factor(
     rho = _timed_system(
         fp.normals, fp.offsets, fp.points, fp.sigmas, fp.times - fp.time, np.ascontiguousarray(M[:3, :3]),
         np.ascontiguousarray(M[:3, 3]), w0, w1c, float(dt_frame), use_next, KERNEL_IDS[cfg.kernel],
-        float(cfg.kernel_param), H, g,
+        float(cfg.kernel_param), TIMED_IRLS, H, g,
     )  # fmt: skip
     lin = gtsam.Values()
     lin.insert(X(k), pose)
