@@ -62,9 +62,6 @@ __all__ = [
 TIMED_PLANES = ("exact", "compressed")
 #: Batch: re-forms of the timed frames' compressed priors at the smoothed twists (each one more solve).
 TIMED_REFORMS = 1
-#: The Gaussian's information: the IRLS weights ``w = ρ'/u`` (True: what GTSAM's robust linearisation and the
-#: exact path use, positive for every plane the kernel keeps) or the curvature ``ρ″`` clipped at 0 (False).
-TIMED_IRLS = False
 
 
 def compressed_timing(cfg: SmootherConfig) -> bool:
@@ -315,7 +312,7 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
                 have[k] = False  # (keeps its timed planes: the exact path's factors)
                 continue
             inits[k] = comp.pose
-        compressed[k] = replace(comp, factor=timed_factor(k, frames[k], comp.pose, w[k], cfg))
+        compressed[k] = replace(comp, factor=timed_factor(k, frames[k], comp.pose, w[k], cfg, irls=True))
     for k in np.flatnonzero(timed & ~have):
         compressed[int(k)] = None  # (the compiled start's prior on composed planes: not for an exact-path frame)
     return compensated_frames(frames, w, w, have), replace(init, inits=inits, compressed=compressed)
@@ -344,9 +341,8 @@ def reform(
             have[k] = False  # (a frame on the exact path stays there: its start did not qualify)
             continue
         nxt = k < last
-        factor = timed_factor(
-            k, frames[k], pose, w0[k], cfg, w1[k] if nxt else None, times[k + 1] - times[k] if nxt else 1.0
-        )
+        dt = times[k + 1] - times[k] if nxt else 1.0
+        factor = timed_factor(k, frames[k], pose, w0[k], cfg, w1[k] if nxt else None, dt, irls=True)
         compressed[k] = replace(comp, factor=factor, pose=pose)
         inits[k] = pose
     return compensated_frames(frames, w0, w1, have), replace(init, inits=inits, compressed=compressed)
@@ -360,6 +356,7 @@ def timed_factor(
     cfg: SmootherConfig,
     w1: np.ndarray | None = None,
     dt_frame: float = 1.0,
+    irls: bool = False,
 ) -> gtsam.LinearContainerFactor:
     """Frame ``k``'s planes ``fp`` (with their own times) as ONE Gaussian factor on ``X(k), V(k)`` (and
     ``V(k + 1)`` with ``w1``), formed at the linearisation point ``X(k) = pose``, ``V(k) = w0`` (``V(k + 1) = w1``).
@@ -377,6 +374,13 @@ def timed_factor(
     w0, w1 : (6,) body twists ``[ω, v]`` (rad/s, m/s) at frames ``k`` and ``k + 1``
     cfg : the smoother's kernel
     dt_frame : ``t_{k+1} − t_k`` (s), with ``w1``
+    irls : the information from the IRLS weights ``w = ρ'/u`` (Gauss–Newton on the reweighted planes, what
+        GTSAM's robust linearisation and the exact path use: the batch, whose states start away from the
+        optimum) instead of the curvature ``ρ″`` clipped at 0 (the second-order model at the frame's robust
+        optimum, as :mod:`factors.compressed`: the fixed-lag smoother, which forms it there). Measured: with
+        ``ρ″`` the batch's Cauchy stage moved AWAY from a 0.05 mm start (0.06, then 0.17 mm on 120 frames of
+        ``strobed_24``): at a state off the optimum the clipped curvature under-weights the planes the
+        gradient pulls with, and LM trusts the Gaussian's model.
     """
     use_next = w1 is not None
     M = pose.matrix()
@@ -387,7 +391,7 @@ def timed_factor(
     rho = _timed_system(
         fp.normals, fp.offsets, fp.points, fp.sigmas, fp.times - fp.time, np.ascontiguousarray(M[:3, :3]),
         np.ascontiguousarray(M[:3, 3]), w0, w1c, float(dt_frame), use_next, KERNEL_IDS[cfg.kernel],
-        float(cfg.kernel_param), TIMED_IRLS, H, g,
+        float(cfg.kernel_param), bool(irls), H, g,
     )  # fmt: skip
     lin = gtsam.Values()
     lin.insert(X(k), pose)
