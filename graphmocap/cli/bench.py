@@ -28,6 +28,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="old: compressed factors and the chain window off; perframe (batch): the initialisation and output "
         "frame by frame from Python",
     )
+    p.add_argument(
+        "--strobe",
+        action="store_true",
+        help="smoothers: time the shipped strobed_24 take against the same take measured simultaneously, with "
+        "smoother.timed_planes exact and compressed side by side (--cameras/--markers/--variant do not apply)",
+    )
+    p.add_argument("--irregular", action="store_true", help="with --strobe: also every plane at its own time")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
@@ -39,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.bodies < 1:
         raise CliError(f"--bodies must be at least 1, got {args.bodies}")
+    if args.irregular and not args.strobe:
+        raise CliError("--irregular needs --strobe")
+    if args.strobe:
+        return _run_timed(args)
     rep = run_bench(
         args.method,
         cameras=args.cameras,
@@ -65,6 +76,36 @@ def run(args: argparse.Namespace) -> int:
     elif "split_s" in rep:
         line += f" ({rep['solver']}; " + ", ".join(f"{k} {v:.2f} s" for k, v in rep["split_s"].items()) + ")"
     print(line)
+    if args.json:
+        print(json.dumps(rep))
+    return 0
+
+
+def _run_timed(args: argparse.Namespace) -> int:
+    """``bench --strobe``: the timed-planes table (:func:`graphmocap.tools.bench.run_timed_bench`)."""
+    from graphmocap.cli.common import CliError
+    from graphmocap.tools.bench import run_timed_bench
+
+    if args.method not in ("fixed-lag", "batch"):
+        raise CliError(f"--strobe times the smoothers (--method fixed-lag or batch), not {args.method}")
+    rep = run_timed_bench(args.method, args.frames, args.irregular, args.lag, args.covariance)
+    print(
+        f"{rep['method']}: {rep['frames']} frames of {rep['scenario']}, {rep['planes_per_frame']:.1f} planes/frame"
+        " (ratios: to the simultaneous take)"
+    )
+    for r in rep["runs"]:
+        line = (
+            f"  {r['timing']:<12} timed_planes={r['timed_planes']:<10} {r['seconds']:7.2f} s "
+            f"({r['ratio_to_simultaneous']:.2f}x), RMSE {r['rmse_translation_mm']:.5f} mm"
+        )
+        if "latency_ms_mean" in r:
+            line += (
+                f"; update ms mean {r['latency_ms_mean']:.3f} ({r['latency_mean_ratio']:.2f}x), "
+                f"p99 {r['latency_ms_p99']:.3f} ({r['latency_p99_ratio']:.2f}x)"
+            )
+        else:
+            line += f"; solver {r['solver']}"
+        print(line)
     if args.json:
         print(json.dumps(rep))
     return 0

@@ -24,7 +24,16 @@ from graphmocap.core.metrics import summarize
 from graphmocap.sim.ring import ring_take
 from graphmocap.tools.track import run_method
 
-__all__ = ["run_bench", "DEFAULT_FRAMES", "BASELINE_RATE_HZ", "VARIANTS", "bench_config"]
+__all__ = [
+    "run_bench",
+    "run_timed_bench",
+    "timed_take",
+    "TIMINGS",
+    "DEFAULT_FRAMES",
+    "BASELINE_RATE_HZ",
+    "VARIANTS",
+    "bench_config",
+]
 
 DEFAULT_FRAMES = {"baseline": 20000, "fixed-lag": 3000, "batch": 10000}
 #: Frame rate of the baseline's benchmark take (its published frames/s figures were measured at 250 Hz).
@@ -91,7 +100,10 @@ def _bench_fixed_lag(takes: list, cfg, rate_hz: float) -> dict:
     lat = np.concatenate([t.extra["latency_s"] for t in tracks])
     split = splits.mean(axis=0) * 1e3
     split_p50 = np.median(splits, axis=0) * 1e3  # (robust to the spikes a loaded machine adds)
-    rmse = [summarize(t, take.truth["body"])["rmse_translation_mm"] for t, take in zip(tracks, takes, strict=True)]
+    rmse = [
+        summarize(t, take.truth[take.bodies[0].name])["rmse_translation_mm"]
+        for t, take in zip(tracks, takes, strict=True)
+    ]
     rep = {
         "seconds": wall,
         "cpu_seconds": cpu,
@@ -196,4 +208,97 @@ def run_bench(
         "rmse_translation_mm": float(summarize(track, take.truth["body"])["rmse_translation_mm"]),
         "split_s": split,
         "solver": res.info.get("solver", {}).get("body"),
+    }
+
+
+#: ``graphmocap bench --strobe``: the shipped scenario whose takes it times (24 cameras, 6-marker plate, 300 Hz)
+TIMED_SCENARIO = "scenarios/strobed_24.yaml"
+#: the plane timings it compares: all at the frame time, strobed marker by marker, every plane its own time
+TIMINGS = ("simultaneous", "strobed", "irregular")
+
+
+def timed_take(timing: str, frames: int, scenario: str = TIMED_SCENARIO):
+    """The benchmark take of ``scenario`` (``frames`` frames, its own seed) with the planes timed as ``timing``
+    (:data:`TIMINGS`): the same rig, body, motion and noise model, so the same planes per frame."""
+    from graphmocap.io.scenario import load_scenario, simulate_scenario
+
+    if timing not in TIMINGS:
+        raise ValueError(f"unknown timing {timing!r}; choose one of {', '.join(TIMINGS)}")
+    sc = load_scenario(scenario)
+    sc["duration_s"], sc["frames"] = None, int(frames)
+    sc["strobe"] = {"simultaneous": False, "strobed": True, "irregular": "irregular"}[timing]
+    return simulate_scenario(sc)
+
+
+def run_timed_bench(
+    method: str,
+    frames: int | None = None,
+    irregular: bool = False,
+    lag_s: float = 0.1,
+    covariance: bool = False,
+    paths: tuple[str, ...] = ("exact", "compressed"),
+    exact_irregular: bool = False,
+) -> dict:
+    """Timed planes side by side (issue 21): ``method`` on the simultaneous, strobed (and with ``irregular``
+    the irregular) take of :data:`TIMED_SCENARIO`, each with ``timed_planes`` = every entry of ``paths`` (the
+    irregular take: the compressed path only, unless ``exact_irregular``).
+
+    Returns
+    -------
+    dict with ``method``, ``frames``, ``planes_per_frame`` and ``runs``: one dict per (timing, path) with
+    ``timing``, ``timed_planes``, ``seconds``, ``rmse_translation_mm``, ``ratio_to_simultaneous`` (seconds, and
+    for fixed-lag the mean and p99 latency ratios ``latency_mean_ratio`` / ``latency_p99_ratio``) and the
+    method's own figures (fixed-lag: latency ms mean/p50/p99/max; batch: ``split_s``, ``solver``).
+    """
+    from dataclasses import replace
+
+    if method not in ("fixed-lag", "batch"):
+        raise ValueError(f"bench --strobe times the smoothers (fixed-lag, batch), not {method!r}")
+    n = int(frames or DEFAULT_FRAMES.get(method, 3000))
+    timings = TIMINGS if irregular else TIMINGS[:2]
+    takes = {t: timed_take(t, n) for t in timings}
+    base_cfg = bench_config(lag_s, covariance)
+    runs = []
+    if method == "batch":
+        from graphmocap.engine.batch import track_batch
+
+        # load the compiled kernels (numba's disk cache) on a small take first: the timing must not include them
+        for path in paths:
+            track_batch(timed_take("strobed", 30), replace(base_cfg, timed_planes=path))
+    for timing, take in takes.items():
+        body = take.bodies[0].name
+        # (the simultaneous take has no timed plane: one path; the irregular one only the compressed path unless
+        # ``exact_irregular``: the exact path puts every plane on its own interpolated pose, minutes per 1000 frames)
+        own = paths[-1:] if timing == "simultaneous" else paths
+        if timing == "irregular" and not exact_irregular:
+            own = tuple(p for p in paths if p != "exact")
+        for path in own:
+            cfg = replace(base_cfg, timed_planes=path)
+            if method == "fixed-lag":
+                rep = _bench_fixed_lag([take], cfg, float(take.rate_hz))
+            else:
+                split: dict = {}
+                res = track_batch(take, cfg, timings=split)
+                rep = {
+                    "seconds": res.seconds,
+                    "rmse_translation_mm": float(summarize(res.tracks[body], take.truth[body])["rmse_translation_mm"]),
+                    "split_s": split,
+                    "solver": res.info.get("solver", {}).get(body),
+                }
+            runs.append({"timing": timing, "timed_planes": path, **rep})
+    simultaneous = runs[0]
+    for r in runs:
+        r["ratio_to_simultaneous"] = r["seconds"] / simultaneous["seconds"]
+        if method == "fixed-lag":
+            r["latency_mean_ratio"] = r["latency_ms_mean"] / simultaneous["latency_ms_mean"]
+            r["latency_p99_ratio"] = r["latency_ms_p99"] / simultaneous["latency_ms_p99"]
+    first = next(iter(takes.values()))
+    return {
+        "method": method,
+        "frames": n,
+        "planes_per_frame": len(first.observations) / n,
+        "scenario": TIMED_SCENARIO,
+        "lag_s": lag_s,
+        "covariance": covariance,
+        "runs": runs,
     }
