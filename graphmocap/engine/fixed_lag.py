@@ -480,6 +480,18 @@ class FixedLagTracker:
             return gtsam.Pose3(pose.rotation(), gap_pose.translation())  # (the window's R, the fit's p)
         return pose
 
+    def composed_frame(self, k: int, fp: FramePlanes) -> FramePlanes | None:
+        """Frame ``k``'s planes ``fp`` as its Gaussian holds them when ``k`` was composed (timed planes moved to the
+        frame time, ``T_k·Exp(δ ϖ_k)``, at the window's current twist ``ϖ_k``): an ordinary frame for the plane
+        diagnostics (one compiled pass). None when ``k`` was not composed or its state is gone; call it right
+        after :meth:`push` returned ``k`` as ``lagged_frame``."""
+        if self._timed_frames.pop(k, None) is None:
+            return None
+        try:
+            return compensated_frame(fp, self.smoother.calculateEstimateVector(V(k)))
+        except (RuntimeError, IndexError):
+            return None
+
     def strobed_residuals(self, k: int, fp: FramePlanes) -> np.ndarray | None:
         """Whitened residuals of frame ``k``'s strobed planes where the window's graph puts them — the WNOA
         interpolation between frame ``k``'s state and the next frame's — at the current estimate.

@@ -100,9 +100,16 @@ class FixedLagRecorder:
             self._open[k] = (fp, est.pose, est.velocity)
         if est.lagged_frame is not None and est.lagged_frame in self._open:
             kl = est.lagged_frame
-            # a strobed frame's planes are judged where the graph put them (its interpolation to the next state)
-            u = self.tracker.strobed_residuals(kl, self._open[kl][0])
-            self._record(kl, est.lagged_pose, est.lagged_covariance, u)
+            # a strobed frame's planes are judged where the graph put them: composed onto the frame time
+            # (engine/timed.py), else on the interpolation to the next state
+            fc = self.tracker.composed_frame(kl, self._open[kl][0])
+            if fc is not None:
+                fp, pose_rt, twist = self._open[kl]
+                self._open[kl] = (fc, pose_rt, twist)
+                self._record(kl, est.lagged_pose, est.lagged_covariance)
+            else:
+                u = self.tracker.strobed_residuals(kl, self._open[kl][0])
+                self._record(kl, est.lagged_pose, est.lagged_covariance, u)
         self.n_pushed = k + 1
         # the frame leaving the window now is lag_frames older than this one: older frames are done
         self._close_upto(self.n_pushed - self.tracker.lag_frames)

@@ -1,0 +1,126 @@
+"""Timed planes (issue 21): speed and accuracy of ``smoother.timed_planes`` exact vs compressed, side by side.
+
+Speed (one process, the two paths and the simultaneous take in ONE run, so the ratios share the machine's load)::
+
+    python benchmarks/bench_timed.py speed --method fixed-lag --frames 3000
+    python benchmarks/bench_timed.py speed --method batch --frames 3000
+    python benchmarks/bench_timed.py speed --method batch --frames 10000 --paths compressed
+
+Accuracy (RMSE against the simulated truth, both smoothers, both paths, on the shipped strobed scenarios;
+``real_optotrak`` only when its recording is found, see ``graphmocap.io.scenario``)::
+
+    python benchmarks/bench_timed.py accuracy [--frames N]
+
+Each prints one JSON object per line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+SCENARIOS = ("strobed_24", "optotrak_strobed", "real_optotrak", "strobed_24:irregular", "wrong_ids:strobed")
+
+
+def _take(name: str, frames: int | None):
+    from graphmocap.io.scenario import load_scenario, simulate_scenario
+
+    base, _, timing = name.partition(":")
+    sc = load_scenario(f"scenarios/{base}.yaml")
+    if timing:
+        sc["strobe"] = "irregular" if timing == "irregular" else True
+    if frames:
+        sc["duration_s"], sc["frames"] = None, int(frames)
+    return simulate_scenario(sc)
+
+
+def accuracy(frames: int | None, scenarios: tuple[str, ...]) -> None:
+    from graphmocap.core.crlb import frame_crlb
+    from graphmocap.core.metrics import crlb_ratio_stats, summarize
+    from graphmocap.tools.track import run_method
+
+    for name in scenarios:
+        try:
+            take = _take(name, frames)
+        except Exception as exc:  # (real_optotrak without its recording)
+            print(json.dumps({"scenario": name, "skipped": str(exc)}))
+            continue
+        body = take.bodies[0].name
+        bound = frame_crlb(take, body)["translation_m"]
+        for method in ("fixed-lag", "batch"):
+            out = {}
+            for path in ("exact", "compressed"):
+                if path == "exact" and name.endswith(":irregular") and take.n_frames > 600:
+                    continue  # (the exact path on irregular times: minutes per 1000 frames)
+                t0 = time.perf_counter()
+                res = run_method(take, method, {"smoother": {"timed_planes": path}})
+                secs = time.perf_counter() - t0
+                tr = res.tracks[body]
+                s = summarize(tr, take.truth[body])
+                row = {
+                    "scenario": name,
+                    "frames": take.n_frames,
+                    "method": method,
+                    "timed_planes": path,
+                    "seconds": secs,
+                    "rmse_translation_mm": s["rmse_translation_mm"],
+                    "rmse_rotation_deg": s.get("rmse_rotation_deg"),
+                    "solver": (res.info.get("solver") or {}).get(body),
+                    "q": (res.info.get("q") or {}).get(body),
+                    **{
+                        k: v
+                        for k, v in crlb_ratio_stats(tr, take.truth[body], bound).items()
+                        if k in ("crlb_ratio_median", "crlb_ratio_p99", "crlb_ratio_max")
+                    },
+                }
+                out[path] = tr
+                print(json.dumps(row), flush=True)
+            if len(out) == 2 and np.isfinite(out["exact"].std).any():
+                ratio = out["compressed"].std / out["exact"].std  # per-frame std, both paths
+                print(
+                    json.dumps(
+                        {
+                            "scenario": name,
+                            "method": method,
+                            "std_ratio_median": np.nanmedian(ratio, axis=0).tolist(),
+                            "std_ratio_p99_abs_dev": float(np.nanpercentile(np.abs(ratio - 1), 99)),
+                            "position_diff_rms_mm": float(
+                                1e3 * np.sqrt(np.nanmean((out["compressed"].position - out["exact"].position) ** 2))
+                            ),
+                        }
+                    ),
+                    flush=True,
+                )
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = p.add_subparsers(dest="what", required=True)
+    sp = sub.add_parser("speed")
+    sp.add_argument("--method", default="fixed-lag", choices=["fixed-lag", "batch"])
+    sp.add_argument("--frames", type=int, default=None)
+    sp.add_argument("--irregular", action="store_true")
+    sp.add_argument("--covariance", action="store_true")
+    sp.add_argument("--paths", default="exact,compressed")
+    ap = sub.add_parser("accuracy")
+    ap.add_argument("--frames", type=int, default=None)
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    args = p.parse_args(argv)
+    if args.what == "speed":
+        from graphmocap.tools.bench import run_timed_bench
+
+        rep = run_timed_bench(
+            args.method, args.frames, args.irregular, covariance=args.covariance, paths=tuple(args.paths.split(","))
+        )
+        for r in rep.pop("runs"):
+            print(json.dumps({**rep, **r}), flush=True)
+    else:
+        accuracy(args.frames, tuple(args.scenarios.split(",")))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
