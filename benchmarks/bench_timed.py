@@ -37,7 +37,10 @@ def _take(name: str, frames: int | None):
     return simulate_scenario(sc)
 
 
-def accuracy(frames: int | None, scenarios: tuple[str, ...]) -> None:
+def accuracy(frames: int | None, scenarios: tuple[str, ...], same_q: bool = False) -> None:
+    """RMSE, CRLB ratios and the two paths' std ratio per scenario and smoother. ``same_q``: both paths with the
+    motion-prior PSD the exact path estimated (``q: auto`` estimates it from the per-frame starts, which the
+    compressed path composes: a different q, and so different answers, on takes whose strobing is large)."""
     from graphmocap.core.crlb import frame_crlb
     from graphmocap.core.metrics import crlb_ratio_stats, summarize
     from graphmocap.tools.track import run_method
@@ -52,11 +55,17 @@ def accuracy(frames: int | None, scenarios: tuple[str, ...]) -> None:
         bound = frame_crlb(take, body)["translation_m"]
         for method in ("fixed-lag", "batch"):
             out = {}
+            settings: dict = {}
             for path in ("exact", "compressed"):
                 if path == "exact" and name.endswith(":irregular") and take.n_frames > 600:
                     continue  # (the exact path on irregular times: minutes per 1000 frames)
                 t0 = time.perf_counter()
-                res = run_method(take, method, {"smoother": {"timed_planes": path}})
+                res = run_method(take, method, {"smoother": {"timed_planes": path, **settings}})
+                if same_q and path == "exact":
+                    q = (res.info.get("q") or {}).get(body)
+                    if q is None:  # (fixed-lag's info has no q: estimate it as the batch does)
+                        q = run_method(take, "batch", {"smoother": {"timed_planes": "exact"}}).info["q"][body]
+                    settings = {"q_rotation": float(q[0]), "q_translation": float(q[1])}
                 secs = time.perf_counter() - t0
                 tr = res.tracks[body]
                 s = summarize(tr, take.truth[body])
@@ -69,7 +78,8 @@ def accuracy(frames: int | None, scenarios: tuple[str, ...]) -> None:
                     "rmse_translation_mm": s["rmse_translation_mm"],
                     "rmse_rotation_deg": s.get("rmse_rotation_deg"),
                     "solver": (res.info.get("solver") or {}).get(body),
-                    "q": (res.info.get("q") or {}).get(body),
+                    "q": (res.info.get("q") or {}).get(body) or ([settings[k] for k in sorted(settings)] or None),
+                    "same_q": same_q,
                     **{
                         k: v
                         for k, v in crlb_ratio_stats(tr, take.truth[body], bound).items()
@@ -108,6 +118,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = sub.add_parser("accuracy")
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--same-q", action="store_true", help="both paths with the exact path's estimated q")
     args = p.parse_args(argv)
     if args.what == "speed":
         from graphmocap.tools.bench import run_timed_bench
@@ -118,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rep.pop("runs"):
             print(json.dumps({**rep, **r}), flush=True)
     else:
-        accuracy(args.frames, tuple(args.scenarios.split(",")))
+        accuracy(args.frames, tuple(args.scenarios.split(",")), args.same_q)
     return 0
 
 
