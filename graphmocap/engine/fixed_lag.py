@@ -195,6 +195,14 @@ class FixedLagTracker:
         # compiled start of an ordinary frame (one numba call; None: the general path below decides —
         # always for strobed frames, whose start moves each strobed marker to the frame time first)
         fast = fast_start(xk, self._fs, fp, pred, self.cfg) if self.started else None
+        reacquiring_soon = t - self._t_last_unfixed <= REACQUIRE_FRAMES / self.rate_hz + 1e-9
+        if composed and (fast is None or fast.compressed is None or reacquiring_soon):
+            # a composed frame enters as its Gaussian only when the compiled start compresses it; else (thin,
+            # wrong IDs, re-acquisition) its timed planes keep their times: the exact path's factors
+            composed = False
+            fp = fp_timed
+            self._timed_frames.pop(k, None)
+            fast = None
         fp_init = fp
         if fast is not None:
             init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))

@@ -285,6 +285,20 @@ def solution_twists(values: gtsam.Values, first: int, last: int, n: int) -> tupl
     return w0, w1, have
 
 
+def _reacquired(ok: np.ndarray) -> np.ndarray:
+    """(F,) the frames the batch graph treats as re-acquired (fixed, with a frame not fixed among the
+    ``REACQUIRE_FRAMES`` before it: :func:`graphmocap.engine.batch.build_batch_problem`): they keep the exact path."""
+    from graphmocap.engine.graph import REACQUIRE_FRAMES
+
+    n = ok.shape[0]
+    fixed_before = np.ones(n, bool)
+    for lag in range(1, REACQUIRE_FRAMES + 1):
+        fixed_before[lag:] &= ok[: n - lag]
+    out = ok & ~fixed_before
+    out[:1] = False
+    return out
+
+
 def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tuple[BodyFrames, InitPass]:
     """The batch's start with the timed planes composed: ``(frames', init')``, the timed planes of ``frames``
     moved along the twists of ``init``'s starts (:func:`start_twists`) and every timed frame's compressed
@@ -298,7 +312,7 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
     if not timed.any() or init.compressed is None:
         return frames, init
     w, have = start_twists(init, frames.frame_times)
-    have &= timed & init.ok
+    have &= timed & init.ok & ~_reacquired(init.ok)
     fc = compensated_frames(frames, w, w, have)
     fs = frame_start_for(cfg)
     compressed = list(init.compressed)
