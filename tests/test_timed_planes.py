@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import gtsam
 import numpy as np
@@ -277,3 +278,21 @@ def test_irregular_planes_cost_what_strobed_ones_do_in_accuracy(takes):
                 assert res.info["solver"]["plate"] == "gtsam-lm"
             assert (res.tracks["plate"].status == "solved").all()
         assert rmse["irregular"] < 1.25 * rmse["simultaneous"], (method, rmse)
+
+
+def test_bench_strobe_reports_both_paths(capsys):
+    from graphmocap.cli.main import main
+
+    assert main(["bench", "--method", "batch", "--strobe", "--irregular", "--frames", "40", "--json"]) == 0
+    rep = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    got = [(r["timing"], r["timed_planes"]) for r in rep["runs"]]
+    assert got == [
+        ("simultaneous", "compressed"),
+        ("strobed", "exact"),
+        ("strobed", "compressed"),
+        ("irregular", "compressed"),
+    ]
+    assert all(r["rmse_translation_mm"] < 0.1 for r in rep["runs"]) and rep["planes_per_frame"] == 144
+    assert [r["solver"] for r in rep["runs"]] == ["gtsam-lm", "python-gn", "gtsam-lm", "gtsam-lm"]
+    assert main(["bench", "--method", "fixed-lag", "--irregular"]) == 2
+    assert main(["bench", "--method", "baseline", "--strobe"]) == 2
