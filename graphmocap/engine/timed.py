@@ -236,13 +236,21 @@ def compensate_points(
     return out_p, out_t
 
 
+_ONE_FRAME = np.ones(1, np.bool_)
+
+
 def compensated_frame(fp: FramePlanes, twist: np.ndarray) -> FramePlanes:
     """Frame ``fp`` with its timed planes moved to the frame time at the constant body twist ``twist`` (6,)
     (the fixed-lag smoother's prediction); ``fp`` itself when none is timed."""
     if not fp.strobed:
         return fp
-    w = np.asarray(twist, float).reshape(1, 6)
-    pts, tms = compensate_points(fp.points, fp.times, np.array([0, fp.n]), np.array([fp.time]), w, w, np.ones(1, bool))
+    w = np.ascontiguousarray(twist, float).reshape(1, 6)
+    pts, tms = np.empty((fp.n, 3)), np.empty(fp.n)
+    # (the kernel directly: this runs once or twice per pushed frame, the wrapper's conversions cost as much)
+    _compensate(
+        np.ascontiguousarray(fp.points), np.ascontiguousarray(fp.times), np.array([0, fp.n]), np.array([fp.time]),
+        w, w, _ONE_FRAME, STROBE_TOL_S, pts, tms,
+    )  # fmt: skip
     return FramePlanes(fp.frame, fp.time, fp.normals, fp.offsets, pts, fp.sigmas, fp.cameras, fp.markers, tms)
 
 
