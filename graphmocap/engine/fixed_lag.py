@@ -195,14 +195,6 @@ class FixedLagTracker:
         # compiled start of an ordinary frame (one numba call; None: the general path below decides —
         # always for strobed frames, whose start moves each strobed marker to the frame time first)
         fast = fast_start(xk, self._fs, fp, pred, self.cfg) if self.started else None
-        reacquiring_soon = t - self._t_last_unfixed <= REACQUIRE_FRAMES / self.rate_hz + 1e-9
-        if composed and (fast is None or fast.compressed is None or reacquiring_soon):
-            # a composed frame enters as its Gaussian only when the compiled start compresses it; else (thin,
-            # wrong IDs, re-acquisition) its timed planes keep their times: the exact path's factors
-            composed = False
-            fp = fp_timed
-            self._timed_frames.pop(k, None)
-            fast = None
         fp_init = fp
         if fast is not None:
             init = FrameInit(True, fast.pose, fast.iterations, np.zeros(fp.n, bool))
@@ -257,6 +249,16 @@ class FixedLagTracker:
         comp = None
         if init.ok and now.n == fp.n and not reacquiring:
             comp = fast.compressed if fast is not None else compress_from(xk, self._fs, fp, init.pose, self.cfg)
+        if composed and (comp is None or reacquiring):
+            # a composed frame enters as its Gaussian only when it compresses; else (thin, too many wrong IDs,
+            # re-acquisition) its timed planes keep their times: the exact path's factors (its start stays:
+            # the composed planes are what that path's start moves them to, strobe_compensated)
+            composed = False
+            fp = fp_timed
+            self._timed_frames.pop(k, None)
+            now = self._split(fp)
+            comp = None
+            reacquiring = bool(now.n and reacquiring)
         if reacquiring:
             # re-acquisition after a gap: the frame's own solve decides its inliers, the prior enters after
             for f in reacquired_plane_factors(xk, now, init.pose, self.cfg):
