@@ -62,6 +62,11 @@ __all__ = [
 TIMED_PLANES = ("exact", "compressed")
 #: Batch: re-forms of the timed frames' compressed priors at the smoothed twists (each one more solve).
 TIMED_REFORMS = 1
+#: Batch: the first solve already on the timed frames' Gaussians at the starts' twists (True), or on the
+#: compiled start's pose priors of the composed planes (False: half the Gaussians to form, 4.4 s against 5.5 s
+#: on 3000 frames of ``strobed_24``, the same RMSE to 5e-5 relative; but the robust stage alone, one re-form
+#: later, sat 2.7e-5 m from the fixed-lag smoother with a lag longer than the take, against 4e-6 m with True).
+START_GAUSSIANS = True
 
 
 def compressed_timing(cfg: SmootherConfig) -> bool:
@@ -190,6 +195,21 @@ def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, 
         for b in range(a):
             H[a, b] = H[b, a]
     return rho_sum
+
+
+@njit(cache=True)
+def _timed_systems(
+    nrm, off, X, sig, ptimes, bounds, frame_times, ks, R, t, w0, w1, dt, use_next, kid, kp, irls, H, g, rho
+):
+    """:func:`_timed_system` of frames ``ks`` (m,) in one call: frame ``ks[j]`` at ``R[j], t[j], w0[j], w1[j]``."""
+    for j in range(ks.shape[0]):
+        k = ks[j]
+        a, b = bounds[k], bounds[k + 1]
+        dts = ptimes[a:b] - frame_times[k]
+        rho[j] = _timed_system(
+            nrm[a:b], off[a:b], X[a:b], sig[a:b], dts, R[j], t[j], w0[j], w1[j], dt[j], use_next[j], kid, kp, irls,
+            H[j], g[j],
+        )  # fmt: skip
 
 
 def se3_exp(xi: np.ndarray) -> np.ndarray:
@@ -334,7 +354,17 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
                 have[k] = False  # (keeps its timed planes: the exact path's factors)
                 continue
             inits[k] = comp.pose
-        compressed[k] = replace(comp, factor=timed_factor(k, frames[k], comp.pose, w[k], cfg, irls=True))
+            compressed[k] = comp
+    if START_GAUSSIANS:
+        ks = np.flatnonzero(have)
+        poses = [compressed[int(k)].pose for k in ks]
+        lin = gtsam.Values()
+        for k, pose in zip(ks, poses, strict=True):
+            lin.insert(X(int(k)), pose)
+            lin.insert(V(int(k)), w[k])
+        factors = timed_factors(frames, ks, poses, w[ks], w[ks], np.zeros(ks.size, bool), lin, cfg)
+        for k, f in zip(ks, factors, strict=True):
+            compressed[int(k)] = replace(compressed[int(k)], factor=f)
     for k in np.flatnonzero(timed & ~have):
         compressed[int(k)] = None  # (the compiled start's prior on composed planes: not for an exact-path frame)
     return compensated_frames(frames, w, w, have), replace(init, inits=inits, compressed=compressed)
@@ -354,19 +384,16 @@ def reform(
     have &= strobed_frames(frames) & init.ok
     inits = list(init.inits)
     compressed = list(init.compressed) if init.compressed is not None else [None] * n
-    times = frames.frame_times
     for k in np.flatnonzero(have):
-        k = int(k)
-        pose = values.atPose3(X(k))
-        comp = compressed[k]
-        if comp is None:
+        if compressed[int(k)] is None:
             have[k] = False  # (a frame on the exact path stays there: its start did not qualify)
-            continue
-        nxt = k < last
-        dt = times[k + 1] - times[k] if nxt else 1.0
-        factor = timed_factor(k, frames[k], pose, w0[k], cfg, w1[k] if nxt else None, dt, irls=True)
-        compressed[k] = replace(comp, factor=factor, pose=pose)
-        inits[k] = pose
+    ks = np.flatnonzero(have)
+    poses = [values.atPose3(X(int(k))) for k in ks]
+    # on X(k), V(k), V(k + 1) but at the last frame; linearised at the solution itself
+    factors = timed_factors(frames, ks, poses, w0[ks], w1[ks], ks < last, values, cfg)
+    for k, pose, f in zip(ks, poses, factors, strict=True):
+        compressed[int(k)] = replace(compressed[int(k)], factor=f, pose=pose)
+        inits[int(k)] = pose
     return compensated_frames(frames, w0, w1, have), replace(init, inits=inits, compressed=compressed)
 
 
@@ -418,9 +445,16 @@ def timed_factor(
     lin = gtsam.Values()
     lin.insert(X(k), pose)
     lin.insert(V(k), w0)
-    # HessianFactor error: ½ δᵀGδ − δᵀg_hf + ½f, so g_hf = −∇ and f = 2Σρ
     if use_next:
         lin.insert(V(k + 1), w1c)
+    return _gaussian(k, H, g, rho, use_next, lin)
+
+
+def _gaussian(k: int, H: np.ndarray, g: np.ndarray, rho: float, use_next: bool, lin: gtsam.Values):
+    """``LinearContainerFactor(HessianFactor)`` of ``½ δᵀHδ + gᵀδ + ρ`` on ``X(k), V(k)[, V(k + 1)]`` at ``lin``
+    (which may hold other keys too: the factor keeps its own)."""
+    # HessianFactor error: ½ δᵀGδ − δᵀg_hf + ½f, so g_hf = −∇ and f = 2Σρ
+    if use_next:
         hf = gtsam.HessianFactor(
             X(k), V(k), V(k + 1), H[:6, :6], H[:6, 6:12], H[:6, 12:], -g[:6], H[6:12, 6:12], H[6:12, 12:],
             -g[6:12], H[12:, 12:], -g[12:], 2.0 * rho,
@@ -428,3 +462,38 @@ def timed_factor(
     else:
         hf = gtsam.HessianFactor(X(k), V(k), H[:6, :6], H[:6, 6:12], -g[:6], H[6:12, 6:12], -g[6:12], 2.0 * rho)
     return gtsam.LinearContainerFactor(hf, lin)
+
+
+def timed_factors(
+    frames: BodyFrames,
+    ks: np.ndarray,
+    poses: list,
+    w0: np.ndarray,
+    w1: np.ndarray,
+    use_next: np.ndarray,
+    lin: gtsam.Values,
+    cfg: SmootherConfig,
+    irls: bool = True,
+) -> list:
+    """:func:`timed_factor` of frames ``ks`` (m,) of ``frames`` in one compiled call: frame ``ks[j]`` at
+    ``poses[j]`` (gtsam.Pose3), twists ``w0[j]`` (and ``w1[j]`` where ``use_next[j]``), linearised at ``lin``
+    (holding ``X(k), V(k)[, V(k + 1)]`` at those values; the batch passes its solution or its start)."""
+    m = len(ks)
+    ks = np.ascontiguousarray(ks, np.int64)
+    R, t = np.empty((m, 3, 3)), np.empty((m, 3))
+    for j, pose in enumerate(poses):
+        M = pose.matrix()
+        R[j], t[j] = M[:3, :3], M[:3, 3]
+    times = frames.frame_times
+    nxt = np.ascontiguousarray(use_next, np.bool_)
+    dt = np.ones(m)
+    dt[nxt] = times[ks[nxt] + 1] - times[ks[nxt]]
+    H, g, rho = np.empty((m, 18, 18)), np.empty((m, 18)), np.empty(m)
+    pl = frames.all_planes()
+    c = np.ascontiguousarray
+    _timed_systems(
+        c(pl.normals, float), c(pl.offsets, float), c(pl.points, float), c(pl.sigmas, float), c(pl.times, float),
+        c(frames.bounds, np.int64), c(times, float), ks, R, t, c(w0, float), c(w1, float), dt, nxt,
+        KERNEL_IDS[cfg.kernel], float(cfg.kernel_param), bool(irls), H, g, rho,
+    )  # fmt: skip
+    return [_gaussian(int(k), H[j], g[j], float(rho[j]), bool(nxt[j]), lin) for j, k in enumerate(ks)]
