@@ -296,3 +296,26 @@ def test_bench_strobe_reports_both_paths(capsys):
     assert [r["solver"] for r in rep["runs"]] == ["gtsam-lm", "python-gn", "gtsam-lm", "gtsam-lm"]
     assert main(["bench", "--method", "fixed-lag", "--irregular"]) == 2
     assert main(["bench", "--method", "baseline", "--strobe"]) == 2
+
+
+def test_lagged_covariance_of_composed_frames_is_gtsams_marginal(takes):
+    # the covariance mirror takes a composed frame's Gaussian with its known (12, 12) information: the lagged
+    # covariance stays gtsam.Marginals of the window's graph (1e-9), and the mirror stays on
+    from graphmocap.engine.fixed_lag import FixedLagTracker
+    from graphmocap.engine.frames import BodyFrames
+
+    take = takes["strobed"]
+    frames = BodyFrames(take, take.bodies[0])
+    tracker = FixedLagTracker(SmootherConfig(covariance=True, **FIXED_Q), rate_hz=300.0)
+    checked = 0
+    for k in range(70):
+        est = tracker.push(frames[k])
+        if est.lagged_frame is not None and k % 5 == 0:
+            window = tracker.smoother
+            ref = gtsam.Marginals(window.getFactors(), window.getLinearizationPoint()).marginalCovariance(
+                X(est.lagged_frame)
+            )
+            assert window.chain.valid
+            np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+            checked += 1
+    assert checked >= 5 and len(tracker._timed_frames) > 0  # (composed frames were pushed)

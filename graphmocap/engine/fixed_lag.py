@@ -265,7 +265,12 @@ class FixedLagTracker:
                 graph.add(f)
         elif comp is not None:
             # (a composed frame: the Gaussian of its timed planes on X(k), V(k) at that optimum, engine/timed.py)
-            graph.add(timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg) if composed else comp.factor)
+            if composed:
+                known = np.empty((12, 12))  # (its information on [X(k), V(k)], for the covariance mirror)
+                graph.add(timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg, information=known))
+            else:
+                graph.add(comp.factor)
+                known = comp.information
             pose0 = comp.pose  # the robust optimum: the graph starts where the frame's cost is least
         elif now.n:
             graph.add(plane_factor(xk, now, self.cfg))
@@ -281,9 +286,10 @@ class FixedLagTracker:
         last[1] = t_update - t_built
         info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
-            if comp is not None and not reacquiring and not composed and isinstance(self.smoother, ChainWindow):
-                # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there is H
-                self.smoother.update(graph, values, {xk: t, vk: t}, known_information={0: comp.information})
+            if comp is not None and not reacquiring and isinstance(self.smoother, ChainWindow):
+                # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there
+                # is H (a composed frame's Gaussian: formed at X(k), V(k) as inserted, its H on both)
+                self.smoother.update(graph, values, {xk: t, vk: t}, known_information={0: known})
             else:
                 self.smoother.update(graph, values, {xk: t, vk: t})
             pose = self.smoother.calculateEstimatePose3(xk)

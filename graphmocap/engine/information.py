@@ -461,6 +461,14 @@ def _add_block(D, s, o, H):
             D[s, o + a, o + b] += H[a, b]
 
 
+@njit(cache=True)
+def _add_state_block(D, s, H):
+    """``D[s, :12, :12] += H`` (12, 12): a unary factor on a state's pose and velocity."""
+    for a in range(12):
+        for b in range(12):
+            D[s, a, b] += H[a, b]
+
+
 class InformationChain:
     """The window's linear system in information form, beside ISAM2 (module docstring).
 
@@ -569,7 +577,9 @@ class InformationChain:
         """Linearise the new factors at θ and add them to their slot (unary) or edge.
 
         ``known``: graph index → the (6, 6) information of a unary pose factor at θ (a compressed frame prior
-        whose state was inserted at the prior itself: its information there is its noise model's ``H``).
+        whose state was inserted at the prior itself: its information there is its noise model's ``H``), or the
+        (12, 12) information of a unary factor on the state's ``[X, V]`` in that order (a timed frame's Gaussian,
+        formed at the values its state was inserted with).
         """
         if known is not None and graph.size() == 2 and self.M >= 2 and self._add_frame(graph, theta, known):
             return
@@ -591,7 +601,10 @@ class InformationChain:
             self._stale_from(lo - self.base)  # (a unary factor changes state j's conditional, an edge j−1's)
             if known is not None and i in known and hi == lo:
                 self.unary[j].append(f)
-                _add_block(self.D, s, self.part_of[f.keys()[0]], known[i])
+                if known[i].shape[0] == 12:  # (a timed frame's Gaussian on X, V: engine/timed.py)
+                    _add_state_block(self.D, s, known[i])
+                else:
+                    _add_block(self.D, s, self.part_of[f.keys()[0]], known[i])
                 continue
             if hi == lo:
                 self.unary[j].append(f)

@@ -406,6 +406,7 @@ def timed_factor(
     w1: np.ndarray | None = None,
     dt_frame: float = 1.0,
     irls: bool = False,
+    information: np.ndarray | None = None,
 ) -> gtsam.LinearContainerFactor:
     """Frame ``k``'s planes ``fp`` (with their own times) as ONE Gaussian factor on ``X(k), V(k)`` (and
     ``V(k + 1)`` with ``w1``), formed at the linearisation point ``X(k) = pose``, ``V(k) = w0`` (``V(k + 1) = w1``).
@@ -430,6 +431,8 @@ def timed_factor(
         ``ρ″`` the batch's Cauchy stage moved AWAY from a 0.05 mm start (0.06, then 0.17 mm on 120 frames of
         ``strobed_24``): at a state off the optimum the clipped curvature under-weights the planes the
         gradient pulls with, and LM trusts the Gaussian's model.
+    information : (12, 12) or (18, 18) array, optional: filled with the factor's information ``H`` (its Hessian,
+        the same at every state: the linear factor's)
     """
     use_next = w1 is not None
     M = pose.matrix()
@@ -442,6 +445,9 @@ def timed_factor(
         np.ascontiguousarray(M[:3, 3]), w0, w1c, float(dt_frame), use_next, KERNEL_IDS[cfg.kernel],
         float(cfg.kernel_param), bool(irls), H, g,
     )  # fmt: skip
+    if information is not None:
+        m = information.shape[0]
+        information[:, :] = H[:m, :m]
     lin = gtsam.Values()
     lin.insert(X(k), pose)
     lin.insert(V(k), w0)
