@@ -278,9 +278,11 @@ def run_timed_bench(
                 rep = _bench_fixed_lag([take], cfg, float(take.rate_hz))
             else:
                 split: dict = {}
+                cpu0 = time.process_time()
                 res = track_batch(take, cfg, timings=split)
                 rep = {
                     "seconds": res.seconds,
+                    "cpu_seconds": time.process_time() - cpu0,
                     "rmse_translation_mm": float(summarize(res.tracks[body], take.truth[body])["rmse_translation_mm"]),
                     "split_s": split,
                     "solver": res.info.get("solver", {}).get(body),
@@ -289,6 +291,7 @@ def run_timed_bench(
     simultaneous = runs[0]
     for r in runs:
         r["ratio_to_simultaneous"] = r["seconds"] / simultaneous["seconds"]
+        r["cpu_ratio_to_simultaneous"] = r["cpu_seconds"] / simultaneous["cpu_seconds"]
         if method == "fixed-lag":
             r["latency_mean_ratio"] = r["latency_ms_mean"] / simultaneous["latency_ms_mean"]
             r["latency_p99_ratio"] = r["latency_ms_p99"] / simultaneous["latency_ms_p99"]
