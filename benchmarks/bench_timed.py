@@ -37,7 +37,12 @@ def _take(name: str, frames: int | None):
     return simulate_scenario(sc)
 
 
-def accuracy(frames: int | None, scenarios: tuple[str, ...], same_q: bool = False) -> None:
+def accuracy(
+    frames: int | None,
+    scenarios: tuple[str, ...],
+    same_q: bool = False,
+    methods: tuple[str, ...] = ("fixed-lag", "batch"),
+) -> None:
     """RMSE, CRLB ratios and the two paths' std ratio per scenario and smoother. ``same_q``: both paths with the
     motion-prior PSD the exact path estimated (``q: auto`` estimates it from the per-frame starts, which the
     compressed path composes: a different q, and so different answers, on takes whose strobing is large)."""
@@ -53,7 +58,7 @@ def accuracy(frames: int | None, scenarios: tuple[str, ...], same_q: bool = Fals
             continue
         body = take.bodies[0].name
         bound = frame_crlb(take, body)["translation_m"]
-        for method in ("fixed-lag", "batch"):
+        for method in methods:
             out = {}
             settings: dict = {}
             for path in ("exact", "compressed"):
@@ -119,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=None)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--same-q", action="store_true", help="both paths with the exact path's estimated q")
+    ap.add_argument("--methods", default="fixed-lag,batch")
     args = p.parse_args(argv)
     if args.what == "speed":
         from graphmocap.tools.bench import run_timed_bench
@@ -129,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
         for r in rep.pop("runs"):
             print(json.dumps({**rep, **r}), flush=True)
     else:
-        accuracy(args.frames, tuple(args.scenarios.split(",")), args.same_q)
+        accuracy(args.frames, tuple(args.scenarios.split(",")), args.same_q, tuple(args.methods.split(",")))
     return 0
 
 
