@@ -74,7 +74,9 @@ def test_take_has_every_kind_of_frame(hard_take, frames):
 
 @pytest.mark.parametrize("kernel", ["cauchy", "huber"])
 def test_compiled_run_equals_per_frame_starts(frames, kernel):
-    cfg = SmootherConfig(kernel=kernel, **Q)
+    # (timed_planes exact: the strobed frames take the general path in both; composed by the compiled run
+    # (timed_planes compressed) they have no per-frame twin — tests/test_timed_planes.py tests that path)
+    cfg = SmootherConfig(kernel=kernel, timed_planes="exact", **Q)
     ref = init_pass(frames, cfg, compiled_run=False)
     new = init_pass(frames, cfg)
     np.testing.assert_array_equal(new.ok, ref.ok)
@@ -162,7 +164,7 @@ def test_prior_conflicts_at_once_equal_per_frame(frames, q):
 
 def test_batch_whole_take_passes_equal_per_frame_passes(hard_take):
     """track_batch end to end: the compiled run + one-pass output against the per-frame init and output."""
-    cfg = SmootherConfig(**Q)
+    cfg = SmootherConfig(timed_planes="exact", **Q)  # (see test_compiled_run_equals_per_frame_starts)
     new = track_batch(hard_take, cfg).tracks["plate"]
     ref = track_batch(hard_take, cfg, whole_take_passes=False).tracks["plate"]
     np.testing.assert_array_equal(new.status, ref.status)
