@@ -125,6 +125,18 @@ def _compensate(points, times, bounds, frame_times, w0, w1, have, tol, out_point
             for a in range(3):  # X' = Exp(ξ)·X
                 out_points[i, a] = R[a, 0] * points[i, 0] + R[a, 1] * points[i, 1] + R[a, 2] * points[i, 2] + tr[a]
             out_times[i] = tk
+        # a twist the exponential cannot take (non-finite, or overflowing: a hostile take's frame times) leaves
+        # the frame as it was, timed: the exact path's factors
+        finite = True
+        for i in range(bounds[k], bounds[k + 1]):
+            for a in range(3):
+                if not math.isfinite(out_points[i, a]):
+                    finite = False
+        if not finite:
+            for i in range(bounds[k], bounds[k + 1]):
+                out_times[i] = times[i]
+                for a in range(3):
+                    out_points[i, a] = points[i, a]
 
 
 @njit(cache=True)
