@@ -42,6 +42,7 @@ from graphmocap.engine.graph import (
 from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.noise import rescaled
 from graphmocap.engine.qestimate import resolve_q
+from graphmocap.engine.timed import TIMED_REFORMS, compressed_timing, reform, timed_start
 
 __all__ = [
     "solve_graduated",
@@ -437,8 +438,14 @@ def solve_body(
     ip = init_pass(raw, cfg, compiled_run=whole_take_passes)
     cfg_b = resolve_q(cfg, raw.frame_times, ip.poses(), ip.ok)
     frames, ip, scale = rescaled(raw, cfg, ip)
-    if cfg.strobe_interpolation:
+    if cfg.strobe_interpolation and not compressed_timing(cfg):
         ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # strobed frames start on their own timing
+    timed = frames  # (the planes with their own times; ``frames`` below: as the graph holds them)
+    if compressed_timing(cfg):
+        # timed planes moved to their frame times along the starts' twists: compressed frames (engine/timed.py)
+        frames, ip = timed_start(timed, ip, cfg)
+        if frames is not timed:
+            ip = strobe_corrected(frames, ip, cfg.init_reject_k)  # (the frames left on the exact path, if any)
     t1 = _time.perf_counter()
     problem = build_batch_problem(frames, cfg_b, ip)
     t2 = _time.perf_counter()
@@ -452,6 +459,15 @@ def solve_body(
     except RuntimeError:
         # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
         values, iters, err, converged = values0, 0, float("nan"), False
+    for _ in range(TIMED_REFORMS if frames is not timed and np.isfinite(err) else 0):
+        # the timed frames' priors re-formed at the smoothed twists, solved again from the solution
+        frames, ip = reform(timed, ip, values, problem.first, problem.last, cfg)
+        problem = build_batch_problem(frames, cfg_b, ip)
+        try:
+            values, it, err, conv = solve_problem(problem, started_from(problem.initial, values), cfg_b)
+        except RuntimeError:
+            break
+        iters, converged = iters + it, converged and conv
     loosened = None
     if cfg.adaptive_prior and np.isfinite(err):
         problem, values, extra, conv2, loosened = loosen_where_the_prior_conflicts(frames, cfg_b, ip, problem, values)

@@ -1,15 +1,5 @@
 """Real-time tracking with a sliding-window factor graph.
 
-<<<<<<< HEAD:graphmocap/engine/fixed_lag.py
-The window is ``gtsam.ISAM2`` kept as a time-ordered chain (:class:`~graphmocap.engine.window.ChainWindow`,
-the default, ``SmootherConfig.chain_window``); with ``chain_window=False`` it is
-``gtsam.IncrementalFixedLagSmoother`` (the old path, kept for comparison).
-
-Per frame: predict from the motion prior, refine the prediction with the per-frame Newton solve when
-the frame is well determined, insert the frame's point-on-plane factor (one compressed built-in factor
-for a well-determined frame, else the stacked factor) and the WNOA motion factor, update. Frames with
-fewer than ``min_planes`` planes (or none) are carried by the motion prior.
-=======
 The window is, by default (``chain_window: true``), :class:`~graphmocap.engine.fixed_lag.window.ChainWindow`:
 ``gtsam.ISAM2`` driven as a time-ordered chain, with the lagged covariance from its information-form mirror
 (:mod:`graphmocap.engine.fixed_lag.information`) when ``covariance`` is set; ``chain_window: false`` uses
@@ -20,7 +10,6 @@ the frame is well determined, insert the frame's factor (by default one compress
 well-determined frame, :mod:`graphmocap.engine.compress`; else the stacked point-on-plane factor) and the
 WNOA motion factor, update. Frames with fewer than ``min_planes`` planes (or none) are carried by the
 motion prior.
->>>>>>> layout:graphmocap/engine/fixed_lag/tracker.py
 """
 
 from __future__ import annotations
@@ -57,6 +46,8 @@ from graphmocap.engine.graph import (
     strobed_whitened_residuals,
 )
 from graphmocap.engine.init import FrameInit, better_start, is_jump, newton_init
+from graphmocap.engine.timed import compensated_frame, compressed_timing, timed_factor
+from graphmocap.factors import plane_residuals
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker"]
 
@@ -140,6 +131,9 @@ class FixedLagTracker:
         # buffers of the compiled per-frame start (None: compression off, the general path only)
         self._fs = frame_start_for(self.cfg)
         self._q_psd = self.cfg.q_psd  # (the motion factors' PSD, built once)
+        # timed planes composed onto the frame time (engine/timed.py): frame -> its moved planes, for diagnostics
+        self._timed = compressed_timing(self.cfg)
+        self._timed_frames: dict[int, FramePlanes] = {}
         #: seconds spent so far in the per-frame start (Newton), building factors, the GTSAM update
         #: (with the estimates) and the lagged covariance (benchmarks' time split; ordinary frames only);
         #: ``last_split``: the same for the last frame pushed
@@ -195,6 +189,12 @@ class FixedLagTracker:
         if self._last_in is not None and (k <= self._last_in[0] or t <= self._last_in[1]):
             raise ValueError(f"frames must arrive in order: got frame {k} at {t} s after frame {self._last_in[0]}")
         self._last_in = (k, t)
+        composed = self._timed and self.started and fp.strobed
+        fp_timed = fp  # (the planes with their own times)
+        if composed:
+            # timed planes moved to the frame time along the filter's twist (the motion prior's prediction):
+            # from here on an ordinary frame, compressed into one prior (engine/timed.py)
+            fp = self._compose(fp)
         if self.started:
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
         else:
@@ -256,12 +256,28 @@ class FixedLagTracker:
         comp = None
         if init.ok and now.n == fp.n and not reacquiring:
             comp = fast.compressed if fast is not None else compress_from(xk, self._fs, fp, init.pose, self.cfg)
+        if composed and (comp is None or reacquiring):
+            # a composed frame enters as its Gaussian only when it compresses; else (thin, too many wrong IDs,
+            # re-acquisition) its timed planes keep their times: the exact path's factors (its start stays:
+            # the composed planes are what that path's start moves them to, strobe_compensated)
+            composed = False
+            fp = fp_timed
+            self._timed_frames.pop(k, None)
+            now = self._split(fp)
+            comp = None
+            reacquiring = bool(now.n and reacquiring)
         if reacquiring:
             # re-acquisition after a gap: the frame's own solve decides its inliers, the prior enters after
             for f in reacquired_plane_factors(xk, now, init.pose, self.cfg):
                 graph.add(f)
         elif comp is not None:
-            graph.add(comp.factor)
+            # (a composed frame: the Gaussian of its timed planes on X(k), V(k) at that optimum, engine/timed.py)
+            if composed:
+                known = np.empty((12, 12))  # (its information on [X(k), V(k)], for the covariance mirror)
+                graph.add(timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg, information=known))
+            else:
+                graph.add(comp.factor)
+                known = comp.information
             pose0 = comp.pose  # the robust optimum: the graph starts where the frame's cost is least
         elif now.n:
             graph.add(plane_factor(xk, now, self.cfg))
@@ -278,8 +294,9 @@ class FixedLagTracker:
         info_s = getattr(self.smoother, "information_seconds", 0.0)  # (ChainWindow's covariance mirror)
         try:
             if comp is not None and not reacquiring and isinstance(self.smoother, ChainWindow):
-                # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there is H
-                self.smoother.update(graph, values, {xk: t, vk: t}, known_information={0: comp.information})
+                # the compressed prior (graph index 0) sits on X(k) inserted at its own centre: its information there
+                # is H (a composed frame's Gaussian: formed at X(k), V(k) as inserted, its H on both)
+                self.smoother.update(graph, values, {xk: t, vk: t}, known_information={0: known})
             else:
                 self.smoother.update(graph, values, {xk: t, vk: t})
             pose = self.smoother.calculateEstimatePose3(xk)
@@ -289,7 +306,12 @@ class FixedLagTracker:
             return self._reset(fp, pose0, init.iterations, status)
         # (not for strobed frames, fp_init is not fp: their own optimum rests on the previous twist, and the
         # test fired on most of them — measured 0.053 -> 0.073 mm lagged RMSE on optotrak_strobed)
-        if init.ok and self.cfg.adaptive_prior and fp_init is fp and self._conflicts(k, comp, pose, fp, init.pose):
+        # (nor for composed frames, whose points rest on the previous twist in the same way, nor for a strobed
+        # frame pushed before the start: fp_init is fp there, and its late markers made the test fire on the
+        # second frame of every strobed take, which switched the lagged-covariance mirror off for good)
+        timed = self.cfg.strobe_interpolation and fp_timed.strobed
+        conflict_test = init.ok and self.cfg.adaptive_prior and fp_init is fp and not timed
+        if conflict_test and self._conflicts(k, comp, pose, fp, init.pose):
             pose, vel = self._loosen_newest_motion(graph.size() - 1, k, t, pose, vel, fp_init, init.pose)
         mirror = getattr(self.smoother, "information_seconds", 0.0) - info_s  # lagged-covariance work
         last[2] = _time.perf_counter() - t_update - mirror
@@ -390,6 +412,14 @@ class FixedLagTracker:
         status = "solved" if fp.n >= self.cfg.min_planes else "predicted"
         return self._after_update(k, t, pose, vel, status, iterations, measured=fp.n > 0)
 
+    def _compose(self, fp: FramePlanes) -> FramePlanes:
+        """Frame ``fp`` with its timed planes moved to the frame time along ``vel_last`` (kept for diagnostics)."""
+        fc = compensated_frame(fp, self.vel_last)
+        self._timed_frames[fp.frame] = fc
+        while len(self._timed_frames) > 2 * self.lag_frames + 8:  # (frames that left without diagnostics)
+            del self._timed_frames[next(iter(self._timed_frames))]
+        return fc
+
     def _lose(self) -> None:
         """Forget the body: the next well-determined frame starts a new track."""
         self.resets += 1
@@ -473,6 +503,18 @@ class FixedLagTracker:
             return gtsam.Pose3(pose.rotation(), gap_pose.translation())  # (the window's R, the fit's p)
         return pose
 
+    def composed_frame(self, k: int, fp: FramePlanes) -> FramePlanes | None:
+        """Frame ``k``'s planes ``fp`` as its Gaussian holds them when ``k`` was composed (timed planes moved to the
+        frame time, ``T_k·Exp(δ ϖ_k)``, at the window's current twist ``ϖ_k``): an ordinary frame for the plane
+        diagnostics (one compiled pass). None when ``k`` was not composed or its state is gone; call it right
+        after :meth:`push` returned ``k`` as ``lagged_frame``."""
+        if self._timed_frames.pop(k, None) is None:
+            return None
+        try:
+            return compensated_frame(fp, self.smoother.calculateEstimateVector(V(k)))
+        except (RuntimeError, IndexError):
+            return None
+
     def strobed_residuals(self, k: int, fp: FramePlanes) -> np.ndarray | None:
         """Whitened residuals of frame ``k``'s strobed planes where the window's graph puts them — the WNOA
         interpolation between frame ``k``'s state and the next frame's — at the current estimate.
@@ -483,6 +525,15 @@ class FixedLagTracker:
         """
         if not (self.cfg.strobe_interpolation and fp.strobed) or not self._window:
             return None
+        if self._timed_frames.pop(k, None) is not None:
+            # a composed frame: its timed planes on T_k·Exp(δ ϖ_k) at the window's estimate (its Gaussian's model)
+            try:
+                pose = self.smoother.calculateEstimatePose3(X(k))
+                fc = compensated_frame(fp, self.smoother.calculateEstimateVector(V(k)))
+            except (RuntimeError, IndexError):
+                return None
+            _, later = strobe_split(fp)
+            return plane_residuals(pose, fc.normals[later], fc.offsets[later], fc.points[later]) / fc.sigmas[later]
         k1, t1 = self._window[0]  # the next frame's state: the strobed planes sit between the two
         try:
             values = gtsam.Values()
