@@ -62,8 +62,7 @@ nav:
       - Lighthouse: lighthouse.md
       - Point markers: points.md
       - Calibration and NDI files: calibration.md
-      # the integrator adds the pages written on other branches here:
-      # - Timed planes: timed-planes.md
+      - Timed planes: timed-planes.md
   - Results:
       - results.md
       - Portability: portability.md

@@ -92,3 +92,17 @@ def test_tracker_file_device_and_station_errors(tmp_path, capsys):
     assert not out.exists()
     take = import_survive(rec, stations="2,3", span=(3.0, 3.5)).take
     assert take.rig.ids.tolist() == [4, 5, 6, 7]
+
+
+def test_fixed_lag_survives_the_hand_held_tracker_take(tmp_path):
+    """tracker-bad-tracking, stations 0,1, 8–14 s: ISAM2 once raised IndexError ("a VectorValues with keys not
+    present") from calculateEstimate mid-take; the tracker now resets its window there and marks the frame, and
+    every frame is a row with a status."""
+    out = tmp_path / "tbt"
+    rec = DATA / "tracker-bad-tracking.rec.gz"
+    assert main(["import", "survive", str(rec), "--out", str(out), "--stations", "0,1", "--span", "8,14"]) == 0
+    take = read_take(out)
+    res = run_method(take, "fixed-lag")
+    track = res.tracks["WM0"]
+    assert len(track.status) == take.n_frames
+    assert (track.status == "solved").mean() > 0.8

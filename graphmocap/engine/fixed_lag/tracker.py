@@ -301,8 +301,9 @@ class FixedLagTracker:
                 self.smoother.update(graph, values, {xk: t, vk: t})
             pose = self.smoother.calculateEstimatePose3(xk)
             vel = self.smoother.calculateEstimateVector(vk)
-        except RuntimeError:
-            # indeterminate linear system or similar: restart the window around the best state we have
+        except (RuntimeError, IndexError):
+            # indeterminate linear system or similar (GTSAM raises IndexError when ISAM2's delta lost a key after a
+            # failed re-elimination): restart the window around the best state we have
             return self._reset(fp, pose0, init.iterations, status)
         # (not for strobed frames, fp_init is not fp: their own optimum rests on the previous twist, and the
         # test fired on most of them — measured 0.053 -> 0.073 mm lagged RMSE on optotrak_strobed)
@@ -354,7 +355,7 @@ class FixedLagTracker:
                 self.smoother.update(graph, gtsam.Values(), {}, [int(old)])
                 pose = self.smoother.calculateEstimatePose3(X(k))
                 vel = self.smoother.calculateEstimateVector(V(k))
-            except RuntimeError:
+            except (RuntimeError, IndexError):
                 break
             position = 0
             if not prior_conflict(pose, fp, own):
@@ -404,7 +405,7 @@ class FixedLagTracker:
             self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
             vel = self.smoother.calculateEstimateVector(V(k))
-        except RuntimeError:
+        except (RuntimeError, IndexError):
             self._new_smoother()
             self.started = False
             return FixedLagEstimate(k, "failed", iterations=iterations, reset=True)
@@ -561,7 +562,7 @@ class FixedLagTracker:
         for _ in range(final_updates if self.started else 0):
             try:
                 self.smoother.update()
-            except RuntimeError:
+            except (RuntimeError, IndexError):
                 break
         while self._window:
             kl, _ = self._window.popleft()
