@@ -699,3 +699,13 @@ def test_slow_many_hostile_folders(files: dict[str, bytes | None]) -> None:
 @given(data=st.data())
 def test_slow_many_hostile_but_valid_takes_track(data: st.DataObject) -> None:
     track_hostile(data)
+
+
+def test_timed_planes_at_an_absurd_frame_rate_track() -> None:
+    """Hypothesis found it: at 4.9e157 Hz the starts' finite-difference twists are 1e156, which the compiled
+    composition of timed planes divided by zero on (batch raised mid-take); such frames now keep the exact path."""
+    doc = b"rate_hz: 4.866771998193447e+157\n"
+    kind, take = load_all_engines(no_truth(with_csv(csv_lines(), other={"take.yaml": doc})))
+    assert kind == "ok", take
+    for method in ("baseline", "fixed-lag", "batch"):
+        check_tracks(take, method)

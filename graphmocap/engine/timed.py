@@ -69,6 +69,19 @@ TIMED_REFORMS = 1
 START_GAUSSIANS = True
 
 
+#: Largest body-twist component (rad/s, m/s) a timed frame is composed with. Beyond it (hostile takes: frame
+#: rates of 1e157 Hz make finite-difference twists of 1e156) the frame keeps its planes' own times, the exact
+#: path; no real body turns at 10⁴ rad/s or moves at 10⁴ m/s.
+MAX_TWIST = 1e4
+
+
+def sane_twists(w: np.ndarray) -> np.ndarray:
+    """(…,) bool: the (…, 6) twists are finite and within :data:`MAX_TWIST`."""
+    w = np.asarray(w, float)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(w).all(axis=-1) & (np.abs(w).max(axis=-1) <= MAX_TWIST)
+
+
 def compressed_timing(cfg: SmootherConfig) -> bool:
     """Timed planes take the compressed path under ``cfg`` (interpolation on, compressed factors on)."""
     return cfg.timed_compressed
@@ -352,7 +365,7 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
     if not timed.any() or init.compressed is None:
         return frames, init
     w, have = start_twists(init, frames.frame_times)
-    have &= timed & init.ok & ~_reacquired(init.ok)
+    have &= timed & init.ok & ~_reacquired(init.ok) & sane_twists(w)
     fc = compensated_frames(frames, w, w, have)
     fs = frame_start_for(cfg)
     compressed = list(init.compressed)
@@ -374,7 +387,11 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
         for k, pose in zip(ks, poses, strict=True):
             lin.insert(X(int(k)), pose)
             lin.insert(V(int(k)), w[k])
-        factors = timed_factors(frames, ks, poses, w[ks], w[ks], np.zeros(ks.size, bool), lin, cfg)
+        try:
+            factors = timed_factors(frames, ks, poses, w[ks], w[ks], np.zeros(ks.size, bool), lin, cfg)
+        except (ZeroDivisionError, ValueError):  # (hostile numbers the compiled system cannot take: exact path)
+            have[ks] = False
+            factors = []
         for k, f in zip(ks, factors, strict=True):
             compressed[int(k)] = replace(compressed[int(k)], factor=f)
     for k in np.flatnonzero(timed & ~have):
@@ -396,13 +413,23 @@ def reform(
     have &= strobed_frames(frames) & init.ok
     inits = list(init.inits)
     compressed = list(init.compressed) if init.compressed is not None else [None] * n
+    insane = have & ~(sane_twists(w0) & sane_twists(w1))
+    for k in np.flatnonzero(insane):
+        compressed[int(k)] = None  # (a twist the composition cannot take: the frame goes to the exact path)
+    have &= ~insane
     for k in np.flatnonzero(have):
         if compressed[int(k)] is None:
             have[k] = False  # (a frame on the exact path stays there: its start did not qualify)
     ks = np.flatnonzero(have)
     poses = [values.atPose3(X(int(k))) for k in ks]
     # on X(k), V(k), V(k + 1) but at the last frame; linearised at the solution itself
-    factors = timed_factors(frames, ks, poses, w0[ks], w1[ks], ks < last, values, cfg)
+    try:
+        factors = timed_factors(frames, ks, poses, w0[ks], w1[ks], ks < last, values, cfg)
+    except (ZeroDivisionError, ValueError):  # (hostile numbers the compiled system cannot take: exact path)
+        for k in ks:
+            compressed[int(k)] = None
+        have[ks] = False
+        factors = []
     for k, pose, f in zip(ks, poses, factors, strict=True):
         compressed[int(k)] = replace(compressed[int(k)], factor=f, pose=pose)
         inits[int(k)] = pose
