@@ -104,13 +104,14 @@ class Case:
 
 @pytest.fixture(scope="module")
 def cases(tmp_path_factory):
-    """The three scenarios run at once (most of a run is waiting: resolving, clock sync, start-up)."""
+    """The scenarios run one after another. (Run all at once — four live and four replay processes and nine
+    listeners resolving together — the test's listener now and then did not discover a live pose outlet, and
+    live waited in ``wait_for_consumers`` for its full 120 s: seen in 1 of 3 runs on the 2-core VM.)"""
     root = tmp_path_factory.mktemp("live")
     runs = {sc: Case(root, sc, frames, form) for sc, frames, form in CASES}
     try:
         for case in runs.values():
             case.start()
-        for case in runs.values():
             case.finish()
     finally:
         # one case failing must not leave the others' replay/live processes running
