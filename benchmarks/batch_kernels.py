@@ -51,7 +51,7 @@ def _ratio(a: float, b: float) -> str:
 
 
 def table(rows: list[dict]) -> str:
-    """The README's per-scenario table (Cauchy before/after against kernel none; iterations of every kernel)."""
+    """The per-scenario table of docs/results.md (Cauchy before/after against kernel none; iterations of every kernel)."""
     d = {(r["take"], r["body"], r["kernel"], r["final_ls"]): r for r in rows}
     out = [
         "| take: body | `kernel: none` | Cauchy before | Cauchy after | after / none | after / before | planes rejected "

@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "live",
         help="track a live LSL source and publish poses over LSL",
-        description="Track every body of BODIES.yaml from an LSL source, one frame at a time (see README, Live (LSL)).",
+        description="Track every body of BODIES.yaml from an LSL source, one frame at a time (docs/live.md).",
     )
     p.add_argument("--source", required=True, help="source stream name or source_id")
     p.add_argument("--bodies", required=True, help="bodies.yaml")

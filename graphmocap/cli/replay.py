@@ -14,7 +14,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "replay",
         help="play a take as an LSL stream (stand-in for the capture hardware)",
-        description="Stream a take one LSL sample per frame at its real timing (see README, Live (LSL)).",
+        description="Stream a take one LSL sample per frame at its real timing (docs/live.md).",
     )
     p.add_argument("take", help="take folder")
     p.add_argument("--name", default="graphmocap-source", help="LSL stream name (default: graphmocap-source)")
