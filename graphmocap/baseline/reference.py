@@ -121,7 +121,8 @@ def track_body_numpy(
         rows = np.arange(lo, hi)
         kf.predict()
         status, it_tot, it_first, cond, conv, n_syn = FAILED, 0, 0, np.inf, False, 0
-        R_sol = t_sol = None
+        R_sol: np.ndarray | None = None
+        t_sol: np.ndarray | None = None
         solved, best, conv_pred = False, np.inf, False
         if hist:
             R_pred, t_pred = _predict(hist, s, cfg.predict_order)
@@ -164,6 +165,7 @@ def track_body_numpy(
                     cond, conv, it_first = float(bs.cond[a]), True, int(bs.iterations[a])
         used = rows
         if solved:
+            assert R_sol is not None and t_sol is not None  # set with solved
             status = SOLVED
             for _ in range(cfg.filter_passes):
                 r = np.einsum("ni,ni->n", nrm[used], pts[midx[used]] @ R_sol.T + t_sol) - off[used]
@@ -204,6 +206,7 @@ def track_body_numpy(
             if sol.ok:
                 status, R_sol, t_sol = EXTRAPOLATED, sol.R, sol.t
         if status != FAILED:
+            assert R_sol is not None and t_sol is not None  # every status but failed has a pose
             out["dropped"][lo:hi] = True
             out["dropped"][used] = False
             r = np.einsum("ni,ni->n", nrm[used], pts[midx[used]] @ R_sol.T + t_sol) - off[used]

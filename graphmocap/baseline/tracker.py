@@ -36,7 +36,7 @@ try:  # numba is optional: without it the numpy implementation runs
     from graphmocap.baseline import _tracker_kernels
     from graphmocap.perframe import kernels as _kernels
 except ImportError:  # pragma: no cover - exercised only where numba is absent
-    _kernels = _tracker_kernels = None
+    _kernels = _tracker_kernels = None  # type: ignore[assignment]  # absent: callers check for None
 
 __all__ = ["BaselineConfig", "track_baseline", "numba_available", "DIRECTIONS"]
 
@@ -251,6 +251,7 @@ def _track(body: RigidBody, take: Take, cfg: BaselineConfig, direction: str, bac
     F = take.n_frames
     midx_all = body.index_of(obs.marker)  # −1: the reported ID is not on this body (ignored)
     on_body = midx_all >= 0
+    sel: slice | np.ndarray
     if np.all(on_body):  # one-body take: no copies
         sel = slice(None)
         midx = midx_all

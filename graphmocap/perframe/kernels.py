@@ -80,7 +80,7 @@ def solver_params(**values: float) -> np.void:
     ValueError
         For a name that is not a field of :data:`SOLVER_PARAMS`.
     """
-    unknown = sorted(set(values) - set(SOLVER_PARAMS.names))
+    unknown = sorted(set(values) - set(SOLVER_PARAMS.names or ()))
     if unknown:
         raise ValueError(f"unknown solver parameter(s): {', '.join(unknown)}")
     rec = np.zeros(1, SOLVER_PARAMS)

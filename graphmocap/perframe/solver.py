@@ -38,7 +38,7 @@ from graphmocap.core.geometry import skew, so3_log
 try:  # the compiled twin of solve_frames (optional)
     from graphmocap.perframe import kernels as _kernels
 except ImportError:  # pragma: no cover - exercised only where numba is absent
-    _kernels = None
+    _kernels = None  # type: ignore[assignment]  # the module is absent: callers check for None
 
 __all__ = [
     "FrameSolution",

@@ -241,7 +241,7 @@ def fit_recorded_cluster(
 
 def placement_transform(
     translations: Sequence[np.ndarray],
-    center: Sequence[float],
+    center: Sequence[float] | np.ndarray,
     *,
     up_axis: str = "z",
     yaw_deg: float = 0.0,

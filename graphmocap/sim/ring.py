@@ -197,8 +197,8 @@ def observe_bodies(
             others = ids[ids != cat["marker"][i]]
             cat["marker"][i] = rng.choice(others)
     meta = {"wrong_id_rows": np.flatnonzero(wrong), "true_marker": cat["true"]}
-    truth = {b.name: t for b, t in zip(bodies, truths, strict=True)}
-    return Take(rate_hz, n_frames, 0.0, tuple(bodies), _observations(cat, rate_hz), rig, truth, meta)
+    truth_of = {b.name: t for b, t in zip(bodies, truths, strict=True)}
+    return Take(rate_hz, n_frames, 0.0, tuple(bodies), _observations(cat, rate_hz), rig, truth_of, meta)
 
 
 def simple_ring_take(

@@ -122,8 +122,9 @@ def simulate(
     sigma_px = spec.get("sigma_px")
 
     # --- motions
+    motions: list[Motion]
     if motion is None:
-        motions = synthetic_motions(spec.get("motion") or {}, rng, n_bodies, rig_volume_center(rig))
+        motions = list(synthetic_motions(spec.get("motion") or {}, rng, n_bodies, rig_volume_center(rig)))
     elif n_bodies == 1 and not isinstance(motion, Sequence):
         motions = [motion]
     else:
@@ -158,6 +159,7 @@ def simulate(
             P[:, col] = np.einsum("fab,b->fa", R_j, b.points[j]) + t_j  # p = R X + t
             Rcol[:, col] = R_j
             for ci in range(n_cams if irregular else 0):
+                assert irr is not None and P_cam is not None  # irregular: both allocated above
                 t_c, R_c = mot.poses(frame_times + irr[:, col, ci])
                 P_cam[:, col, ci] = np.einsum("fab,b->fa", R_c, b.points[j]) + t_c  # p = R(τ) X + t(τ)
             col += 1
@@ -273,10 +275,10 @@ def simulate(
     # --- recorded label swaps
     swap_rows: list[int] = []
     for sw in spec.get("label_swaps") or []:
-        f, a, b = int(sw["frame"]), int(sw["a"]), int(sw["b"])
+        f, a, b_id = int(sw["frame"]), int(sw["a"]), int(sw["b"])
         in_f = np.flatnonzero(frame == f)
-        ra, rb = in_f[true_marker[in_f] == a], in_f[true_marker[in_f] == b]
-        reported[ra], reported[rb] = b, a
+        ra, rb = in_f[true_marker[in_f] == a], in_f[true_marker[in_f] == b_id]
+        reported[ra], reported[rb] = b_id, a
         swap_rows += ra.tolist() + rb.tolist()
     swap_rows = sorted(set(swap_rows))
 

@@ -121,8 +121,9 @@ def dropout_bursts(
     """
     if bursts <= 0:
         return []
-    lo, hi = (float(length_s), float(length_s)) if np.isscalar(length_s) else (float(length_s[0]), float(length_s[1]))
-    caps = [int(max_planes)] if np.isscalar(max_planes) else [int(k) for k in max_planes]  # type: ignore[union-attr]
+    spans = np.atleast_1d(np.asarray(length_s, float))  # s: one length, or [lo, hi]
+    lo, hi = float(spans[0]), float(spans[-1])
+    caps = [int(k) for k in np.atleast_1d(np.asarray(max_planes, int))]
     margin = min(int(round(margin_s * rate_hz)), n_frames // 10)  # short takes: shrink the margins
     usable = n_frames - 2 * margin
     seg = usable // bursts
