@@ -192,6 +192,14 @@ def smooth_marker(
     base = solve_frames(planes.frame, planes.normal, planes.offset, planes.sigma, F, cfg)
     if q is None:
         q = estimate_q(T, base["position"], base["solved"], cfg.q_floor) if cfg.q_is_auto else float(cfg.q)
+    if method == "fixed-lag":
+        # the incremental tracker of ``live --points``, run over the take (:mod:`graphmocap.points.stream`)
+        from graphmocap.points.stream import fixed_lag_marker, lag_frames_of, rows_to_track
+
+        rate = 1.0 / float(np.median(np.diff(T))) if F > 1 else 1.0
+        lag_rows, rt_rows, _ = fixed_lag_marker(planes, T, cfg, float(q), rate)
+        track = rows_to_track(planes.marker, T, lag_rows, rt_rows, cfg)
+        return track, {"q": float(q), "lag_frames": lag_frames_of(cfg, rate), "iterations": 1, "converged": True}
     nodes = build_nodes(planes, T)
     o = nodes.order
     pn = np.ascontiguousarray(planes.normal[o])
