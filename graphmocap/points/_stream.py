@@ -129,9 +129,10 @@ def deviation_filter(pn, pd, ps, prm, keep):
         keep[i] = True
     weighted = prm[P_WEIGHTED] > 0.5
     p, G, n_used = _ls_point(pn, pd, ps, keep, weighted, 0.0)
-    ok = n_used >= prm[P_MIN_PLANES] and sym3_condition(G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]) <= prm[
-        P_MAX_COND
-    ]
+    ok = (
+        n_used >= prm[P_MIN_PLANES]
+        and sym3_condition(G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]) <= prm[P_MAX_COND]
+    )
     for _ in range(int(prm[P_PASSES])):
         if not ok:
             break
@@ -149,9 +150,10 @@ def deviation_filter(pn, pd, ps, prm, keep):
         if not dropped:
             break
         p, G, n_used = _ls_point(pn, pd, ps, keep, weighted, 0.0)
-        ok = n_used >= prm[P_MIN_PLANES] and sym3_condition(
-            G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]
-        ) <= prm[P_MAX_COND]
+        ok = (
+            n_used >= prm[P_MIN_PLANES]
+            and sym3_condition(G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]) <= prm[P_MAX_COND]
+        )
     return ok, p
 
 
@@ -424,9 +426,10 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
             for a in range(3):
                 for b in range(3):
                     G[a, b] += spn[r, a] * spn[r, b]
-    solved = used >= prm[P_MIN_PLANES] and sym3_condition(
-        G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]
-    ) <= prm[P_MAX_COND]
+    solved = (
+        used >= prm[P_MIN_PLANES]
+        and sym3_condition(G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]) <= prm[P_MAX_COND]
+    )
     if fr_node[a_fr] >= 0 and not solved:
         pass
     fr_end[a_fr] = ist[I_NODES] - 1

@@ -33,7 +33,7 @@ from graphmocap.points.crlb import group_condition, group_information
 from graphmocap.points.planes import MarkerPlanes
 from graphmocap.points.result import PointTrack
 
-__all__ = ["MarkerNodes", "build_nodes", "estimate_q", "smooth_marker", "frame_status"]
+__all__ = ["MarkerNodes", "build_nodes", "consistent_fixes", "estimate_q", "smooth_marker", "frame_status"]
 
 _STROBE_GRID_S = 1e-7  # plane times are taken to this grid relative to their frame time (merges equal strobe slots)
 _Q_FALLBACK = 0.05  # (m/s²)²/Hz when ``q: auto`` has too few fixes (the bodies' fallback for q_translation)
@@ -115,6 +115,26 @@ def estimate_q(
     return max(1.5 * float(A), float(floor))  # q = (3/2) A since E[D²] = (2/3) q τ
 
 
+def consistent_fixes(chi2: np.ndarray, used: np.ndarray, z: float = 3.72) -> np.ndarray:
+    """(F,) bool: per-frame fixes whose planes agree with their sigmas (chi-square test, one-sided ``z``).
+
+    ``q: auto`` is fitted to the second differences of the per-frame fixes; a fix that kept a wrong ID (the
+    deviation filter leaves many in frames of ~15 planes) is displaced by millimetres and inflates them: on
+    ``wrong_ids`` 3–5× the ``q`` of the same motion without wrong IDs. Such a fix has a large
+    ``χ² = Σ ((n·p − d)/σ)²`` for its ``used − 3`` degrees of freedom: kept when ``χ² <=`` the Wilson–Hilferty
+    quantile ``ν (1 − 2/(9ν) + z sqrt(2/(9ν)))³`` (``z = 3.72``: 99.99 %); fixes from exactly 3 planes (``ν = 0``)
+    cannot be tested and are kept.
+
+    Parameters
+    ----------
+    chi2 : (F,) sum of squared whitened residuals of the kept planes; used : (F,) planes kept
+    """
+    nu = np.asarray(used, float) - 3.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lim = nu * (1.0 - 2.0 / (9.0 * nu) + z * np.sqrt(2.0 / (9.0 * nu))) ** 3  # χ²_ν quantile (Wilson–Hilferty)
+    return (nu <= 0) | (np.asarray(chi2, float) <= lim)
+
+
 def _trimmed_mean(x: np.ndarray, trim: float = 0.005) -> float:
     """Mean without the largest ``trim`` fraction (as the bodies' estimator: drops isolated bad fixes)."""
     v = np.sort(np.asarray(x, float).ravel())
@@ -191,7 +211,8 @@ def smooth_marker(
     F = len(T)
     base = solve_frames(planes.frame, planes.normal, planes.offset, planes.sigma, F, cfg)
     if q is None:
-        q = estimate_q(T, base["position"], base["solved"], cfg.q_floor) if cfg.q_is_auto else float(cfg.q)
+        fixes = base["solved"] & consistent_fixes(base["chi2"], base["used"])
+        q = estimate_q(T, base["position"], fixes, cfg.q_floor) if cfg.q_is_auto else float(cfg.q)
     if method == "fixed-lag":
         # the incremental tracker of ``live --points``, run over the take (:mod:`graphmocap.points.stream`)
         from graphmocap.points.stream import fixed_lag_marker, lag_frames_of, rows_to_track

@@ -235,7 +235,9 @@ def _reasons(rows: StreamRows, code: np.ndarray, cfg: PointsConfig) -> np.ndarra
     seen = rows.planes_used + rows.planes_rejected
     pred = code == S.S_PREDICTED
     reason[pred & (seen == 0)] = "no planes: motion prior"
-    reason[pred & (seen > 0) & (rows.planes_used < cfg.min_planes)] = f"fewer than {cfg.min_planes} planes: motion prior"
+    reason[pred & (seen > 0) & (rows.planes_used < cfg.min_planes)] = (
+        f"fewer than {cfg.min_planes} planes: motion prior"
+    )
     reason[pred & (rows.planes_used >= cfg.min_planes)] = "ill-conditioned planes: motion prior"
     reason[code == S.S_FAILED] = (
         f"more than {cfg.max_predicted_s:g} s from a solved frame or std above {cfg.max_predicted_std_m:g} m"
@@ -283,7 +285,11 @@ class PointsStream:
         self.markers = [int(m) for m in markers]
         self.cfg = cfg
         qs = q if isinstance(q, dict) else {m: q for m in self.markers}
-        mp = max_planes_per_frame if isinstance(max_planes_per_frame, dict) else {m: max_planes_per_frame for m in self.markers}
+        mp = (
+            max_planes_per_frame
+            if isinstance(max_planes_per_frame, dict)
+            else {m: max_planes_per_frame for m in self.markers}
+        )
         self.streams = {m: MarkerStream(m, rate_hz, cfg, float(qs[m]), int(mp[m])) for m in self.markers}
         self.lag_frames = lag_frames_of(cfg, rate_hz)
         self._ids = np.array(self.markers, np.int64)
