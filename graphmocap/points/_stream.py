@@ -27,8 +27,16 @@ import math
 import numpy as np
 from numba import njit
 
-from graphmocap.points._kernels import _chol_solve, _mm, _mmt, _mv, _scalar_update, consensus_weights
-from graphmocap.points._kernels import kernel_weight, transition
+from graphmocap.points._kernels import (
+    _chol_solve,
+    _mm,
+    _mmt,
+    _mv,
+    _scalar_update,
+    consensus_weights,
+    kernel_weight,
+    transition,
+)
 
 # ist: integer state
 I_NODES, I_LAST, I_STARTED, I_FRAMES, I_LAST_SOLVED = range(5)
