@@ -17,7 +17,11 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Track every body of BODIES.yaml from an LSL source, one frame at a time (see README, Live (LSL)).",
     )
     p.add_argument("--source", required=True, help="source stream name or source_id")
-    p.add_argument("--bodies", required=True, help="bodies.yaml")
+    p.add_argument("--bodies", default=None, help="bodies.yaml (required unless --points)")
+    p.add_argument(
+        "--points", action="store_true", help="track single markers, no bodies.yaml (docs/points.md: live --points)"
+    )
+    p.add_argument("--markers", default=None, help="with --points: comma-separated marker IDs (default: all)")
     p.add_argument("--rig", default=None, help="rig.yaml (default: the one in the stream description)")
     p.add_argument("--out", required=True, help="result folder (as `graphmocap track --method fixed-lag --out`)")
     p.add_argument("--lag", type=float, default=None, help="fixed-lag window in seconds")
@@ -105,6 +109,12 @@ def _cmd_live(args: argparse.Namespace) -> int:
     from graphmocap.io.solver_config import load_solver_config
     from graphmocap.live.session import LiveError, LiveOptions, LiveSession
 
+    if args.points:
+        return _cmd_live_points(args)
+    if args.bodies is None:
+        raise CliError("--bodies is required (or --points for single markers)")
+    if args.markers is not None:
+        raise CliError("--markers needs --points")
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be at least 1, got {args.workers}")
     bodies = read_bodies(args.bodies)
@@ -140,6 +150,56 @@ def _cmd_live(args: argparse.Namespace) -> int:
     print(
         f"live: {info['frames_out']} frames ({info['frames_received']} samples received, "
         f"{info['frames_missing']} missing, {info['samples_malformed']} malformed; stopped by {info['stopped_by']}); "
+        f"latency p50 {info['latency_ms_p50']:.2f} ms, p99 {info['latency_ms_p99']:.2f} ms; wrote {args.out}"
+    )
+    return 0
+
+
+def _cmd_live_points(args: argparse.Namespace) -> int:
+    """``live --points``: single markers from the source (:mod:`graphmocap.live.points_session`)."""
+    from graphmocap.cli.common import CliError
+    from graphmocap.io.schema import read_rig
+    from graphmocap.io.solver_config import load_solver_config
+    from graphmocap.live.points_session import PointsLiveError, PointsLiveOptions, PointsLiveSession
+    from graphmocap.points import PointsConfig
+    from graphmocap.tools.points import live_points_q, parse_markers
+
+    if args.bodies is not None:
+        raise CliError("--points tracks single markers: no --bodies")
+    for flag, given in (("--workers", args.workers is not None), ("--final-updates", args.final_updates != 0)):
+        if given:
+            raise CliError(f"{flag} applies to bodies, not to --points")
+    rig, nominal = (None, {})
+    if args.rig is not None:
+        rig, nominal = read_rig(args.rig)
+    cfg = PointsConfig.from_settings(load_solver_config(args.config), lag_s=args.lag)
+    q, note = live_points_q(cfg, args.q_from, config_given=args.config is not None)
+    if note:
+        print(f"graphmocap live: {note}", file=sys.stderr)
+    publish = "graphmocap-points" if args.publish == "graphmocap-poses" else args.publish
+    options = PointsLiveOptions(
+        source=args.source,
+        out=Path(args.out),
+        cfg=cfg,
+        q=q,
+        markers=parse_markers(args.markers),
+        rig=rig,
+        nominal_range_m=nominal,
+        publish=publish,
+        duration_s=args.duration,
+        timeout_s=args.timeout,
+        end_after_s=args.end_after,
+        max_gap_s=args.max_gap,
+        wait_subscribers_s=args.wait_subscribers,
+    )
+    try:
+        info = PointsLiveSession(options).run()
+    except PointsLiveError as exc:
+        raise CliError(str(exc)) from None
+    print(
+        f"live --points: {info['frames_out']} frames x {len(info['markers'])} markers "
+        f"({info['frames_received']} samples received, {info['frames_missing']} missing, "
+        f"{info['samples_malformed']} malformed; stopped by {info['stopped_by']}); "
         f"latency p50 {info['latency_ms_p50']:.2f} ms, p99 {info['latency_ms_p99']:.2f} ms; wrote {args.out}"
     )
     return 0

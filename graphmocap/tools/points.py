@@ -22,6 +22,7 @@ __all__ = [
     "realtime_points_result",
     "points_table",
     "parse_markers",
+    "live_points_q",
 ]
 
 
@@ -225,3 +226,37 @@ def points_table(report: dict) -> str:
             f"{s.get('crlb_ratio_median', float('nan')):>9.3f} {s['marker_frames_per_s']:>10,.0f}"
         )
     return "\n".join(lines)
+
+
+def live_points_q(
+    cfg: PointsConfig, q_from: str | None, config_given: bool
+) -> tuple[float | dict[int, float], str | None]:
+    """The numeric ``q`` of ``live --points`` (``auto`` needs a whole take) and a note line (or None).
+
+    ``q_from``: the per-marker ``q`` of an offline ``graphmocap track --points`` result folder (``info.q`` of its
+    ``result.json``). Otherwise ``cfg.q`` must be a number; without ``--config`` the default ``auto`` becomes 0.05
+    (m²/s³, the bodies' fallback) with a note. Raises ValueError with one line.
+    """
+    import json
+    from pathlib import Path
+
+    if q_from is not None:
+        path = Path(q_from) / "result.json"
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ValueError(f"{path}: file not found (--q-from needs a result folder of `track --points`)") from None
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}:{exc.lineno}: invalid JSON ({exc.msg})") from None
+        q = (doc.get("info") or {}).get("q") if isinstance(doc, dict) else None
+        if doc.get("format") != "graphmocap-points" or not isinstance(q, dict) or not q:
+            raise ValueError(f"{path}: no info.q per marker (not a `track --points --method fixed-lag|batch` result)")
+        return {int(m): float(v) for m, v in q.items()}, f"q per marker from {path}"
+    if cfg.q_is_auto:
+        if config_given:
+            raise ValueError(
+                "live --points needs a numeric q (points: q or smoother: q_translation): 'auto' estimates it from "
+                "a whole take. Give a number in --config, or --q-from RESULT_DIR of an offline `track --points` run"
+            )
+        return 0.05, "q: the default settings say 'auto' (needs a whole take); using q 0.05 (give --config or --q-from)"
+    return float(cfg.q), None
