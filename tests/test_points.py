@@ -193,6 +193,25 @@ def test_cli_points_options_are_checked(tmp_path, capsys):
     assert "--markers needs --points" in capsys.readouterr().err
     assert main(["track", str(folder), "--points", "--direction", "backward", "--out", out]) == 2
     assert "--direction" in capsys.readouterr().err
-    assert main(["compare", str(folder), "--points", "--plot", str(tmp_path / "p.png")]) == 2
-    assert "--plot" in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path / "nothing"), str(folder)]) == 2
+
+
+def test_compare_points_plot_writes_a_figure(tmp_path, capsys):
+    """``compare --points --plot``: a PNG with a row per marker (error over time, status strip)."""
+    traj = rigid_traj(40, 3)
+    vis = np.ones((40, 3, 8), bool)
+    vis[15:25, 0, 2:] = False  # marker 1: two planes for 10 frames (predicted by the smoothers)
+    take = marker_take(traj, body_truth=True, visible=vis, noise_px=0.05)
+    folder = write_take(take, tmp_path / "take")
+    png = tmp_path / "fig" / "points.png"
+    assert main(["compare", str(folder), "--points", "--plot", str(png)]) == 0
+    assert f"wrote {png}" in capsys.readouterr().out
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    # without truth (positions drawn instead of errors) the figure is written too
+    from graphmocap.plots.points import plot_points_comparison
+    from graphmocap.points import track_points
+
+    res = {m: track_points(take, m) for m in ("baseline", "batch")}
+    out = plot_points_comparison(take, res, tmp_path / "nt.png")
+    assert out.read_bytes()[:4] == b"\x89PNG"

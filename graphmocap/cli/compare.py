@@ -42,14 +42,11 @@ def _run_points(args: argparse.Namespace) -> int:
     """``compare --points``: every method on the take's single markers."""
     import json
 
-    from graphmocap.cli.common import CliError
     from graphmocap.io.points_io import read_points_take
     from graphmocap.tools.points import compare_points, parse_markers, points_table
 
-    if args.plot:
-        raise CliError("--plot is not available with --points")
     take = read_points_take(args.take)
-    report, _ = compare_points(
+    report, results = compare_points(
         take,
         parse_methods(args.methods),
         load_settings(args.config),
@@ -57,8 +54,20 @@ def _run_points(args: argparse.Namespace) -> int:
         lag_s=args.lag,
         name=args.take,
     )
+    if args.plot:
+        from graphmocap.plots.points import plot_points_comparison
+        from graphmocap.points.truth import marker_truth
+        from graphmocap.tools.points import point_bounds
+
+        truth = marker_truth(take)
+        ids = [m for m in report["markers"] if m in truth]
+        plot_points_comparison(
+            take, results, args.plot, truth=truth or None, bounds=point_bounds(take, ids), title=str(args.take)
+        )
     if args.json:
         print(json.dumps(report, allow_nan=True))
     else:
         print(points_table(report))
+        if args.plot:
+            print(f"wrote {args.plot}")
     return 0
