@@ -215,3 +215,34 @@ def test_compare_points_plot_writes_a_figure(tmp_path, capsys):
     res = {m: track_points(take, m) for m in ("baseline", "batch")}
     out = plot_points_comparison(take, res, tmp_path / "nt.png")
     assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_points_section_of_the_solver_yaml(tmp_path, capsys):
+    """``points:`` in ``--config``: honoured by ``track --points``; unknown keys and bad values name file:line."""
+    from graphmocap.io.solver_config import load_solver_config
+
+    take = marker_take(rigid_traj(30, 3), body_truth=True, noise_px=0.05)
+    folder = write_take(take, tmp_path / "take")
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text("smoother:\n  lag_s: 0.05\npoints:\n  q: 1e-3\n  min_planes: 9\n  kernel: huber\n")
+    assert load_solver_config(cfg)["points"] == {"q": 1e-3, "min_planes": 9, "kernel": "huber"}
+    out = tmp_path / "r"
+    assert main(["track", str(folder), "--points", "--method", "batch", "--config", str(cfg), "--out", str(out)]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["info"]["settings"]["min_planes"] == 9 and doc["info"]["settings"]["kernel"] == "huber"
+    assert doc["info"]["settings"]["lag_s"] == 0.05 and doc["info"]["q"] == {"1": 1e-3, "2": 1e-3, "3": 1e-3}
+    # the ring has 8 cameras: at most 8 planes, so no frame has the 9 accepted planes `solved` needs
+    assert set(read_points_result(out).tracks[1].status) <= {"predicted", "failed"}
+    for text, line, what in [
+        ("points:\n  q: auto\n  kernal: cauchy\n", 3, "unknown key 'kernal'"),
+        ("baseline: {}\npoints:\n  q: -1\n", 3, "points.q (a number or auto) must be > 0"),
+        ("points:\n  min_planes: 2\n", 2, "points.min_planes must be >= 3"),
+        ("points:\n  kernel: gauss\n", 2, "points.kernel must be one of"),
+        ("points:\n  weighted: 1\n", 2, "points.weighted must be true or false"),
+        ("points:\n  lag_s: fast\n", 2, "points.lag_s must be a number"),
+        ("points: 3\n", 1, "points must be a mapping"),
+    ]:
+        cfg.write_text(text)
+        assert main(["track", str(folder), "--points", "--config", str(cfg), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"{cfg}:{line}:" in err and what in err, (text, err)

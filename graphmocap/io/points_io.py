@@ -45,6 +45,7 @@ __all__ = [
     "write_points_result",
     "read_points_result",
     "is_points_result",
+    "read_points_settings",
 ]
 
 POINT_COLUMNS = (
@@ -287,3 +288,58 @@ def is_points_result(out_dir: str | Path) -> bool:
         return json.loads((Path(out_dir) / POINTS_JSON).read_text(encoding="utf-8")).get("format") == _FORMAT
     except (OSError, ValueError):
         return False
+
+
+#: ``points:`` settings that must not be negative but may be 0 (the rest of the numbers must be > 0)
+_NONNEG = ("filter_floor_m", "prior_gate", "flag_weight")
+_INT_MIN = {"min_planes": 3, "filter_passes": 0, "irls_iterations": 1, "update_iterations": 0}
+
+
+def read_points_settings(path: str | Path) -> dict:
+    """The ``points:`` section of a solver settings YAML, checked: ``file:line: message`` errors.
+
+    Every key is a :class:`~graphmocap.points.config.PointsConfig` field; numbers (numeric strings such as
+    ``1e-3`` included, which YAML 1.1 reads as text) must be finite and positive (``filter_floor_m``,
+    ``prior_gate``, ``flag_weight``: >= 0), integers integers, ``weighted`` a boolean, ``kernel`` one of
+    :data:`~graphmocap.points.config.KERNELS`, ``q`` a positive number or ``auto``.
+
+    Returns
+    -------
+    dict of the section's values as :class:`PointsConfig` takes them ({} without a ``points:`` section).
+    """
+    from dataclasses import fields
+
+    from graphmocap.io.yaml_doc import YamlDoc, YMap, kind_of
+    from graphmocap.points.config import KERNELS, PointsConfig
+
+    p = Path(path)
+    doc = YamlDoc(p, str(path))
+    top = doc.load()
+    if top.get("points") is None:
+        return {}
+    m = doc.mapping(top, "points")
+    assert isinstance(m, YMap)
+    defaults = {f.name: f.default for f in fields(PointsConfig)}
+    doc.keys(m, "points: ", (), tuple(defaults))
+    out: dict = {}
+    for key, v in m.items():
+        line, what, default = m.lines[key], f"points.{key}", defaults[key]
+        if key == "q":
+            out[key] = "auto" if v == "auto" else doc.as_number(v, line, f"{what} (a number or auto)", positive=True)
+        elif key == "kernel":
+            if v not in KERNELS:
+                doc.fail(line, f"{what} must be one of {', '.join(KERNELS)}, got {v!r}")
+            out[key] = v
+        elif isinstance(default, bool):
+            if not isinstance(v, bool):
+                doc.fail(line, f"{what} must be true or false, got {kind_of(v)}")
+            out[key] = v
+        elif isinstance(default, int):
+            out[key] = doc.as_integer(v, line, what, min_value=_INT_MIN.get(key))
+        else:
+            out[key] = doc.as_number(v, line, what, positive=key not in _NONNEG, nonneg=key in _NONNEG)
+    try:
+        PointsConfig.from_dict(out)
+    except ValueError as exc:
+        doc.fail(m.line, f"points: {exc}")
+    return out

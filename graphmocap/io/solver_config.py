@@ -11,11 +11,12 @@ from graphmocap.io.configs import config_path
 __all__ = ["load_solver_config", "DEFAULT_SOLVER_CONFIG"]
 
 DEFAULT_SOLVER_CONFIG = "solvers/default.yaml"
-_SECTIONS = ("baseline", "smoother", "lighthouse")
+_SECTIONS = ("baseline", "smoother", "lighthouse", "points")
 
 
 def load_solver_config(path: str | Path | None = None) -> dict:
-    """Read a solver settings YAML: a mapping with optional sections ``baseline``, ``smoother`` and ``lighthouse``.
+    """Read a solver settings YAML: a mapping with optional sections ``baseline``, ``smoother``, ``lighthouse`` and
+    ``points`` (single markers, checked by :func:`graphmocap.io.points_io.read_points_settings`: ``file:line`` errors).
 
     ``None`` loads the shipped default. Errors name the file.
     """
@@ -31,7 +32,14 @@ def load_solver_config(path: str | Path | None = None) -> dict:
     unknown = sorted(set(data) - set(_SECTIONS))
     if unknown:
         raise ValueError(f"{p}: unknown section(s) {', '.join(unknown)}; expected {', '.join(_SECTIONS)}")
+    points = {}
+    if data.get("points") is not None:
+        from graphmocap.io.points_io import read_points_settings
+
+        points = read_points_settings(p)  # checked with file:line errors
     for s in _SECTIONS:
         if data.get(s) is not None and not isinstance(data[s], dict):
             raise ValueError(f"{p}: section {s!r} must be a mapping")
-    return {s: dict(data.get(s) or {}) for s in _SECTIONS}
+    out = {s: dict(data.get(s) or {}) for s in _SECTIONS}
+    out["points"] = points
+    return out
