@@ -291,7 +291,7 @@ def is_points_result(out_dir: str | Path) -> bool:
 
 
 #: ``points:`` settings that must not be negative but may be 0 (the rest of the numbers must be > 0)
-_NONNEG = ("filter_floor_m", "prior_gate", "flag_weight")
+_NONNEG = ("filter_floor_m", "prior_gate", "flag_weight", "gap_q_window_s")
 _INT_MIN = {"min_planes": 3, "filter_passes": 0, "irls_iterations": 1, "update_iterations": 0}
 
 

@@ -39,17 +39,17 @@ from graphmocap.points._kernels import (
 )
 
 # ist: integer state
-I_NODES, I_LAST, I_STARTED, I_FRAMES, I_LAST_SOLVED = range(5)
-IST_SIZE = 5
+I_NODES, I_LAST, I_STARTED, I_FRAMES, I_LAST_SOLVED, I_PREV_EMPTY = range(6)
+IST_SIZE = 6
 # fst: float state
-F_T_SOLVED, F_T_LAST = range(2)
-FST_SIZE = 2
+F_T_SOLVED, F_T_LAST, F_QLOC = range(3)
+FST_SIZE = 3
 # prm: parameters
 (
     P_Q, P_POS2, P_VEL2, P_KIND, P_C, P_ROBUST, P_GATE, P_GATE_AFTER, P_CUT, P_FLAG, P_MIN_PLANES, P_MAX_COND,
-    P_MAX_PRED_S, P_MAX_PRED_STD, P_LAG, P_PERIOD, P_WEIGHTED, P_K, P_PASSES, P_FLOOR,
-) = range(20)  # fmt: skip
-PRM_SIZE = 20
+    P_MAX_PRED_S, P_MAX_PRED_STD, P_LAG, P_PERIOD, P_WEIGHTED, P_K, P_PASSES, P_FLOOR, P_GAPQ_WIN, P_GAPQ_H,
+) = range(22)  # fmt: skip
+PRM_SIZE = 22
 ROW_SIZE = 11
 S_SOLVED, S_PREDICTED, S_FAILED, S_NOT_STARTED = 0, 1, 2, 3
 _GRID_S = 1e-7  # plane times are taken to this grid relative to their frame time (as the batch's node grid)
@@ -275,8 +275,42 @@ def emit_lagged(f, kh, ring_xp, ring_Pp, ring_xf, ring_Pf, ring_C, fr_node, fr_e
 
 
 @njit(cache=True)
+def _local_q_update(k, ok, x, t, qh_p, qh_ok, fst, prm):
+    """Update the local motion's PSD estimate with frame ``k`` (causal), for the steps across gaps.
+
+    From the *filtered* positions ``x`` (robust to wrong IDs, unlike the raw per-frame fixes) at the last node
+    (time ``t``) of solved frames ``k, k − h, k − 2h``: ``D = v₂ − v₁`` of the mean velocities over the two intervals
+    (``= (p_k − 2 p_{k−h} + p_{k−2h})/τ`` on a uniform grid) has ``E[D_a²] = (2/3) q τ`` per axis for a WNOA (plus a
+    noise term, negligible at ``τ ≈ 20 ms`` for sub-millimetre positions); an exponential moving mean of ``|D|²/3``
+    with time constant ``P_GAPQ_WIN`` seconds is kept in ``fst[F_QLOC]`` as ``q_local = 1.5 · mean / τ``.
+    """
+    if prm[P_GAPQ_WIN] <= 0.0:
+        return
+    h = int(prm[P_GAPQ_H])
+    H = qh_ok.shape[0]
+    a = k % H
+    qh_ok[a] = ok
+    qh_p[a, 0], qh_p[a, 1], qh_p[a, 2], qh_p[a, 3] = x[0], x[1], x[2], t
+    if k < 2 * h or not (ok and qh_ok[(k - h) % H] and qh_ok[(k - 2 * h) % H]):
+        return
+    b, c = (k - h) % H, (k - 2 * h) % H
+    t1, t2 = qh_p[b, 3] - qh_p[c, 3], qh_p[a, 3] - qh_p[b, 3]
+    if not (t1 > 0.0 and t2 > 0.0):
+        return
+    tau = 0.5 * (t1 + t2)
+    s = 0.0
+    for ax in range(3):
+        d = (qh_p[a, ax] - qh_p[b, ax]) / t2 - (qh_p[b, ax] - qh_p[c, ax]) / t1  # D = v₂ − v₁
+        s += d * d / 3.0
+    q_s = 1.5 * s / tau  # q = (3/2) E[D²] / τ
+    m = fst[F_QLOC]
+    beta = min(1.0, prm[P_PERIOD] / prm[P_GAPQ_WIN])
+    fst[F_QLOC] = q_s if m != m else m + beta * (q_s - m)  # exponential moving mean
+
+
+@njit(cache=True)
 def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring_Pf, ring_C, ist, fst, xl, Pl,
-               fr_node, fr_end, fr_solved, fr_t, fr_dprev, fr_used, fr_seen, prm, out_rt, out_lag):  # fmt: skip
+               qh_p, qh_ok, fr_node, fr_end, fr_solved, fr_t, fr_dprev, fr_used, fr_seen, prm, out_rt, out_lag):  # fmt: skip
     """Push frame ``k`` (time ``tk``, s) of one marker: its planes ``pn`` (n, 3), ``pd`` (n,) (m), ``ps`` (n,) sigmas
     (m), ``po`` (n,) measurement time after ``tk`` (s); ``w`` (n,) receives the final robust weights.
 
@@ -299,6 +333,7 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
     base_ok, base_p = deviation_filter(pn, pd, ps, prm, keep) if n > 0 else (False, np.zeros(3))
     for i in range(n):
         w[i] = 1.0 if keep[i] else 0.0
+    q_gap = fst[F_QLOC] if fst[F_QLOC] == fst[F_QLOC] else 0.0  # the local motion's q up to frame k − 1
     # offsets on the grid, clamped into [0, period)
     omax = max(0.0, period - _GRID_S)
     o = np.empty(n)
@@ -362,7 +397,9 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
                     P[3 + a, 3 + a] = prm[P_VEL2]
             else:
                 rp = (j - 1) % R
-                transition(tau - ring_t[rp], q, Phi, Q)
+                # the step into a frame after one without planes: the local motion's q (if larger)
+                q_step = max(q, q_gap) if (first_node and ist[I_PREV_EMPTY] == 1) else q
+                transition(tau - ring_t[rp], q_step, Phi, Q)
                 x = _mv(Phi, ring_xf[rp])  # x⁻ = Φ x
                 P = _mmt(_mm(Phi, ring_Pf[rp]), Phi) + Q  # P⁻ = Φ P Φᵀ + Q
             last = ist[I_LAST]
@@ -438,8 +475,6 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
         used >= prm[P_MIN_PLANES]
         and sym3_condition(G[0, 0], G[0, 1], G[0, 2], G[1, 1], G[1, 2], G[2, 2]) <= prm[P_MAX_COND]
     )
-    if fr_node[a_fr] >= 0 and not solved:
-        pass
     fr_end[a_fr] = ist[I_NODES] - 1
     fr_solved[a_fr] = solved
     fr_used[a_fr] = used
@@ -449,6 +484,10 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
         fst[F_T_SOLVED] = tk
     fr_dprev[a_fr] = 0.0 if solved else (tk - fst[F_T_SOLVED] if ist[I_LAST_SOLVED] >= 0 else np.inf)
     ist[I_FRAMES] = k + 1
+    ist[I_PREV_EMPTY] = 1 if n == 0 else 0
+    if fr_node[a_fr] >= 0:
+        e = fr_end[a_fr] % R
+        _local_q_update(k, solved, ring_xf[e], ring_t[e], qh_p, qh_ok, fst, prm)
     emit_lagged(k, k, ring_xp, ring_Pp, ring_xf, ring_Pf, ring_C, fr_node, fr_end, fr_solved, fr_t, fr_dprev,
                 fr_used, fr_seen, prm, out_rt)  # fmt: skip
     L = int(prm[P_LAG])
@@ -461,7 +500,7 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
 
 @njit(cache=True)
 def run_frames(times, start, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring_Pf, ring_C, ist, fst, xl, Pl,
-               fr_node, fr_end, fr_solved, fr_t, fr_dprev, fr_used, fr_seen, prm, rt, lag):  # fmt: skip
+               qh_p, qh_ok, fr_node, fr_end, fr_solved, fr_t, fr_dprev, fr_used, fr_seen, prm, rt, lag):  # fmt: skip
     """Every frame of a take through :func:`step_frame`, then the last ``lag`` frames' lagged outputs.
 
     ``start`` (F + 1,): frame ``k``'s planes are rows ``start[k]:start[k+1]`` of ``pn, pd, ps, po, w``. Fills
@@ -475,7 +514,7 @@ def run_frames(times, start, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_x
         a, b = start[k], start[k + 1]
         wk = w[a:b].copy()
         got = step_frame(k, times[k], pn[a:b], pd[a:b], ps[a:b], po[a:b], wk, ring_t, ring_xp, ring_Pp, ring_xf,
-                         ring_Pf, ring_C, ist, fst, xl, Pl, fr_node, fr_end, fr_solved, fr_t, fr_dprev, fr_used,
+                         ring_Pf, ring_C, ist, fst, xl, Pl, qh_p, qh_ok, fr_node, fr_end, fr_solved, fr_t, fr_dprev, fr_used,
                          fr_seen, prm, out_rt, out_lag)  # fmt: skip
         w[a:b] = wk
         rt[k] = out_rt

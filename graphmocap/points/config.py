@@ -62,6 +62,11 @@ class PointsConfig:
         spreads from the motion prior's prediction, the prediction is loosened (the single ``q`` is too stiff
         for that stretch of motion, e.g. after a gap; :func:`graphmocap.points._kernels.forward_filter`). Only after at
         least one frame without an accepted plane, so that a one-frame label swap is rejected. 0 disables.
+    gap_q_window_s : float, default 0.05
+        Fixed-lag (and ``live --points``): the steps across frames without planes use the larger of ``q`` and the
+        local motion's PSD, estimated causally from the filtered positions of the solved frames of the last ~this
+        many seconds (:func:`graphmocap.points._stream._local_q_update`): a take-wide ``q`` is too stiff for a swinging foot out of
+        view, and its std too small. 0 disables.
     """
 
     min_planes: int = 3
@@ -84,6 +89,7 @@ class PointsConfig:
     update_iterations: int = 10
     q_floor: float = 1e-5
     prior_gate: float = 5.0
+    gap_q_window_s: float = 0.05
 
     def __post_init__(self) -> None:
         if self.kernel not in KERNELS:
@@ -103,6 +109,8 @@ class PointsConfig:
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"points setting {name} must be positive, got {v}")
+        if not (np.isfinite(float(self.gap_q_window_s)) and float(self.gap_q_window_s) >= 0):
+            raise ValueError(f"points setting gap_q_window_s must be >= 0, got {self.gap_q_window_s}")
         if int(self.min_planes) < 3:
             raise ValueError(f"points setting min_planes must be >= 3 (a point has 3 unknowns), got {self.min_planes}")
 

@@ -56,6 +56,8 @@ def _params(cfg: PointsConfig, q: float, rate_hz: float) -> np.ndarray:
     p[S.P_K] = cfg.k
     p[S.P_PASSES] = cfg.filter_passes
     p[S.P_FLOOR] = cfg.filter_floor_m
+    p[S.P_GAPQ_WIN] = cfg.gap_q_window_s
+    p[S.P_GAPQ_H] = max(1, int(round(0.02 * rate_hz)))  # τ ≈ 20 ms
     return p
 
 
@@ -129,6 +131,9 @@ class MarkerStream:
         self.fst = np.full(S.FST_SIZE, np.nan)
         self.xl = np.zeros(6)
         self.Pl = np.zeros((6, 6))
+        H = 2 * int(self.prm[S.P_GAPQ_H]) + 1
+        self.qh_p = np.zeros((H, 4))  # x, y, z, t
+        self.qh_ok = np.zeros(H, np.bool_)
         self.frames = (
             np.full(FR, -1, np.int64),
             np.full(FR, -1, np.int64),
@@ -148,7 +153,7 @@ class MarkerStream:
 
     def state(self) -> tuple:
         """All state arrays in the kernel's argument order (after the frame's planes)."""
-        return (*self.ring, self.ist, self.fst, self.xl, self.Pl, *self.frames, self.prm)
+        return (*self.ring, self.ist, self.fst, self.xl, self.Pl, self.qh_p, self.qh_ok, *self.frames, self.prm)
 
     def push(
         self, time: float, normal: np.ndarray, offset: np.ndarray, sigma: np.ndarray, dt: np.ndarray
