@@ -284,3 +284,27 @@ def test_a_one_frame_label_swap_is_rejected():
             assert np.linalg.norm(tr.position[30] - traj[30, m - 1]) < 5e-4, method
             if method == "fixed-lag":
                 assert np.linalg.norm(tr.extra["realtime_position"][30] - traj[30, m - 1]) < 5e-4
+
+
+def test_gap_steps_use_the_local_motions_q():
+    """A marker at rest for 2.2 s, then swinging (3 Hz, 5 cm), out of view for 150 ms mid-swing: the take-wide
+    ``q: auto`` (mostly rest) makes the fixed-lag's gap std too small; the local motion's q covers the error."""
+    F, rate = 600, 200.0
+    t = np.arange(F) / rate
+    p = np.zeros((F, 1, 3))
+    p[:, 0] = [0.0, 0.0, 1.2]
+    sw = t >= 2.2
+    p[sw, 0, 0] += 0.05 * np.sin(2 * np.pi * 3 * (t[sw] - 2.2))
+    p[sw, 0, 2] += 0.03 * (1 - np.cos(2 * np.pi * 3 * (t[sw] - 2.2)))
+    vis = np.ones((F, 1, 8), bool)
+    vis[500:530] = False
+    take = marker_take(p, visible=vis, noise_px=0.05, rng=np.random.default_rng(1))
+    gap = slice(500, 530)
+    out = {}
+    for w in (0.0, 0.05):
+        tr = track_points(take, "fixed-lag", PointsConfig(gap_q_window_s=w)).tracks[1]
+        assert np.all(tr.status[gap] == "predicted")
+        e = np.abs(tr.position[gap] - p[gap, 0])
+        out[w] = (np.mean(e <= 3 * tr.std[gap]), np.max(tr.std[gap]))
+    assert out[0.0][0] < 1.0  # take-wide q: some gap coordinates off by more than 3 std
+    assert out[0.05][0] == 1.0 and out[0.05][1] > 1.5 * out[0.0][1]
