@@ -15,6 +15,8 @@ batch, and the estimates are compared with the marker truth (body truth + geomet
 * frames with 1–2 planes (only the smoothers cover them), split by the distance to the nearest baseline fix
   (<= 30 ms, 30–100 ms, > 100 ms): median / p95 error per smoother (target: fixed-lag lagged median error
   <= 3 × the median error of its solved frames, within 30 ms of a fix);
+* predicted frames: median error, median reported std and the fraction of coordinates within 3 std (99.7 % for
+  an honest Gaussian std), by distance to the nearest fix;
 * speed: marker-frames per second per method (wall clock, numba kernels warmed up first).
 """
 
@@ -116,6 +118,7 @@ def take_figures(name: str, duration: float | None) -> dict | None:
     for meth, res in results.items():
         errs, ratio, common, few, solved_err = [], [], [], {b: [] for b in GAP_BINS}, []
         none = {b: [] for b in GAP_BINS}
+        cover = {b: [] for b in GAP_BINS}  # predicted frames: (|e_a|, std_a) per axis
         n_est = 0
         for m in ids:
             tr = res.tracks[m]
@@ -134,6 +137,8 @@ def take_figures(name: str, duration: float | None) -> dict | None:
                 inbin = ((dist[m] > lo) if lo > 0 else (dist[m] >= 0)) & (dist[m] <= hi)
                 few[(lo, hi)].append(e[one_two & inbin])
                 none[(lo, hi)].append(e[zero & inbin])
+                pr = ok & inbin & (tr.status == "predicted")
+                cover[(lo, hi)].append((np.abs(tr.position[pr] - truth[m][pr]), tr.std[pr]))
         r = np.concatenate(ratio) if ratio else np.zeros(0)
         solved_med = float(np.median(np.concatenate(solved_err))) if np.concatenate(solved_err).size else float("nan")
         out["methods"][meth] = {
@@ -147,6 +152,7 @@ def take_figures(name: str, duration: float | None) -> dict | None:
                 f"{lo * 1e3:g}-{hi * 1e3:g} ms": _stats(np.concatenate(v)) for (lo, hi), v in few.items()
             },
             "no_planes": {f"{lo * 1e3:g}-{hi * 1e3:g} ms": _stats(np.concatenate(v)) for (lo, hi), v in none.items()},
+            "std_coverage": {f"{lo * 1e3:g}-{hi * 1e3:g} ms": _coverage(v) for (lo, hi), v in cover.items()},
             "seconds": res.seconds,
             "marker_frames_per_s": F * len(ids) / res.seconds if res.seconds > 0 else None,
         }
@@ -154,6 +160,23 @@ def take_figures(name: str, duration: float | None) -> dict | None:
     out["frames_one_two_planes"] = int(sum(int(((n_planes[m] >= 1) & (n_planes[m] <= 2)).sum()) for m in ids))
     out["frames_no_planes"] = int(sum(int((n_planes[m] == 0).sum()) for m in ids))
     return out
+
+
+def _coverage(pairs: list) -> dict:
+    """Predicted frames: how well the reported std covers the error (per axis |e_a| <= 3 std_a; 99.7 % if honest)."""
+    if not pairs:
+        return {"n": 0}
+    e = np.concatenate([p[0] for p in pairs])
+    sd = np.concatenate([p[1] for p in pairs])
+    if e.size == 0:
+        return {"n": 0}
+    e3, s3 = np.linalg.norm(e, axis=1), np.linalg.norm(sd, axis=1)
+    return {
+        "n": int(e.shape[0]),
+        "median_error_mm": float(np.median(e3) * 1e3),
+        "median_std_mm": float(np.median(s3) * 1e3),  # sqrt(std_x² + std_y² + std_z²)
+        "within_3_std": float(np.mean(e <= 3 * sd)),  # per axis
+    }
 
 
 def _f(x, fmt=".4f") -> str:
@@ -213,6 +236,22 @@ def print_tables(rows: list[dict]) -> None:
                 for v in s["no_planes"].values()
             ]
             print(f"| {r['take']} | {r['frames_no_planes']} | {m} | {' | '.join(cells)} |")
+    print("\n### Predicted frames: does the reported std cover the error? (by distance to the nearest fix)\n")
+    print("| take | method | <= 30 ms: n, median error / median std mm, within 3 std | 30–100 ms | > 100 ms |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        for m in ("fixed-lag", "fixed-lag-realtime", "batch"):
+            cov = r["methods"][m]["std_coverage"]
+            if not any(v["n"] for v in cov.values()):
+                continue
+            cells = [
+                f"{v['n']}: {_f(v['median_error_mm'], '.3f')} / {_f(v['median_std_mm'], '.3f')}, "
+                f"{100 * v['within_3_std']:.1f} %"
+                if v["n"]
+                else "0"
+                for v in cov.values()
+            ]
+            print(f"| {r['take']} | {m} | {' | '.join(cells)} |")
     print("\n### Speed: marker-frames per second (wall clock, one process)\n")
     print("| take | markers × frames | baseline | fixed-lag | batch |")
     print("|---|---|---|---|---|")
