@@ -308,3 +308,16 @@ def test_gap_steps_use_the_local_motions_q():
         out[w] = (np.mean(e <= 3 * tr.std[gap]), np.max(tr.std[gap]))
     assert out[0.0][0] < 1.0  # take-wide q: some gap coordinates off by more than 3 std
     assert out[0.05][0] == 1.0 and out[0.05][1] > 1.5 * out[0.0][1]
+
+
+def test_wrong_ids_in_the_second_frame_do_not_derail_the_start():
+    """Frame 1, when the velocity is still unknown (the prediction is loose), carries three wrong IDs: the
+    largest agreeing set starts the robust weights there, as at the first frame, and the zero-latency track holds."""
+    F = 40
+    traj = smooth_traj(F, 2, seed=5)
+    wrong = [(1, 1, 2, 1), (1, 4, 2, 1), (1, 6, 2, 1)]  # marker 2's planes of cameras 1, 4, 6 reported as marker 1
+    take = marker_take(traj, noise_px=0.05, rng=np.random.default_rng(8), wrong=wrong)
+    tr = track_points(take, "fixed-lag", PointsConfig(q=0.05)).tracks[1]
+    err = np.linalg.norm(tr.extra["realtime_position"] - traj[:, 0], axis=1)
+    assert err.max() < 5e-4, (err.max(), int(err.argmax()))
+    assert tr.planes_rejected[1] == 3

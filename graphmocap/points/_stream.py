@@ -205,6 +205,18 @@ def _node_update(x, P, pn, pd, ps, w, lo, hi, prm, first):
 
 
 @njit(cache=True)
+def _wide(P, pn, ps, lo, hi, c):
+    """True when the predicted spread along the planes' normals, ``median sqrt(n P⁻ nᵀ)/σ``, exceeds ``c``."""
+    r = np.empty(hi - lo)
+    for i in range(lo, hi):
+        s = 0.0
+        for a in range(3):
+            s += pn[i, a] * (P[a, 0] * pn[i, 0] + P[a, 1] * pn[i, 1] + P[a, 2] * pn[i, 2])  # n P⁻ nᵀ
+        r[i - lo] = math.sqrt(max(s, 0.0)) / ps[i]
+    return np.median(r) > c
+
+
+@njit(cache=True)
 def _gain(ring_t, ring_Pp, ring_Pf, ring_C, j, R, q):
     """RTS gain of node ``j`` (to ``j + 1``): ``C_j = P_j Φᵀ (P⁻_{j+1})⁻¹``."""
     a, b = j % R, (j + 1) % R
@@ -404,7 +416,10 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
                 P = _mmt(_mm(Phi, ring_Pf[rp]), Phi) + Q  # P⁻ = Φ P Φᵀ + Q
             last = ist[I_LAST]
             if prm[P_ROBUST] > 0 and hi - lo >= 4:
-                if last < 0:  # no measured node yet: the prediction is only the weak prior
+                if last < 0 or _wide(P, spn, sps, lo, hi, c):
+                    # no measured node yet, or a prediction too loose to tell outliers at the kernel's width (the
+                    # frame after the first: the velocity is still unknown): the largest agreeing set starts the
+                    # weights, so that a few wrong IDs cannot pull the start of the re-weighting
                     consensus_weights(spn, spd, sps, lo, hi, 3.0 * c, sw, 4)
                 elif gate > 0.0 and tau - fst[F_T_LAST] > prm[P_GATE_AFTER]:
                     ratios = np.empty(hi - lo)
