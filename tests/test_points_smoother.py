@@ -321,3 +321,38 @@ def test_wrong_ids_in_the_second_frame_do_not_derail_the_start():
     err = np.linalg.norm(tr.extra["realtime_position"] - traj[:, 0], axis=1)
     assert err.max() < 5e-4, (err.max(), int(err.argmax()))
     assert tr.planes_rejected[1] == 3
+
+
+def test_incremental_fixed_lag_is_the_gtsam_posterior_given_the_data_so_far():
+    """The stream's lagged output of frame k (no robust kernel, no gate, single q) is the optimum of GTSAM's linear
+    graph over the frames <= k + L (the marker's start prior, WNOA steps, every kept plane); its zero-latency
+    output that of the frames <= k."""
+    from graphmocap.points.baseline import solve_frames
+    from graphmocap.points.planes import marker_planes
+
+    F = 30
+    take = marker_take(smooth_traj(F, 1, seed=4), noise_px=0.05, rng=np.random.default_rng(4))
+    cfg = PointsConfig(q=0.3, kernel="none", prior_gate=0.0, gap_q_window_s=0.0, lag_s=0.02)
+    res = track_points(take, "fixed-lag", cfg)
+    L = res.info["lag_frames"]
+    assert L == 4
+    tr = res.tracks[1]
+    mp = marker_planes(take, [1], cfg.default_plane_sigma_m)[1]
+    base = solve_frames(mp.frame, mp.normal, mp.offset, mp.sigma, F, cfg)
+    T = take.frame_times
+    x0 = np.r_[base["position"][0], np.zeros(3)]
+    W0 = np.diag(1.0 / np.array([cfg.prior_position_sigma_m] * 3 + [cfg.prior_velocity_sigma] * 3))
+
+    def optimum(h: int) -> gtsam.VectorValues:
+        lin = gtsam.GaussianFactorGraph()
+        lin.add(gtsam.JacobianFactor(0, W0, W0 @ x0, gtsam.noiseModel.Unit.Create(6)))
+        for j in range(h):
+            lin.add(wnoa_r3_jacobian_factor(j, j + 1, T[j + 1] - T[j], cfg.q))
+        for i in np.flatnonzero(base["keep"] & (mp.frame <= h)):
+            lin.add(plane_r3_jacobian_factor(int(mp.frame[i]), mp.normal[i], mp.offset[i], mp.sigma[i]))
+        return lin.optimize()
+
+    for k in (0, 7, 18, F - 1):
+        h = min(k + L, F - 1)
+        np.testing.assert_allclose(tr.position[k], optimum(h).at(k)[:3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(tr.extra["realtime_position"][k], optimum(k).at(k)[:3], rtol=0, atol=1e-9)
