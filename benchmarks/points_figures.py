@@ -78,7 +78,7 @@ def _stats(e: np.ndarray) -> dict:
     }
 
 
-def take_figures(name: str, duration: float | None) -> dict | None:
+def take_figures(name: str, duration: float | None, overrides: dict | None = None) -> dict | None:
     sc = load_scenario(f"configs/scenarios/{name}.yaml")
     if duration is not None:
         sc["duration_s"] = duration
@@ -95,7 +95,7 @@ def take_figures(name: str, duration: float | None) -> dict | None:
     results = {}
     for meth in ("baseline", "fixed-lag", "batch"):
         t0 = time.perf_counter()
-        results[meth] = track_points(take, meth, markers=ids)
+        results[meth] = track_points(take, meth, PointsConfig(**(overrides or {})), markers=ids)
         results[meth].seconds = time.perf_counter() - t0
         if meth == "fixed-lag":
             results["fixed-lag-realtime"] = realtime_points_result(results[meth])
@@ -268,12 +268,15 @@ def main() -> None:
     ap.add_argument("--takes", nargs="*", default=list(DEFAULT_TAKES))
     ap.add_argument("--duration", type=float, default=None, help="override each synthetic take's duration (s)")
     ap.add_argument("--json", default=None, help="also write the figures to this JSON file")
+    ap.add_argument(
+        "--set", action="append", default=[], metavar="KEY=NUMBER", help="a PointsConfig setting (numbers only)"
+    )
     args = ap.parse_args()
     warm_up()
     rows = []
     for name in args.takes:
         t0 = time.perf_counter()
-        r = take_figures(name, args.duration)
+        r = take_figures(name, args.duration, {k: float(v) for k, v in (kv.split("=", 1) for kv in args.set)})
         if r is not None:
             rows.append(r)
             print(f"# {name}: {r['markers']} markers × {r['frames']} frames in {time.perf_counter() - t0:.1f} s")
