@@ -300,14 +300,16 @@ def test_gap_steps_use_the_local_motions_q():
     vis[500:530] = False
     take = marker_take(p, visible=vis, noise_px=0.05, rng=np.random.default_rng(1))
     gap = slice(500, 530)
-    out = {}
-    for w in (0.0, 0.05):
-        tr = track_points(take, "fixed-lag", PointsConfig(gap_q_window_s=w)).tracks[1]
-        assert np.all(tr.status[gap] == "predicted")
-        e = np.abs(tr.position[gap] - p[gap, 0])
-        out[w] = (np.mean(e <= 3 * tr.std[gap]), np.max(tr.std[gap]))
-    assert out[0.0][0] < 1.0  # take-wide q: some gap coordinates off by more than 3 std
-    assert out[0.05][0] == 1.0 and out[0.05][1] > 1.5 * out[0.0][1]
+    for method in ("fixed-lag", "batch"):
+        out = {}
+        for w in (0.0, 0.05):
+            tr = track_points(take, method, PointsConfig(gap_q_window_s=w)).tracks[1]
+            assert np.all(tr.status[gap] == "predicted")
+            e = np.abs(tr.position[gap] - p[gap, 0])
+            out[w] = (np.mean(e <= 3 * tr.std[gap]), np.max(tr.std[gap]))
+        assert out[0.05][0] == 1.0 and out[0.05][1] > 1.5 * out[0.0][1], (method, out)
+        if method == "fixed-lag":
+            assert out[0.0][0] < 1.0  # take-wide q: some gap coordinates off by more than 3 std
 
 
 def test_wrong_ids_in_the_second_frame_do_not_derail_the_start():

@@ -198,7 +198,7 @@ def consensus_weights(pn, pd, ps, lo, hi, c, w, min_count):
 
 
 @njit(cache=True)
-def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate, gate_after_s, w_cut):
+def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate, gate_after_s, w_cut, q_step=None):
     """Kalman filter over the nodes of one marker.
 
     Parameters
@@ -221,6 +221,7 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
         ``C = P Φᵀ P⁻⁻¹`` stay consistent since ``Φ`` does not depend on ``q``); ``0`` disables
     w_cut : planes whose weight is below this are left out entirely (a rejected plane: the Cauchy weight never
         reaches zero, and eight planes of weight 1e-4 five centimetres off still pull a millimetre); 0 keeps all
+    q_step : optional (J,) PSD of the step into each node (default: ``q`` everywhere); the RTS gains need only ``Φ``
     gate_after_s : the gate applies only after this long without an accepted plane (s): a prior that was just
         confirmed is not loosened, so that a label swap in one frame (all its planes agreeing on the other
         marker) is rejected rather than followed
@@ -242,7 +243,10 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
     for j in range(J):
         lo, hi = start[j], start[j + 1]
         if j > 0:
-            transition(t[j] - t[j - 1], q, Phi, Q)
+            qj = q
+            if q_step is not None:
+                qj = q_step[j]  # the step into node j with its own PSD (the gap steps' local q)
+            transition(t[j] - t[j - 1], qj, Phi, Q)
             x = _mv(Phi, xf[j - 1])  # x⁻ = Φ x
             P = _mmt(_mm(Phi, Pf[j - 1]), Phi) + Q  # P⁻ = Φ P Φᵀ + Q
         if robust_iters > 0 and hi - lo >= 4:
@@ -389,4 +393,29 @@ def weights_of(u, c, kind):
     out = np.empty(u.shape[0])
     for i in range(u.shape[0]):
         out[i] = kernel_weight(u[i], c, kind)
+    return out
+
+
+@njit(cache=True)
+def local_q_series(times, position, ok, h, window_s):
+    """(F,) the local motion's PSD after each frame (causal): an exponential moving mean (time constant
+    ``window_s``) of ``q = 1.5 |D|²/(3 τ)``, ``D = v₂ − v₁`` of the mean velocities between the fixes of frames
+    ``k − 2h, k − h, k`` (all ``ok``); NaN before the first such triple. The batch's counterpart of
+    :func:`graphmocap.points._stream._local_q_update` (there from the filtered positions)."""
+    F = times.shape[0]
+    out = np.full(F, np.nan)
+    m = np.nan
+    for k in range(F):
+        if k >= 2 * h and ok[k] and ok[k - h] and ok[k - 2 * h]:
+            t1 = times[k - h] - times[k - 2 * h]
+            t2 = times[k] - times[k - h]
+            if t1 > 0.0 and t2 > 0.0:
+                s = 0.0
+                for a in range(3):
+                    d = (position[k, a] - position[k - h, a]) / t2 - (position[k - h, a] - position[k - 2 * h, a]) / t1
+                    s += d * d / 3.0
+                qs = 1.5 * s / (0.5 * (t1 + t2))  # q = (3/2) E[D²] / τ
+                beta = min(1.0, (t2 if k > 0 else 0.0) / window_s)
+                m = qs if m != m else m + beta * (qs - m)
+        out[k] = m
     return out

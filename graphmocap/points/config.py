@@ -63,10 +63,11 @@ class PointsConfig:
         for that stretch of motion, e.g. after a gap; :func:`graphmocap.points._kernels.forward_filter`). Only after at
         least one frame without an accepted plane, so that a one-frame label swap is rejected. 0 disables.
     gap_q_window_s : float, default 0.05
-        Fixed-lag (and ``live --points``): the steps across frames without planes use the larger of ``q`` and the
-        local motion's PSD, estimated causally from the filtered positions of the solved frames of the last ~this
-        many seconds (:func:`graphmocap.points._stream._local_q_update`): a take-wide ``q`` is too stiff for a swinging foot out of
-        view, and its std too small. 0 disables.
+        The steps across frames without planes use the larger of ``q`` and the local motion's PSD, estimated
+        causally over the last ~this many seconds: fixed-lag and ``live --points`` from the filtered positions of
+        the solved frames (:func:`graphmocap.points._stream._local_q_update`), the batch from the consistent
+        per-frame fixes (:func:`graphmocap.points._kernels.local_q_series`). A take-wide ``q`` is too stiff for a
+        swinging foot out of view, and its std too small. 0 disables.
     """
 
     min_planes: int = 3

@@ -184,6 +184,31 @@ def _reasons(status: np.ndarray, count: np.ndarray, inl: np.ndarray, cfg: Points
     return reason
 
 
+def _gap_steps(nodes: MarkerNodes, planes: MarkerPlanes, T: np.ndarray, base: dict, q: float, cfg: PointsConfig):
+    """(J,) PSD of the step into each node: ``max(q, q_local)`` after a frame without planes, else ``q``.
+
+    ``q_local``: :func:`graphmocap.points._kernels.local_q_series` of the chi-square-consistent per-frame fixes
+    (stride ≈ 20 ms, time constant ``gap_q_window_s``), as the fixed-lag's gap steps (there from its filtered
+    positions). ``gap_q_window_s = 0``: ``q`` everywhere.
+    """
+    J = len(nodes.t)
+    out = np.full(J, q)
+    F = len(T)
+    if cfg.gap_q_window_s <= 0 or F < 3 or J < 2:
+        return out
+    ok = base["solved"] & consistent_fixes(base["chi2"], base["used"])
+    h = max(1, int(round(0.02 / float(np.median(np.diff(T))))))
+    pos = np.where(ok[:, None], base["position"], 0.0)
+    ql = K.local_q_series(np.asarray(T, float), np.ascontiguousarray(pos), ok, h, float(cfg.gap_q_window_s))
+    empty = np.bincount(planes.frame, minlength=F) == 0
+    node_frame = np.full(J, -1)
+    node_frame[nodes.frame_node] = np.arange(F)
+    prev = node_frame[:-1]  # the frame of node j − 1 (−1: a strobe node)
+    after_gap = (prev >= 0) & empty[np.clip(prev, 0, F - 1)] & np.isfinite(ql[np.clip(prev, 0, F - 1)])
+    out[1:][after_gap] = np.maximum(q, ql[prev[after_gap]])
+    return out
+
+
 def smooth_marker(
     planes: MarkerPlanes,
     times: np.ndarray,
@@ -244,7 +269,8 @@ def smooth_marker(
     cut = 0.0 if cfg.kernel == "none" else float(cfg.flag_weight)  # planes counted as rejected are left out
     gate_after = 1.5 * float(np.median(np.diff(T))) if F > 1 else 0.0  # at least one frame without an accepted plane
     filt = (nodes.t, nodes.start, pn, pd, ps)
-    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate, gate_after, cut)
+    q_step = _gap_steps(nodes, planes, T, base, float(q), cfg)
+    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate, gate_after, cut, q_step)
     iterations = 1
     converged = True
     info: dict = {"q": float(q)}
@@ -252,7 +278,7 @@ def smooth_marker(
         converged = cfg.kernel == "none"
         for it in range(max(1, int(cfg.irls_iterations))):
             if it > 0:
-                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate, gate_after, cut)
+                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate, gate_after, cut, q_step)
             C = K.rts_gains(nodes.t, q, Pp, Pf)
             xs, Ps = K.rts(xp, Pp, xf, Pf, C)
             iterations = it + 1
