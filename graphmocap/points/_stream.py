@@ -206,7 +206,8 @@ def _node_update(x, P, pn, pd, ps, w, lo, hi, prm, first):
 
 @njit(cache=True)
 def _wide(P, pn, ps, lo, hi, c):
-    """True when the predicted spread along the planes' normals, ``median sqrt(n P⁻ nᵀ)/σ``, exceeds ``c``."""
+    """True when the predicted spread along the planes' normals, ``median sqrt(n P⁻ nᵀ)/σ``, exceeds ``c`` (called
+    with the consensus' own agreement width, ``3 × kernel_param``: the prediction is looser than the consensus)."""
     r = np.empty(hi - lo)
     for i in range(lo, hi):
         s = 0.0
@@ -416,9 +417,9 @@ def step_frame(k, tk, pn, pd, ps, po, w, ring_t, ring_xp, ring_Pp, ring_xf, ring
                 P = _mmt(_mm(Phi, ring_Pf[rp]), Phi) + Q  # P⁻ = Φ P Φᵀ + Q
             last = ist[I_LAST]
             if prm[P_ROBUST] > 0 and hi - lo >= 4:
-                if last < 0 or _wide(P, spn, sps, lo, hi, c):
-                    # no measured node yet, or a prediction too loose to tell outliers at the kernel's width (the
-                    # frame after the first: the velocity is still unknown): the largest agreeing set starts the
+                if last < 0 or _wide(P, spn, sps, lo, hi, 3.0 * c):
+                    # no measured node yet, or a prediction looser than the consensus' agreement width (the frame
+                    # after the first: the velocity is still unknown): the largest agreeing set starts the
                     # weights, so that a few wrong IDs cannot pull the start of the re-weighting
                     consensus_weights(spn, spd, sps, lo, hi, 3.0 * c, sw, 4)
                 elif gate > 0.0 and tau - fst[F_T_LAST] > prm[P_GATE_AFTER]:
