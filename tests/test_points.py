@@ -193,6 +193,56 @@ def test_cli_points_options_are_checked(tmp_path, capsys):
     assert "--markers needs --points" in capsys.readouterr().err
     assert main(["track", str(folder), "--points", "--direction", "backward", "--out", out]) == 2
     assert "--direction" in capsys.readouterr().err
-    assert main(["compare", str(folder), "--points", "--plot", str(tmp_path / "p.png")]) == 2
-    assert "--plot" in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path / "nothing"), str(folder)]) == 2
+
+
+def test_compare_points_plot_writes_a_figure(tmp_path, capsys):
+    """``compare --points --plot``: a PNG with a row per marker (error over time, status strip)."""
+    traj = rigid_traj(40, 3)
+    vis = np.ones((40, 3, 8), bool)
+    vis[15:25, 0, 2:] = False  # marker 1: two planes for 10 frames (predicted by the smoothers)
+    take = marker_take(traj, body_truth=True, visible=vis, noise_px=0.05)
+    folder = write_take(take, tmp_path / "take")
+    png = tmp_path / "fig" / "points.png"
+    assert main(["compare", str(folder), "--points", "--plot", str(png)]) == 0
+    assert f"wrote {png}" in capsys.readouterr().out
+    data = png.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 20_000
+    # without truth (positions drawn instead of errors) the figure is written too
+    from graphmocap.plots.points import plot_points_comparison
+    from graphmocap.points import track_points
+
+    res = {m: track_points(take, m) for m in ("baseline", "batch")}
+    out = plot_points_comparison(take, res, tmp_path / "nt.png")
+    assert out.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_points_section_of_the_solver_yaml(tmp_path, capsys):
+    """``points:`` in ``--config``: honoured by ``track --points``; unknown keys and bad values name file:line."""
+    from graphmocap.io.solver_config import load_solver_config
+
+    take = marker_take(rigid_traj(30, 3), body_truth=True, noise_px=0.05)
+    folder = write_take(take, tmp_path / "take")
+    cfg = tmp_path / "s.yaml"
+    cfg.write_text("smoother:\n  lag_s: 0.05\npoints:\n  q: 1e-3\n  min_planes: 9\n  kernel: huber\n")
+    assert load_solver_config(cfg)["points"] == {"q": 1e-3, "min_planes": 9, "kernel": "huber"}
+    out = tmp_path / "r"
+    assert main(["track", str(folder), "--points", "--method", "batch", "--config", str(cfg), "--out", str(out)]) == 0
+    doc = json.loads((out / "result.json").read_text())
+    assert doc["info"]["settings"]["min_planes"] == 9 and doc["info"]["settings"]["kernel"] == "huber"
+    assert doc["info"]["settings"]["lag_s"] == 0.05 and doc["info"]["q"] == {"1": 1e-3, "2": 1e-3, "3": 1e-3}
+    # the ring has 8 cameras: at most 8 planes, so no frame has the 9 accepted planes `solved` needs
+    assert set(read_points_result(out).tracks[1].status) <= {"predicted", "failed"}
+    for text, line, what in [
+        ("points:\n  q: auto\n  kernal: cauchy\n", 3, "unknown key 'kernal'"),
+        ("baseline: {}\npoints:\n  q: -1\n", 3, "points.q (a number or auto) must be > 0"),
+        ("points:\n  min_planes: 2\n", 2, "points.min_planes must be >= 3"),
+        ("points:\n  kernel: gauss\n", 2, "points.kernel must be one of"),
+        ("points:\n  weighted: 1\n", 2, "points.weighted must be true or false"),
+        ("points:\n  lag_s: fast\n", 2, "points.lag_s must be a number"),
+        ("points: 3\n", 1, "points must be a mapping"),
+    ]:
+        cfg.write_text(text)
+        assert main(["track", str(folder), "--points", "--config", str(cfg), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert f"{cfg}:{line}:" in err and what in err, (text, err)

@@ -284,3 +284,77 @@ def test_a_one_frame_label_swap_is_rejected():
             assert np.linalg.norm(tr.position[30] - traj[30, m - 1]) < 5e-4, method
             if method == "fixed-lag":
                 assert np.linalg.norm(tr.extra["realtime_position"][30] - traj[30, m - 1]) < 5e-4
+
+
+def test_gap_steps_use_the_local_motions_q():
+    """A marker at rest for 2.2 s, then swinging (3 Hz, 5 cm), out of view for 150 ms mid-swing: the take-wide
+    ``q: auto`` (mostly rest) makes the fixed-lag's gap std too small; the local motion's q covers the error."""
+    F, rate = 600, 200.0
+    t = np.arange(F) / rate
+    p = np.zeros((F, 1, 3))
+    p[:, 0] = [0.0, 0.0, 1.2]
+    sw = t >= 2.2
+    p[sw, 0, 0] += 0.05 * np.sin(2 * np.pi * 3 * (t[sw] - 2.2))
+    p[sw, 0, 2] += 0.03 * (1 - np.cos(2 * np.pi * 3 * (t[sw] - 2.2)))
+    vis = np.ones((F, 1, 8), bool)
+    vis[500:530] = False
+    take = marker_take(p, visible=vis, noise_px=0.05, rng=np.random.default_rng(1))
+    gap = slice(500, 530)
+    for method in ("fixed-lag", "batch"):
+        out = {}
+        for w in (0.0, 0.05):
+            tr = track_points(take, method, PointsConfig(gap_q_window_s=w)).tracks[1]
+            assert np.all(tr.status[gap] == "predicted")
+            e = np.abs(tr.position[gap] - p[gap, 0])
+            out[w] = (np.mean(e <= 3 * tr.std[gap]), np.max(tr.std[gap]))
+        assert out[0.05][0] == 1.0 and out[0.05][1] > 1.5 * out[0.0][1], (method, out)
+        if method == "fixed-lag":
+            assert out[0.0][0] < 1.0  # take-wide q: some gap coordinates off by more than 3 std
+
+
+def test_wrong_ids_in_the_second_frame_do_not_derail_the_start():
+    """Frame 1, when the velocity is still unknown (the prediction is loose), carries three wrong IDs: the
+    largest agreeing set starts the robust weights there, as at the first frame, and the zero-latency track holds."""
+    F = 40
+    traj = smooth_traj(F, 2, seed=5)
+    wrong = [(1, 1, 2, 1), (1, 4, 2, 1), (1, 6, 2, 1)]  # marker 2's planes of cameras 1, 4, 6 reported as marker 1
+    take = marker_take(traj, noise_px=0.05, rng=np.random.default_rng(8), wrong=wrong)
+    tr = track_points(take, "fixed-lag", PointsConfig(q=0.05)).tracks[1]
+    err = np.linalg.norm(tr.extra["realtime_position"] - traj[:, 0], axis=1)
+    assert err.max() < 5e-4, (err.max(), int(err.argmax()))
+    assert tr.planes_rejected[1] == 3
+
+
+def test_incremental_fixed_lag_is_the_gtsam_posterior_given_the_data_so_far():
+    """The stream's lagged output of frame k (no robust kernel, no gate, single q) is the optimum of GTSAM's linear
+    graph over the frames <= k + L (the marker's start prior, WNOA steps, every kept plane); its zero-latency
+    output that of the frames <= k."""
+    from graphmocap.points.baseline import solve_frames
+    from graphmocap.points.planes import marker_planes
+
+    F = 30
+    take = marker_take(smooth_traj(F, 1, seed=4), noise_px=0.05, rng=np.random.default_rng(4))
+    cfg = PointsConfig(q=0.3, kernel="none", prior_gate=0.0, gap_q_window_s=0.0, lag_s=0.02)
+    res = track_points(take, "fixed-lag", cfg)
+    L = res.info["lag_frames"]
+    assert L == 4
+    tr = res.tracks[1]
+    mp = marker_planes(take, [1], cfg.default_plane_sigma_m)[1]
+    base = solve_frames(mp.frame, mp.normal, mp.offset, mp.sigma, F, cfg)
+    T = take.frame_times
+    x0 = np.r_[base["position"][0], np.zeros(3)]
+    W0 = np.diag(1.0 / np.array([cfg.prior_position_sigma_m] * 3 + [cfg.prior_velocity_sigma] * 3))
+
+    def optimum(h: int) -> gtsam.VectorValues:
+        lin = gtsam.GaussianFactorGraph()
+        lin.add(gtsam.JacobianFactor(0, W0, W0 @ x0, gtsam.noiseModel.Unit.Create(6)))
+        for j in range(h):
+            lin.add(wnoa_r3_jacobian_factor(j, j + 1, T[j + 1] - T[j], cfg.q))
+        for i in np.flatnonzero(base["keep"] & (mp.frame <= h)):
+            lin.add(plane_r3_jacobian_factor(int(mp.frame[i]), mp.normal[i], mp.offset[i], mp.sigma[i]))
+        return lin.optimize()
+
+    for k in (0, 7, 18, F - 1):
+        h = min(k + L, F - 1)
+        np.testing.assert_allclose(tr.position[k], optimum(h).at(k)[:3], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(tr.extra["realtime_position"][k], optimum(k).at(k)[:3], rtol=0, atol=1e-9)

@@ -33,7 +33,7 @@ from graphmocap.points.crlb import group_condition, group_information
 from graphmocap.points.planes import MarkerPlanes
 from graphmocap.points.result import PointTrack
 
-__all__ = ["MarkerNodes", "build_nodes", "estimate_q", "smooth_marker", "frame_status"]
+__all__ = ["MarkerNodes", "build_nodes", "consistent_fixes", "estimate_q", "smooth_marker", "frame_status"]
 
 _STROBE_GRID_S = 1e-7  # plane times are taken to this grid relative to their frame time (merges equal strobe slots)
 _Q_FALLBACK = 0.05  # (m/s²)²/Hz when ``q: auto`` has too few fixes (the bodies' fallback for q_translation)
@@ -115,6 +115,26 @@ def estimate_q(
     return max(1.5 * float(A), float(floor))  # q = (3/2) A since E[D²] = (2/3) q τ
 
 
+def consistent_fixes(chi2: np.ndarray, used: np.ndarray, z: float = 3.72) -> np.ndarray:
+    """(F,) bool: per-frame fixes whose planes agree with their sigmas (chi-square test, one-sided ``z``).
+
+    ``q: auto`` is fitted to the second differences of the per-frame fixes; a fix that kept a wrong ID (the
+    deviation filter leaves many in frames of ~15 planes) is displaced by millimetres and inflates them: on
+    ``wrong_ids`` 3–5× the ``q`` of the same motion without wrong IDs. Such a fix has a large
+    ``χ² = Σ ((n·p − d)/σ)²`` for its ``used − 3`` degrees of freedom: kept when ``χ² <=`` the Wilson–Hilferty
+    quantile ``ν (1 − 2/(9ν) + z sqrt(2/(9ν)))³`` (``z = 3.72``: 99.99 %); fixes from exactly 3 planes (``ν = 0``)
+    cannot be tested and are kept.
+
+    Parameters
+    ----------
+    chi2 : (F,) sum of squared whitened residuals of the kept planes; used : (F,) planes kept
+    """
+    nu = np.asarray(used, float) - 3.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lim = nu * (1.0 - 2.0 / (9.0 * nu) + z * np.sqrt(2.0 / (9.0 * nu))) ** 3  # χ²_ν quantile (Wilson–Hilferty)
+    return (nu <= 0) | (np.asarray(chi2, float) <= lim)
+
+
 def _trimmed_mean(x: np.ndarray, trim: float = 0.005) -> float:
     """Mean without the largest ``trim`` fraction (as the bodies' estimator: drops isolated bad fixes)."""
     v = np.sort(np.asarray(x, float).ravel())
@@ -164,6 +184,31 @@ def _reasons(status: np.ndarray, count: np.ndarray, inl: np.ndarray, cfg: Points
     return reason
 
 
+def _gap_steps(nodes: MarkerNodes, planes: MarkerPlanes, T: np.ndarray, base: dict, q: float, cfg: PointsConfig):
+    """(J,) PSD of the step into each node: ``max(q, q_local)`` after a frame without planes, else ``q``.
+
+    ``q_local``: :func:`graphmocap.points._kernels.local_q_series` of the chi-square-consistent per-frame fixes
+    (stride ≈ 20 ms, time constant ``gap_q_window_s``), as the fixed-lag's gap steps (there from its filtered
+    positions). ``gap_q_window_s = 0``: ``q`` everywhere.
+    """
+    J = len(nodes.t)
+    out = np.full(J, q)
+    F = len(T)
+    if cfg.gap_q_window_s <= 0 or F < 3 or J < 2:
+        return out
+    ok = base["solved"] & consistent_fixes(base["chi2"], base["used"])
+    h = max(1, int(round(0.02 / float(np.median(np.diff(T))))))
+    pos = np.where(ok[:, None], base["position"], 0.0)
+    ql = K.local_q_series(np.asarray(T, float), np.ascontiguousarray(pos), ok, h, float(cfg.gap_q_window_s))
+    empty = np.bincount(planes.frame, minlength=F) == 0
+    node_frame = np.full(J, -1)
+    node_frame[nodes.frame_node] = np.arange(F)
+    prev = node_frame[:-1]  # the frame of node j − 1 (−1: a strobe node)
+    after_gap = (prev >= 0) & empty[np.clip(prev, 0, F - 1)] & np.isfinite(ql[np.clip(prev, 0, F - 1)])
+    out[1:][after_gap] = np.maximum(q, ql[prev[after_gap]])
+    return out
+
+
 def smooth_marker(
     planes: MarkerPlanes,
     times: np.ndarray,
@@ -191,7 +236,16 @@ def smooth_marker(
     F = len(T)
     base = solve_frames(planes.frame, planes.normal, planes.offset, planes.sigma, F, cfg)
     if q is None:
-        q = estimate_q(T, base["position"], base["solved"], cfg.q_floor) if cfg.q_is_auto else float(cfg.q)
+        fixes = base["solved"] & consistent_fixes(base["chi2"], base["used"])
+        q = estimate_q(T, base["position"], fixes, cfg.q_floor) if cfg.q_is_auto else float(cfg.q)
+    if method == "fixed-lag":
+        # the incremental tracker of ``live --points``, run over the take (:mod:`graphmocap.points.stream`)
+        from graphmocap.points.stream import fixed_lag_marker, lag_frames_of, rows_to_track
+
+        rate = 1.0 / float(np.median(np.diff(T))) if F > 1 else 1.0
+        lag_rows, rt_rows, _ = fixed_lag_marker(planes, T, cfg, float(q), rate)
+        track = rows_to_track(planes.marker, T, lag_rows, rt_rows, cfg)
+        return track, {"q": float(q), "lag_frames": lag_frames_of(cfg, rate), "iterations": 1, "converged": True}
     nodes = build_nodes(planes, T)
     o = nodes.order
     pn = np.ascontiguousarray(planes.normal[o])
@@ -215,7 +269,8 @@ def smooth_marker(
     cut = 0.0 if cfg.kernel == "none" else float(cfg.flag_weight)  # planes counted as rejected are left out
     gate_after = 1.5 * float(np.median(np.diff(T))) if F > 1 else 0.0  # at least one frame without an accepted plane
     filt = (nodes.t, nodes.start, pn, pd, ps)
-    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate, gate_after, cut)
+    q_step = _gap_steps(nodes, planes, T, base, float(q), cfg)
+    xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, robust, gate, gate_after, cut, q_step)
     iterations = 1
     converged = True
     info: dict = {"q": float(q)}
@@ -223,7 +278,7 @@ def smooth_marker(
         converged = cfg.kernel == "none"
         for it in range(max(1, int(cfg.irls_iterations))):
             if it > 0:
-                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate, gate_after, cut)
+                xp, Pp, xf, Pf = K.forward_filter(*filt, w, q, x0, P0, kind, c, 0, gate, gate_after, cut, q_step)
             C = K.rts_gains(nodes.t, q, Pp, Pf)
             xs, Ps = K.rts(xp, Pp, xf, Pf, C)
             iterations = it + 1
