@@ -227,6 +227,9 @@ class FixedLagTracker:
             if not self.started:
                 return FixedLagEstimate(k, "failed", iterations=init.iterations)
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
+            if self._timed and fp.strobed:
+                composed = True  # (this frame's timed planes along the start's twist, as every later frame's)
+                fp = self._compose(fp)
 
         if fast is None:
             init = better_start(pred, init, fp_init)  # (the compiled start applied this test itself)
@@ -389,9 +392,25 @@ class FixedLagTracker:
         for f in first_state_priors(k, pose0, vel0, self.cfg):
             graph.add(f)
         now = self._split(fp)
-        comp = compress_from(X(k), self._fs, fp, pose0, self.cfg) if solved and now.n == fp.n else None
+        known = None
+        comp = None
+        if solved and self._timed and fp.strobed:
+            # timed planes at the start too (Lighthouse: EVERY hit is timed, so the split left nothing on this
+            # pose and carried all to the next frame's interpolation; the window's first states then came out
+            # 30–60 mm off and their twist a few rad/s, which composed the next frames wrongly): moved to the
+            # frame time along vel0 and entered as the frame's Gaussian, as every later frame
+            fc = compensated_frame(fp, vel0)
+            comp = compress_from(X(k), self._fs, fc, pose0, self.cfg)
+            if comp is not None:
+                self._carry = None
+                self._timed_frames[k] = fc
+                known = np.empty((12, 12))
+                timed = timed_factor(k, fp, comp.pose, np.asarray(vel0, float), self.cfg, information=known)
+        elif solved and now.n == fp.n:
+            comp = compress_from(X(k), self._fs, fp, pose0, self.cfg)
+        n_priors = graph.size()
         if comp is not None:
-            graph.add(comp.factor)
+            graph.add(timed if known is not None else comp.factor)
             pose0 = comp.pose
         elif now.n:
             graph.add(plane_factor(X(k), now, self.cfg))
@@ -402,7 +421,10 @@ class FixedLagTracker:
         self._gap_poses.clear()
         self._gap_output.clear()
         try:
-            self.smoother.update(graph, values, {X(k): t, V(k): t})
+            if known is not None and isinstance(self.smoother, ChainWindow):
+                self.smoother.update(graph, values, {X(k): t, V(k): t}, known_information={n_priors: known})
+            else:
+                self.smoother.update(graph, values, {X(k): t, V(k): t})
             pose = self.smoother.calculateEstimatePose3(X(k))
             vel = self.smoother.calculateEstimateVector(V(k))
         except (RuntimeError, IndexError):
