@@ -8,10 +8,12 @@ import numpy as np
 
 __all__ = ["STATUSES", "BodyTrack", "TrackResult"]
 
-#: Per-frame status values. ``solved``: the frame's own planes fix the pose. ``extrapolated``
+#: Per-frame status values. ``solved``: the frame's own planes fix the pose. ``weak``: planes present and
+#: solved, but the pose is poorly determined by them (the frame's position CRLB exceeds the solver setting
+#: ``status.weak_std_m``, :mod:`graphmocap.core.weak`; e.g. a one-station Lighthouse LH2 frame). ``extrapolated``
 #: (baseline): planes through predicted marker positions completed an under-determined frame.
 #: ``predicted`` (smoothers): the motion prior carried the frame. ``failed``: no estimate.
-STATUSES = ("solved", "extrapolated", "predicted", "failed")
+STATUSES = ("solved", "weak", "extrapolated", "predicted", "failed")
 
 
 @dataclass

@@ -11,11 +11,12 @@ from graphmocap.io.configs import config_path
 __all__ = ["load_solver_config", "DEFAULT_SOLVER_CONFIG"]
 
 DEFAULT_SOLVER_CONFIG = "solvers/default.yaml"
-_SECTIONS = ("baseline", "smoother", "lighthouse")
+_SECTIONS = ("baseline", "smoother", "lighthouse", "status")
 
 
 def load_solver_config(path: str | Path | None = None) -> dict:
-    """Read a solver settings YAML: a mapping with optional sections ``baseline``, ``smoother`` and ``lighthouse``.
+    """Read a solver settings YAML: a mapping with optional sections ``baseline``, ``smoother``, ``lighthouse`` and
+    ``status`` (``weak_std_m``: :mod:`graphmocap.core.weak`).
 
     ``None`` loads the shipped default. Errors name the file.
     """

@@ -24,7 +24,7 @@ from graphmocap.io.results import ResultAppender
 __all__ = ["STATUS_CONFIDENCE", "POSE_WIDTH", "pose_channels", "pose_block", "Series", "LiveOutput", "make_outlets"]
 
 #: Value of a body's status channel in the pose streams.
-STATUS_CONFIDENCE = {"solved": 1.0, "extrapolated": 0.75, "predicted": 0.5, "failed": 0.0}
+STATUS_CONFIDENCE = {"solved": 1.0, "weak": 0.9, "extrapolated": 0.75, "predicted": 0.5, "failed": 0.0}
 #: Numbers per body in a pose sample: X, Y, Z, OrientationA–D (w, x, y, z), status.
 POSE_WIDTH = 8
 

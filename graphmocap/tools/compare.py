@@ -127,6 +127,7 @@ def compare(
                     row.update(crlb_ratio_stats(track, truth, bound))
             else:
                 row["failed_frames"] = int(np.sum(track.status == "failed"))
+            row["weak_frames"] = int(np.sum(track.status == "weak"))  # planes present, pose poorly determined
             row["frames_per_second"] = take.n_frames / res.seconds if res.seconds > 0 else float("nan")
             # batch: Gauss–Newton iterations, the stopping rule, the stage whose solution is output and the planes
             # its outlier test rejected

@@ -18,6 +18,7 @@ def evaluate_track(track: BodyTrack, truth: np.ndarray, bound_m: np.ndarray | No
     per-frame efficiency against the CRLB (:func:`graphmocap.core.metrics.crlb_ratio_stats`) when ``bound_m``
     (the (F,) per-frame translation bound, m) is given."""
     out = summarize(track, truth)
+    out["weak_frames"] = int(np.sum(track.status == "weak"))  # planes present, pose poorly determined
     if bound_m is not None:
         out.update(crlb_ratio_stats(track, truth, bound_m))
     return out
@@ -57,4 +58,7 @@ def evaluate_result(
         from graphmocap.tools.reference import result_agreement
 
         out["reference"] = result_agreement(result, reference)
+        for name, row in out["reference"].items():
+            if name in result.tracks:
+                row["weak_frames"] = int(np.sum(result.tracks[name].status == "weak"))
     return out

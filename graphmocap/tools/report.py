@@ -105,9 +105,12 @@ def evaluate_table(report: dict) -> str:
     """``graphmocap evaluate``: error statistics per body of :func:`graphmocap.tools.evaluate.evaluate_result`."""
     rows = [{"body": name, **s} for name, s in report["bodies"].items()]
     lines = text_table(_EVALUATE, rows, rule=False)
+    lines += weak_lines({name: s.get("weak_frames") for name, s in report["bodies"].items()})
 
     for name, s in report.get("reference", {}).items():
         lines += ["", f"body {name}"] + reference_lines({report.get("method", "?"): s})
+        if name not in report["bodies"]:
+            lines += weak_lines({name: s.get("weak_frames")})
     return "\n".join(lines)
 
 
@@ -153,6 +156,7 @@ def comparison_table(report: dict) -> str:
                 }
             )
         lines += ["", f"body {body}"] + text_table(_COMPARISON, rows)
+        lines += weak_lines({m: r.get("weak_frames") for m, r in entry.items() if m != "crlb"})
         if "crlb" in entry:
             lines += _efficiency_lines(entry)
 
@@ -169,6 +173,15 @@ def _efficiency_lines(entry: dict) -> list[str]:
     ]
     title = f"{'':<20}|translation error| / per-frame CRLB (frames whose own planes bound the pose)"
     return ["", title] + text_table(_EFFICIENCY, rows, rule=False)
+
+
+def weak_lines(counts: dict) -> list[str]:
+    """One line with the ``weak`` frames per row name (planes present, pose poorly determined:
+    :mod:`graphmocap.core.weak`), or nothing when no row has one."""
+    if not any(counts.values()):
+        return []
+    parts = ", ".join(f"{k} {v}" for k, v in counts.items() if v is not None)
+    return [f"weak frames (solved, position CRLB above status.weak_std_m): {parts}"]
 
 
 def sweep_table(res: dict) -> str:

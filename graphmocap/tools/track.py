@@ -35,7 +35,9 @@ def run_method(
         Solver settings with optional sections ``baseline`` and ``smoother`` (the layout of
         ``configs/solvers/*.yaml``), and ``lighthouse`` (``calibration``: ``full`` (default), ``base``,
         ``ideal`` or ``off``; ``max_passes``; ``tol_rad``) for takes of Lighthouse angles, which are tracked
-        inside :func:`graphmocap.tools.lighthouse_cal.track_calibrated`.
+        inside :func:`graphmocap.tools.lighthouse_cal.track_calibrated`, and ``status`` (``weak_std_m``, m, or
+        null: a ``solved`` frame whose own planes bound its position worse than this becomes ``weak``,
+        :mod:`graphmocap.core.weak`).
     direction : baseline only: ``forward``, ``backward`` or ``both``
     lag_s : fixed-lag window (s), overrides the settings
     progress : callable taking a number of frames done, for progress bars
@@ -64,6 +66,39 @@ def run_method(
                 max_passes=int(lh.get("max_passes", 4)),
                 tol_rad=float(lh.get("tol_rad", 1e-6)),
             )
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    res = _run_plain(take, method, settings, direction, lag_s, progress)
+    weak_std_m = weak_threshold(settings)
+    if weak_std_m is not None:  # solved frames whose own planes fix the pose only poorly (core/weak.py)
+        from graphmocap.core.weak import mark_weak_result
+
+        mark_weak_result(take, res, weak_std_m)
+    return res
+
+
+def weak_threshold(settings: dict | None) -> float | None:
+    """The ``status.weak_std_m`` solver setting (m; default :data:`graphmocap.core.weak.DEFAULT_WEAK_STD_M`),
+    None when set to null (no frame is marked ``weak``)."""
+    from graphmocap.core.weak import DEFAULT_WEAK_STD_M
+
+    st = dict((settings or {}).get("status") or {})
+    unknown = sorted(set(st) - {"weak_std_m"})
+    if unknown:
+        raise ValueError(f"unknown status setting(s): {', '.join(unknown)}")
+    v = st.get("weak_std_m", DEFAULT_WEAK_STD_M)
+    if v is None:
+        return None
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        raise ValueError(f"status setting weak_std_m must be a length (m) or null, got {v!r}") from None
+    if not (v > 0):
+        raise ValueError(f"status setting weak_std_m must be positive, got {v}")
+    return v
+
+
+def _run_plain(take: Take, method: str, settings: dict, direction: str, lag_s, progress) -> TrackResult:
     if method == "baseline":
         from graphmocap.baseline import BaselineConfig, track_baseline
 
