@@ -294,9 +294,18 @@ def main() -> None:
         "split": lambda: split_section(d, methods, _span(args.split_span)),
         "haagh": lambda: haagh_section(d, methods, _span(args.haagh_span)),
     }
+    results["load_average"] = {}
     for key, run in sections.items():
         if key in only:
+            load0 = os.getloadavg()
+            t_sec = time.perf_counter()
             results[key] = run()
+            # the machine's 1-min load average before and after the section (frames/s depend on it)
+            results["load_average"][key] = {
+                "before": load0[0],
+                "after": os.getloadavg()[0],
+                "seconds": time.perf_counter() - t_sec,
+            }
             if args.out:  # partial results survive a later failure
                 Path(args.out).write_text(json.dumps(results, indent=1, default=float))
     results["seconds"] = time.perf_counter() - t0
