@@ -227,8 +227,8 @@ class FixedLagTracker:
             if not self.started:
                 return FixedLagEstimate(k, "failed", iterations=init.iterations)
             pred = predict(self.pose_last, self.vel_last, t - self.t_last)
-            if self._timed and fp.strobed:
-                composed = True  # (this frame's timed planes along the start's twist, as every later frame's)
+            if self._timed and fp.strobed and int(strobe_split(fp)[0].sum()) < self.cfg.min_planes:
+                composed = True  # (all-timed: its planes along the start's twist, as every later frame's; see _start)
                 fp = self._compose(fp)
 
         if fast is None:
@@ -394,11 +394,12 @@ class FixedLagTracker:
         now = self._split(fp)
         known = None
         comp = None
-        if solved and self._timed and fp.strobed:
-            # timed planes at the start too (Lighthouse: EVERY hit is timed, so the split left nothing on this
-            # pose and carried all to the next frame's interpolation; the window's first states then came out
-            # 30–60 mm off and their twist a few rad/s, which composed the next frames wrongly): moved to the
-            # frame time along vel0 and entered as the frame's Gaussian, as every later frame
+        if solved and self._timed and now.n < self.cfg.min_planes and fp.strobed:
+            # timed planes at the start too, when too few are at the frame time to fix this pose (Lighthouse: EVERY
+            # hit is timed, so the split left nothing on this pose and carried all to the next frame's
+            # interpolation; the window's first states then came out 30–60 mm off and their twist a few rad/s,
+            # which composed the next frames wrongly): moved to the frame time along vel0 and entered as the
+            # frame's Gaussian, as every later frame
             fc = compensated_frame(fp, vel0)
             comp = compress_from(X(k), self._fs, fc, pose0, self.cfg)
             if comp is not None:
