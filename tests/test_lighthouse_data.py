@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from graphmocap.cli.main import main
+from graphmocap.core.result import STATUSES
 from graphmocap.io.survive import import_survive
 from graphmocap.io.take_io import read_reference, read_take
 from graphmocap.tools.lighthouse_cal import angle_residuals
@@ -80,7 +81,7 @@ def test_haagh_three_bodies_every_frame_has_a_status():
     res = run_method(take, "baseline")
     for tr in res.tracks.values():
         assert tr.status.size == take.n_frames
-        assert set(np.unique(tr.status)) <= {"solved", "extrapolated", "predicted", "failed"}
+        assert set(np.unique(tr.status)) <= set(STATUSES)
 
 
 def test_tracker_file_device_and_station_errors(tmp_path, capsys):
@@ -105,4 +106,18 @@ def test_fixed_lag_survives_the_hand_held_tracker_take(tmp_path):
     res = run_method(take, "fixed-lag")
     track = res.tracks["WM0"]
     assert len(track.status) == take.n_frames
-    assert (track.status == "solved").mean() > 0.8
+    assert np.isin(track.status, ["solved", "weak"]).mean() > 0.8
+
+
+def test_one_station_frames_of_the_tracker_are_weak():
+    """tracker-bad-tracking, stations 0,1, 8–10 s: the frames whose planes all come from one station have a
+    position CRLB of 37–1300 mm (baseline, whole take) against a median 1.6 mm with both: status ``weak``."""
+    take = import_survive(DATA / "tracker-bad-tracking.rec.gz", stations="0,1", span=(8.0, 10.0)).take
+    tr = run_method(take, "baseline").tracks["WM0"]
+    obs = take.observations
+    n_st = np.array([np.unique(obs.camera[obs.frame == k] // 2).size for k in range(take.n_frames)])
+    one = (n_st == 1) & np.isin(tr.status, ["solved", "weak"])
+    assert one.sum() >= 3
+    assert np.all(tr.status[one] == "weak")
+    two = (n_st == 2) & np.isin(tr.status, ["solved", "weak"])
+    assert (tr.status[two] == "solved").mean() > 0.9
