@@ -154,6 +154,14 @@ def _split_row(a, b, m) -> dict:
     speed[1:-1] = np.linalg.norm(mid[2:] - mid[:-2], axis=1) * a.rate_hz / 2  # central difference
     rest = ok & (speed < 0.05)
     moving = ok & (speed >= 0.05)
+    # the same over the frames both halves report ``solved`` (not weak, predicted, extrapolated)
+    both = (ta.status[ia] == "solved") & (tb.status[ib] == "solved")
+    solved_only = {
+        f"rms_diff_{name}_solved_mm": float(np.sqrt(np.mean(diff[sel & both] ** 2)) * 1e3)
+        if (sel & both).any()
+        else None
+        for name, sel in (("rest", rest), ("moving", moving))
+    } | {"frames_rest_solved": int((rest & both).sum()), "frames_moving_solved": int((moving & both).sum())}
     extra = {}
     if m == "batch":
         extra = {"one_station_01": _one_station(a, ra), "one_station_23": _one_station(b, rb)}
@@ -165,6 +173,9 @@ def _split_row(a, b, m) -> dict:
         "frames_moving": int(moving.sum()),
         "status_01": _status(ta),
         "status_23": _status(tb),
+        **solved_only,
+        "median_diff_mm": float(np.median(diff[ok]) * 1e3) if ok.any() else None,
+        "frames_per_second": (a.n_frames + b.n_frames) / (ra.seconds + rb.seconds),
     }
 
 
