@@ -46,12 +46,12 @@ def test_one_station_lh2_frames_are_weak_two_station_frames_are_not(lh2, method)
     tr = res.tracks["WM0"]
     n_st = _stations_per_frame(both)
     assert (n_st == 2).sum() >= 15
-    assert np.all(tr.status[n_st == 2] == "solved")  # depth std 3.5–5 mm with two stations (measured)
+    assert np.all(tr.status[n_st == 2] == "solved")  # σ_max 2.6–4.0 mm with two stations (measured)
     assert np.all(tr.status[n_st == 1] == "weak")  # (the take's last, partial frame)
     assert res.info["weak_frames"] == {"WM0": int((n_st == 1).sum())}
     one = import_survive(path, stations=[1]).take
     tr1 = run_method(one, method).tracks["WM0"]
-    # 44–73 mm with one station (measured): the planes all pass through its centre
+    # 39–57 mm with one station (measured): the planes all pass through its centre
     assert np.all(tr1.status == "weak")
     assert np.all(tr1.valid)  # a weak frame carries its pose
 
@@ -94,7 +94,7 @@ def test_frame_position_std_is_the_crlb_of_the_frame_and_null_switches_weak_off(
 
 
 def test_weak_setting_errors_and_statuses_everywhere():
-    assert weak_threshold(None) == DEFAULT_WEAK_STD_M == 0.01
+    assert weak_threshold(None) == DEFAULT_WEAK_STD_M == 0.005
     assert weak_threshold({"status": {"weak_std_m": 0.02}}) == 0.02
     assert weak_threshold({"status": {"weak_std_m": None}}) is None
     for bad in ({"weak_std_m": -1}, {"weak_std_m": "x"}, {"weak": 1}):

@@ -21,10 +21,12 @@ from graphmocap.core.result import BodyTrack, TrackResult
 
 __all__ = ["DEFAULT_WEAK_STD_M", "frame_position_std", "mark_weak", "mark_weak_result"]
 
-#: Default ``status.weak_std_m`` (m). One-station LH2 frames of the shared recordings have 5–200 mm (median
-#: 38–58 mm on the VIVE tracker); two-station frames 0.6–4 mm; the frames of the shipped scenarios at most
-#: 1.9 mm (``docs/lighthouse.md``, "the weak status").
-DEFAULT_WEAK_STD_M = 0.01
+#: Default ``status.weak_std_m`` (m). On the shared Lighthouse recordings (baseline, plane sigmas of the
+#: calibration loop's last pass) one-station LH2 frames of the VIVE tracker have 34–830 mm (median 45–56), of
+#: the Knuckles of lh2_test_cal 6.3–89 mm, of the Index headset 5.4–5.8 mm, against two-station frames of
+#: median 0.6–2.2 mm; the solved frames of the twelve shipped scenarios at most 0.45 mm (docs/lighthouse.md,
+#: "the weak status").
+DEFAULT_WEAK_STD_M = 0.005
 
 #: Rows per chunk of the (rows, 6, 6) outer products (memory: 288 B per row).
 _CHUNK = 200_000
