@@ -20,6 +20,7 @@ import pytest
 from _study_takes import simulated_take, write_study
 
 from graphmocap.cli.main import main
+from graphmocap.core.result import STATUSES
 from graphmocap.io.take_io import write_take
 from graphmocap.study import run_study
 from graphmocap.study.assemble import TIMING_KEYS
@@ -102,7 +103,7 @@ def test_study_gives_serial_track_folders_and_a_summary(study, serial, client, t
     assert by[("empty", "plate")]["failed"] == FRAMES and by[("empty", "plate")]["solved"] == 0
     walk = by[("lab_a/s01/walk", "tool")]
     assert walk["status"] == "ok" and walk["frames"] == FRAMES
-    assert sum(walk[s] for s in ("solved", "extrapolated", "predicted", "failed")) == FRAMES
+    assert sum(walk[s] for s in STATUSES) == FRAMES  # (every frame has one status: weak counted too)
     assert walk["rmse_translation_mm"] > 0 and walk["crlb_ratio_median"] > 0  # the take has truth
     capsys.readouterr()
     assert main(["evaluate", str(serial["lab_a/s01/walk"]), str(study / "lab_a/s01/walk"), "--json"]) == 0
