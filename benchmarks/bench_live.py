@@ -17,6 +17,7 @@ inlets; and, when live does not keep up, how long after the last frame it finish
     python benchmarks/bench_live.py --seconds 60 --bodies 10 --workers 1 2     # side by side
     python benchmarks/bench_live.py --seconds 10 --bodies 1 --pull-chunk-too   # the first version's inlet too
     python benchmarks/bench_live.py --seconds 10 --bodies 1 --json live.json
+    python benchmarks/bench_live.py --seconds 30 --bodies 1 8 --strobe      # 24 cameras, strobed (issue 21)
 
 Every process uses a copy of the repository's machine-scope LSL configuration (loopback only) on
 ports of this run.
@@ -49,11 +50,15 @@ if "--replay" not in sys.argv:
 _ENTRY = "from graphmocap.cli.main import entry; entry()"
 
 
-def make_take(n_bodies: int, seconds: float, rate_hz: float, seed: int):
-    rig = ring_rig(3)  # 12 cameras
+def make_take(n_bodies: int, seconds: float, rate_hz: float, seed: int, strobe: bool = False):
+    """The benchmark's take: a 12-camera ring; with ``strobe`` a 24-camera ring (``strobed_24``'s rig size) with
+    sequentially strobed markers (marker ``j`` of all ``M`` at ``t + jΔt/M``: timed planes, issue 21)."""
+    rig = ring_rig(6 if strobe else 3)  # 24 / 12 cameras
     bodies = offset_marker_ids([plate_6() for _ in range(n_bodies)])
     bodies = tuple(type(b)(f"plate{k}", b.marker_ids, b.points) for k, b in enumerate(bodies))
     spec = {"rate_hz": rate_hz, "frames": int(round(seconds * rate_hz)), "noise_px": 0.1, "seed": seed}
+    if strobe:
+        spec["strobe"] = True
     return simulate(spec, np.random.default_rng(seed), rig=rig, bodies=bodies)
 
 
@@ -105,11 +110,12 @@ def run_one(
     workers: int | None,
     chunk_too: bool,
     covariance: bool = True,
+    strobe: bool = False,
 ) -> dict:
     # the take's bodies (and rig) as files for live; the replay process simulates the take in memory (a
     # 10-body minute is 13 million readings: writing and parsing that CSV would dominate the run)
     work.mkdir(parents=True, exist_ok=True)
-    take = make_take(n_bodies, 0.1, rate_hz, seed=n_bodies)
+    take = make_take(n_bodies, 0.1, rate_hz, seed=n_bodies, strobe=strobe)
     folder = work / f"take{n_bodies}"
     write_take(take, folder, readings=readings_of(take))
     cfg = work / "solver.yaml"
@@ -140,7 +146,7 @@ def run_one(
     for t in threads:
         t.start()
     replay = subprocess.Popen(
-        [sys.executable, __file__, "--replay", str(n_bodies), str(seconds), str(rate_hz), src],
+        [sys.executable, __file__, "--replay", str(n_bodies), str(seconds), str(rate_hz), src, str(int(strobe))],
         env=env,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -171,6 +177,7 @@ def run_one(
     return {
         "bodies": n_bodies,
         "covariance": covariance,
+        "strobe": strobe,
         "cameras": len(take.rig),
         "rate_hz": rate_hz,
         "seconds": seconds,
@@ -208,11 +215,11 @@ def run_one(
     }
 
 
-def replay_process(n_bodies: int, seconds: float, rate_hz: float, name: str) -> int:
+def replay_process(n_bodies: int, seconds: float, rate_hz: float, name: str, strobe: bool = False) -> int:
     """The replay side: ``graphmocap replay``'s function on the take simulated in memory."""
     from graphmocap.live.replay import replay
 
-    take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies)
+    take = make_take(n_bodies, seconds, rate_hz, seed=n_bodies, strobe=strobe)
     rep = replay(take, readings_of(take), name=name, wait_s=120.0)  # cpu_s: of the playback only
     print(json.dumps(rep), flush=True)
     return 0
@@ -221,7 +228,8 @@ def replay_process(n_bodies: int, seconds: float, rate_hz: float, name: str) -> 
 def _line(r: dict) -> str:
     wcpu = "+".join(f"{c:.0f}" for c in r["live_workers_cpu_percent"])
     return (
-        f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz, {r['seconds']:g} s, "
+        f"{r['bodies']:>2} bodies x {r['cameras']} cameras @ {r['rate_hz']:g} Hz{' strobed' if r['strobe'] else ''}, "
+        f"{r['seconds']:g} s, "
         f"covariance {'on' if r['covariance'] else 'off'}, "
         f"{r['live_workers']} worker(s): sent {r['frames_sent']}, received {r['poses_received']}, "
         f"lost {r['frames_lost']}; end-to-end p50 {r['e2e_ms_p50']:.2f} ms, p99 {r['e2e_ms_p99']:.2f} ms, "
@@ -243,8 +251,9 @@ def _line(r: dict) -> str:
 
 
 def main() -> int:
-    if len(sys.argv) == 6 and sys.argv[1] == "--replay":
-        return replay_process(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4]), sys.argv[5])
+    if len(sys.argv) == 7 and sys.argv[1] == "--replay":
+        a = sys.argv
+        return replay_process(int(a[2]), float(a[3]), float(a[4]), a[5], bool(int(a[6])))
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0, help="take length (s), replayed in real time")
     ap.add_argument("--bodies", type=int, nargs="+", default=[10, 1])
@@ -265,6 +274,11 @@ def main() -> int:
         action="store_true",
         help="a third inlet measures as the first version did (pull_chunk, 50 ms timeout), side by side",
     )
+    ap.add_argument(
+        "--strobe",
+        action="store_true",
+        help="a 24-camera ring with sequentially strobed markers (timed planes on the compressed path, issue 21)",
+    )
     ap.add_argument("--json", default=None, help="write the figures to this file")
     args = ap.parse_args()
     rows = []
@@ -273,7 +287,15 @@ def main() -> int:
             for nw in args.workers:
                 work = Path(tmp) / f"b{nb}w{nw}"
                 r = run_one(
-                    nb, args.seconds, args.rate, work, args.grace, nw, args.pull_chunk_too, not args.no_covariance
+                    nb,
+                    args.seconds,
+                    args.rate,
+                    work,
+                    args.grace,
+                    nw,
+                    args.pull_chunk_too,
+                    not args.no_covariance,
+                    args.strobe,
                 )
                 rows.append(r)
                 print(_line(r), flush=True)

@@ -319,3 +319,112 @@ def test_lagged_covariance_of_composed_frames_is_gtsams_marginal(takes):
             np.testing.assert_allclose(est.lagged_covariance, ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
             checked += 1
     assert checked >= 5 and len(tracker._timed_frames) > 0  # (composed frames were pushed)
+
+
+def _start_twists_reference(inits, ok, jumps, times):
+    """The former Python loop of ``start_twists`` (GTSAM's ``Pose3.Logmap``), the reference of the compiled one."""
+    n = len(inits)
+    fd = [None] * n
+    for k in range(n - 1):
+        if ok[k] and ok[k + 1] and not jumps[k + 1]:
+            fd[k] = gtsam.Pose3.Logmap(inits[k].between(inits[k + 1])) / (times[k + 1] - times[k])
+    w, have = np.zeros((n, 6)), np.zeros(n, bool)
+    for k in range(n):
+        rates = [r for r in (fd[k - 1] if k > 0 else None, fd[k]) if r is not None]
+        if rates:
+            w[k], have[k] = np.mean(rates, axis=0), True
+    return w, have
+
+
+def test_compiled_start_twists_equal_gtsams_logmap():
+    from graphmocap.engine.init import InitPass
+    from graphmocap.engine.timed import start_twists
+
+    rng = np.random.default_rng(21)
+    n = 40
+    times = np.cumsum(rng.uniform(2e-3, 4e-3, n))
+    inits, pose = [], gtsam.Pose3()
+    for k in range(n):
+        # generic rotation steps, one of them near π (the log's branch), one exactly zero (at rest)
+        step = rng.normal(0, 0.3, 6) if k not in (7, 8) else (np.r_[3.1, 0.2, 0.1, 0, 0, 0] if k == 7 else np.zeros(6))
+        pose = pose.compose(gtsam.Pose3.Expmap(step))
+        inits.append(pose)
+    ok = rng.uniform(size=n) > 0.2
+    ok[6:10] = True
+    jumps = np.zeros(n, bool)
+    jumps[25] = True
+    init = InitPass(inits, ok, np.zeros(n, int), jumps)
+    w, have = start_twists(init, times)
+    w_ref, have_ref = _start_twists_reference(inits, ok, jumps, times)
+    np.testing.assert_array_equal(have, have_ref)
+    assert not have[~ok].any() and (w[~have] == 0).all()
+    # two implementations of SE(3)'s log: equal to rounding (scaled by the twist's size)
+    np.testing.assert_allclose(w, w_ref, rtol=0, atol=1e-9 * np.abs(w_ref).max())
+
+
+def test_newton_decrement_is_the_gauss_newton_steps_decrease():
+    from graphmocap.engine.batch.problem import newton_decrement
+
+    # a linear graph (vector priors): the Gauss–Newton step reaches the optimum, ½χ²(0) − ½χ²(δ) = ½ Σ ‖x − μ‖²_Σ⁻¹
+    rng = np.random.default_rng(3)
+    graph, values, expected = gtsam.NonlinearFactorGraph(), gtsam.Values(), 0.0
+    for k in range(5):
+        mu, x, s = rng.normal(size=6), rng.normal(size=6), rng.uniform(0.5, 2.0, 6)
+        graph.add(gtsam.PriorFactorVector(V(k), mu, gtsam.noiseModel.Diagonal.Sigmas(s)))
+        values.insert(V(k), x)
+        expected += 0.5 * np.sum(((x - mu) / s) ** 2)
+    decrease, delta = newton_decrement(graph, values)
+    assert decrease == pytest.approx(expected, rel=1e-12)
+    assert graph.error(values.retract(delta)) == pytest.approx(0.0, abs=1e-20)
+    assert newton_decrement(graph, values.retract(delta))[0] == pytest.approx(0.0, abs=1e-20)
+
+
+def test_batch_reform_test_skips_the_second_solve_only_at_the_optimum(takes, monkeypatch):
+    """The batch on timed Gaussians: one LM step at the start's Gaussians, re-formed at that solution, and a second
+    LM only when the re-formed graph's Gauss–Newton step predicts a decrease above the solvers' convergence rules
+    (CONVERGED_CHI2, or ``tolerance`` × the error). Where the test passes, the answer is the one the second LM
+    reaches (forced here) to far below the error."""
+    import graphmocap.engine.batch.problem as problem
+
+    take = takes["strobed"]
+    for tol in (1e-7, 1e-5):  # (the default, and one under which 120 frames' re-form passes the test)
+        cfg = SmootherConfig(tolerance=tol, **FIXED_Q)
+        split: dict = {}
+        fast = track_batch(take, cfg, timings=split)
+        rule = max(problem.CONVERGED_CHI2, tol * fast.info["final_error"]["plate"])
+        skipped = split.get("timed_reform_converged") == 1
+        assert skipped == (split["timed_reform_decrease"] <= rule) and skipped != ("timed_reform_solved_again" in split)
+        assert fast.info["converged"]["plate"]
+    assert skipped, split  # (tolerance 1e-5: the second LM skipped)
+    real = problem.newton_decrement
+    monkeypatch.setattr(problem, "newton_decrement", lambda g, v: (np.inf, real(g, v)[1]))
+    forced_split: dict = {}
+    forced = track_batch(take, cfg, timings=forced_split)
+    assert forced_split.get("timed_reform_solved_again") == 1
+    a, b = fast.tracks["plate"], forced.tracks["plate"]
+    rmse = summarize(b, take.truth["plate"])["rmse_translation_mm"] * 1e-3
+    # (measured 4e-16 m; the old graph kept instead of the swap: 6.7e-7 m, 4.6 % of the RMSE)
+    assert np.abs(a.position - b.position).max() < 1e-3 * rmse, (np.abs(a.position - b.position).max(), rmse)
+
+
+def test_reformed_factors_swapped_in_place_equal_a_rebuilt_graph(takes):
+    from graphmocap.engine.batch.problem import build_batch_problem, with_reformed
+    from graphmocap.engine.frames import BodyFrames
+    from graphmocap.engine.init import init_pass
+    from graphmocap.engine.timed import reform, timed_start
+
+    take = takes["strobed"]
+    cfg = SmootherConfig(**FIXED_Q)
+    raw = BodyFrames(take, take.bodies[0], cfg.default_plane_sigma_m)
+    frames, ip = timed_start(raw, init_pass(raw, cfg), cfg)
+    prob = build_batch_problem(frames, cfg, ip)
+    values = prob.initial
+    frames2, ip2 = reform(raw, ip, values, prob.first, prob.last, cfg)
+    rebuilt = build_batch_problem(frames2, cfg, ip2)
+    swapped = with_reformed(prob, ip, ip2)
+    assert swapped is not None and swapped.graph.size() == rebuilt.graph.size()
+    # the same factor objects in the same places: the same error (one summation, the same order)
+    assert swapped.graph.error(values) == pytest.approx(rebuilt.graph.error(values), rel=1e-12)
+    # a frame that changed path (here: one factor gone) cannot be swapped in place
+    gone = dataclasses.replace(ip2, compressed=[None if k == 5 else c for k, c in enumerate(ip2.compressed)])
+    assert with_reformed(prob, ip, gone) is None

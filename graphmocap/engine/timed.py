@@ -43,6 +43,7 @@ from graphmocap.engine.config import SmootherConfig
 from graphmocap.engine.frames import STROBE_TOL_S, BodyFrames, FramePlanes
 from graphmocap.engine.init import InitPass
 from graphmocap.perframe.robust import KERNEL_IDS, _weight_curvature
+from graphmocap.perframe.start_run import se3_log_between
 
 __all__ = [
     "TIMED_PLANES",
@@ -308,21 +309,59 @@ def compensated_frames(frames: BodyFrames, w0: np.ndarray, w1: np.ndarray, have:
     return out
 
 
-def start_twists(init: InitPass, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(F, 6) twists of the per-frame starts (mean of the one-sided finite differences between fixed
-    neighbours, as :mod:`graphmocap.engine.batch.strobe_start`) and (F,) bool where there is one."""
-    n = len(init.inits)
-    w = np.zeros((n, 6))
-    have = np.zeros(n, bool)
-    fd = np.full((n, 6), np.nan)  # fd[k]: Log(T_k⁻¹ T_{k+1}) / Δt between fixed, unjumped neighbours
+@njit(cache=True)
+def _start_twists(R, t, ok, jumps, times, w, have):
+    """:func:`start_twists` compiled: ``R`` (F, 3, 3), ``t`` (F, 3) of the starts (unused where not ``ok``)."""
+    n = ok.shape[0]
+    fd = np.empty((n, 6))
+    good = np.zeros(n, np.bool_)
+    xi = np.empty(6)
     for k in range(n - 1):
-        if init.ok[k] and init.ok[k + 1] and not init.jumps[k + 1]:
-            fd[k] = gtsam.Pose3.Logmap(init.inits[k].between(init.inits[k + 1])) / (times[k + 1] - times[k])
+        if ok[k] and ok[k + 1] and not jumps[k + 1]:
+            se3_log_between(R[k], t[k], R[k + 1], t[k + 1], xi)  # Log(T_k⁻¹ T_{k+1})
+            dt = times[k + 1] - times[k]
+            fin = True
+            for a in range(6):
+                fd[k, a] = xi[a] / dt  # finite-difference twist
+                if not math.isfinite(fd[k, a]):
+                    fin = False
+            good[k] = fin
     for k in range(n):
-        rates = [r for r in (fd[k - 1] if k > 0 else None, fd[k]) if r is not None and np.isfinite(r).all()]
-        if rates:
-            w[k] = np.mean(rates, axis=0)
-            have[k] = True
+        m = 0
+        for a in range(6):
+            w[k, a] = 0.0
+        if k > 0 and good[k - 1]:
+            m += 1
+            for a in range(6):
+                w[k, a] += fd[k - 1, a]
+        if good[k]:
+            m += 1
+            for a in range(6):
+                w[k, a] += fd[k, a]
+        have[k] = m > 0
+        if m == 2:
+            for a in range(6):
+                w[k, a] *= 0.5  # mean of the two one-sided differences
+
+
+def start_twists(init: InitPass, times: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(F, 6) twists of the per-frame starts (mean of the one-sided finite differences ``Log(T_k⁻¹T_{k+1})/Δt``
+    between fixed, unjumped neighbours, as :mod:`graphmocap.engine.batch.strobe_start`; compiled) and (F,) bool
+    where there is one."""
+    n = len(init.inits)
+    R, t = np.zeros((n, 3, 3)), np.zeros((n, 3))
+    ok = np.asarray(init.ok, np.bool_).copy()
+    for k, pose in enumerate(init.inits):
+        if ok[k]:
+            if pose is None:
+                ok[k] = False
+                continue
+            M = pose.matrix()
+            R[k], t[k] = M[:3, :3], M[:3, 3]
+    w, have = np.zeros((n, 6)), np.zeros(n, np.bool_)
+    _start_twists(
+        R, t, ok, np.ascontiguousarray(init.jumps, np.bool_), np.ascontiguousarray(times, float), w, have
+    )  # fmt: skip
     return w, have
 
 
@@ -364,9 +403,17 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
     timed = strobed_frames(frames)
     if not timed.any() or init.compressed is None:
         return frames, init
-    w, have = start_twists(init, frames.frame_times)
-    have &= timed & init.ok & ~_reacquired(init.ok) & sane_twists(w)
-    fc = compensated_frames(frames, w, w, have)
+    w, twisted = start_twists(init, frames.frame_times)
+    have = twisted & timed & init.ok & ~_reacquired(init.ok) & sane_twists(w)
+    n = frames.n_frames
+    # the twist at k + 1 (the start's own where it has one): the Gaussians on X(k), V(k), V(k + 1), the model the
+    # re-form at the solution has too (:func:`reform`), so that a solution it barely moves needs no second solve
+    w1 = w.copy()
+    w1[:-1] = np.where((twisted[1:] & sane_twists(w[1:]))[:, None], w[1:], w[:-1])
+    use_next = np.zeros(n, np.bool_)
+    use_next[:-1] = True
+    fc = compensated_frames(frames, w, w1, have)
+    had = have.copy()
     fs = frame_start_for(cfg)
     compressed = list(init.compressed)
     inits = list(init.inits)
@@ -387,8 +434,11 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
         for k, pose in zip(ks, poses, strict=True):
             lin.insert(X(int(k)), pose)
             lin.insert(V(int(k)), w[k])
+        for k in ks[use_next[ks]]:
+            if not lin.exists(V(int(k) + 1)):  # (else it holds w[k + 1] = w1[k] already)
+                lin.insert(V(int(k) + 1), w1[k])
         try:
-            factors = timed_factors(frames, ks, poses, w[ks], w[ks], np.zeros(ks.size, bool), lin, cfg)
+            factors = timed_factors(frames, ks, poses, w[ks], w1[ks], use_next[ks], lin, cfg)
         except (ZeroDivisionError, ValueError):  # (hostile numbers the compiled system cannot take: exact path)
             have[ks] = False
             factors = []
@@ -396,7 +446,9 @@ def timed_start(frames: BodyFrames, init: InitPass, cfg: SmootherConfig) -> tupl
             compressed[int(k)] = replace(compressed[int(k)], factor=f)
     for k in np.flatnonzero(timed & ~have):
         compressed[int(k)] = None  # (the compiled start's prior on composed planes: not for an exact-path frame)
-    return compensated_frames(frames, w, w, have), replace(init, inits=inits, compressed=compressed)
+    if not np.array_equal(have, had):
+        fc = compensated_frames(frames, w, w1, have)  # (frames that fell back keep their planes' own times)
+    return fc, replace(init, inits=inits, compressed=compressed)
 
 
 def reform(

@@ -79,6 +79,7 @@ class BatchProblem:
     iterations: np.ndarray
     custom_factors: int = 0  # Python CustomFactors in the graph (0: GTSAM's own optimiser can run it)
     tail: bool = False  # a state one frame period after ``last`` carries the last frame's strobed planes
+    factor_at: np.ndarray | None = None  # (n_frames,) graph index of frame k's compressed factor, −1 where none
 
 
 def build_batch_problem(
@@ -126,11 +127,13 @@ def build_batch_problem(
     reacquired_at[first] = False
     psd = cfg.q_psd  # (the motion factors' PSD; × q_scale[k] where the prior is loosened)
     states = [gtsam.StateData(X(k), V(k), times[k]) for k in range(first, last + 1)]
+    factor_at = np.full(n, -1, np.int64)
     for k in range(first, last + 1):
         reacquired = bool(reacquired_at[k])
         comp = compressed[k] if not reacquired else None
         if comp is not None:
             # a well-determined frame: ONE built-in factor, its robust optimum and information
+            factor_at[k] = graph.size()
             graph.add(comp.factor)
         else:
             fp = frames[k]
@@ -178,7 +181,37 @@ def build_batch_problem(
         graph.add(motion_factor(last, times[last], last + 1, times[last] + dt, cfg))
         values.insert(X(last + 1), predict(values.atPose3(X(last)), values.atVector(V(last)), dt))
         values.insert(V(last + 1), values.atVector(V(last)))
-    return BatchProblem(graph, values, first, last, status, iterations, custom, tail)
+    return BatchProblem(graph, values, first, last, status, iterations, custom, tail, factor_at)
+
+
+def with_reformed(problem: BatchProblem, before: InitPass, after: InitPass) -> BatchProblem | None:
+    """``problem`` with the frames whose compressed factor ``after`` re-formed (:func:`graphmocap.engine.timed.reform`)
+    holding the new factor, swapped in place in its graph (the graph :func:`build_batch_problem` would build from
+    ``after``, without re-building the rest); None when a frame changed path (a factor gone or new: re-build)."""
+    if problem.factor_at is None or before.compressed is None or after.compressed is None:
+        return None
+    graph = problem.graph
+    swaps = []
+    for k, (old, new) in enumerate(zip(before.compressed, after.compressed, strict=True)):
+        if old is new:
+            continue
+        if old is None or new is None or problem.factor_at[k] < 0:
+            return None
+        swaps.append((int(problem.factor_at[k]), new.factor))
+    for i, f in swaps:
+        graph.replace(i, f)
+    return problem
+
+
+def newton_decrement(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> tuple[float, gtsam.VectorValues]:
+    """The decrease of ``graph``'s error that a Gauss–Newton step from ``values`` predicts, and the step.
+
+    ``½χ²(0) − ½χ²(δ)`` of the graph linearised at ``values`` with ``δ`` its minimiser (``= ½ δᵀHδ`` with ``H`` the
+    Gauss–Newton Hessian): the squared Newton decrement over 2, GTSAM's own linearisation and elimination (C++).
+    """
+    lin = graph.linearize(values)
+    delta = lin.optimize()
+    return float(lin.error(gtsam.VectorValues.Zero(delta)) - lin.error(delta)), delta
 
 
 def gauss_newton(
@@ -301,6 +334,10 @@ def solve_problem(problem: BatchProblem, values: gtsam.Values, cfg: SmootherConf
     if problem.custom_factors == 0:
         return gtsam_optimize(problem.graph, values, cfg.max_iterations, cfg.tolerance)
     return gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance, chi2_tolerance=CONVERGED_CHI2)
+
+
+#: LM iterations of the first solve of a graph of timed Gaussians formed at the start (:func:`solve_body`).
+TIMED_FIRST_STEPS = 1
 
 
 #: Kernels whose loss is convex: a single Gauss–Newton stage converges to the one optimum.
@@ -454,20 +491,50 @@ def solve_body(
     if problem is None:
         return None
     values0 = problem.initial if start is None else started_from(problem.initial, start)
+    # timed frames on Gaussians formed at the start, GTSAM's LM alone: ONE LM step there (the Gaussians of the
+    # start are not the answer; those re-formed at the solution are, and the test after the re-form below is the
+    # convergence test of the whole solve: a full LM runs when it fails)
+    one_step = TIMED_REFORMS > 0 and frames is not timed and problem.custom_factors == 0
     try:
-        values, iters, err, converged = solve_graduated(frames, cfg_b, ip, problem, values0)
+        if one_step:
+            values, iters, err, _ = gtsam_optimize(problem.graph, values0, TIMED_FIRST_STEPS, cfg_b.tolerance)
+            converged = False  # (until the test after the re-form)
+        else:
+            values, iters, err, converged = solve_graduated(frames, cfg_b, ip, problem, values0)
     except RuntimeError:
         # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
         values, iters, err, converged = values0, 0, float("nan"), False
     for _ in range(TIMED_REFORMS if frames is not timed and np.isfinite(err) else 0):
-        # the timed frames' priors re-formed at the smoothed twists, solved again from the solution
-        frames, ip = reform(timed, ip, values, problem.first, problem.last, cfg)
-        problem = build_batch_problem(frames, cfg_b, ip)
+        # the timed frames' Gaussians re-formed at the solution (at its states and smoothed twists); solved again
+        # from there unless the re-formed graph's Gauss–Newton step from the solution predicts a decrease that
+        # the solvers' own rules call converged (below CONVERGED_CHI2, or below ``tolerance`` relative to the
+        # error, LM's rule): the solution is then the re-formed graph's optimum too, that step is taken, and no
+        # second LM runs
+        t_reform = _time.perf_counter()
+        frames2, ip2 = reform(timed, ip, values, problem.first, problem.last, cfg)
+        swapped = with_reformed(problem, ip, ip2)
+        frames, ip = frames2, ip2
+        if swapped is None:
+            problem = build_batch_problem(frames, cfg_b, ip)
+            start_values = started_from(problem.initial, values)
+        else:
+            problem, start_values = swapped, values
         try:
-            values, it, err, conv = solve_problem(problem, started_from(problem.initial, values), cfg_b)
+            decrease, delta = newton_decrement(problem.graph, start_values)
+            if decrease <= max(CONVERGED_CHI2, cfg_b.tolerance * abs(err)):
+                values, it, conv = start_values.retract(delta), 1, True
+                err = problem.graph.error(values)
+                stage = "timed_reform_converged"
+            else:
+                values, it, err, conv = solve_problem(problem, start_values, cfg_b)
+                stage = "timed_reform_solved_again"
         except RuntimeError:
             break
-        iters, converged = iters + it, converged and conv
+        # (counts and the last decrease for the benchmarks' split, not result.json)
+        secs[stage] = secs.get(stage, 0) + 1
+        secs["timed_reform_decrease"] = decrease
+        secs["timed_reform_s"] = secs.get("timed_reform_s", 0.0) + _time.perf_counter() - t_reform
+        iters, converged = iters + it, (converged or one_step) and conv
     loosened = None
     if cfg.adaptive_prior and np.isfinite(err):
         problem, values, extra, conv2, loosened = loosen_where_the_prior_conflicts(frames, cfg_b, ip, problem, values)
