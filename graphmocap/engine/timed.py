@@ -178,11 +178,13 @@ def _timed_system(nrm, off, X, sig, dts, R, t, w0, w1, dt_frame, use_next, kid, 
     for i in range(N):
         d = dts[i]
         acc = d * d / (2.0 * dt_frame) if use_next else 0.0
-        for a in range(6):
-            xi[a] = d * w0[a] + acc * (w1[a] - w0[a])  # ξ(δ) = δ ϖ_k + δ²/(2Δt)(ϖ_{k+1} − ϖ_k)
-        _exp_into(xi, Rd, td)
-        for a in range(3):  # X' = Exp(ξ)·X
-            Xp[a] = Rd[a, 0] * X[i, 0] + Rd[a, 1] * X[i, 1] + Rd[a, 2] * X[i, 2] + td[a]
+        # (a marker's planes of one time follow each other, one per camera: Exp(ξ) and X' of the row before)
+        if i == 0 or d != dts[i - 1] or X[i, 0] != X[i - 1, 0] or X[i, 1] != X[i - 1, 1] or X[i, 2] != X[i - 1, 2]:
+            for a in range(6):
+                xi[a] = d * w0[a] + acc * (w1[a] - w0[a])  # ξ(δ) = δ ϖ_k + δ²/(2Δt)(ϖ_{k+1} − ϖ_k)
+            _exp_into(xi, Rd, td)
+            for a in range(3):  # X' = Exp(ξ)·X
+                Xp[a] = Rd[a, 0] * X[i, 0] + Rd[a, 1] * X[i, 1] + Rd[a, 2] * X[i, 2] + td[a]
         e = -off[i]
         for a in range(3):  # e = n·(R X' + t) − d
             e += nrm[i, a] * (R[a, 0] * Xp[0] + R[a, 1] * Xp[1] + R[a, 2] * Xp[2] + t[a])
@@ -518,7 +520,9 @@ def timed_factor(
     irls : the information from the IRLS weights ``w = ρ'/u`` (Gauss–Newton on the reweighted planes, what
         GTSAM's robust linearisation and the exact path use: the batch, whose states start away from the
         optimum) instead of the curvature ``ρ″`` clipped at 0 (the second-order model at the frame's robust
-        optimum, as :mod:`factors.compressed`: the fixed-lag smoother, which forms it there). Measured: with
+        optimum, as :mod:`factors.compressed`). Both smoothers pass True for timed frames (the fixed-lag smoother
+        too, which forms it at the optimum: with ``ρ″`` its planes weighed less than in the exact path's
+        linearisation, and its translation RMSE sat 1.0–1.1 % below the exact path's, docs/timed-planes.md). With
         ``ρ″`` the batch's Cauchy stage moved AWAY from a 0.05 mm start (0.06, then 0.17 mm on 120 frames of
         ``strobed_24``): at a state off the optimum the clipped curvature under-weights the planes the
         gradient pulls with, and LM trusts the Gaussian's model.

@@ -271,10 +271,12 @@ class FixedLagTracker:
             for f in reacquired_plane_factors(xk, now, init.pose, self.cfg):
                 graph.add(f)
         elif comp is not None:
-            # (a composed frame: the Gaussian of its timed planes on X(k), V(k) at that optimum, engine/timed.py)
+            # (a composed frame: the Gaussian of its timed planes on X(k), V(k) at that optimum, engine/timed.py;
+            # information from the IRLS weights, as GTSAM's robust linearisation of the exact path and the batch's
+            # timed Gaussians: with ρ″ the planes weighed less against the motion prior, docs/timed-planes.md)
             if composed:
                 known = np.empty((12, 12))  # (its information on [X(k), V(k)], for the covariance mirror)
-                graph.add(timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg, information=known))
+                graph.add(timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg, irls=True, information=known))
             else:
                 graph.add(comp.factor)
                 known = comp.information
