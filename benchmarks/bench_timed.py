@@ -11,6 +11,10 @@ Accuracy (RMSE against the simulated truth, both smoothers, both paths, on the s
 
     python benchmarks/bench_timed.py accuracy [--frames N]
 
+Why the fixed-lag paths differ (one cause at a time, the same q in every run: the compressed batch's estimate)::
+
+    python benchmarks/bench_timed.py causes --scenarios strobed_24,optotrak_strobed
+
 Each prints one JSON object per line.
 """
 
@@ -111,6 +115,63 @@ def accuracy(
                 )
 
 
+#: ``causes``: (name, timed_planes, kernel or None for the default, relinearise every update, IRLS information)
+CAUSES = (
+    ("exact", "exact", None, False, True),
+    ("exact, relinearised every update", "exact", None, True, True),
+    ("compressed (IRLS information)", "compressed", None, False, True),
+    ("compressed (rho'' information, round 3)", "compressed", None, False, False),
+    ("exact, kernel none", "exact", "none", False, True),
+    ("exact, kernel none, relinearised every update", "exact", "none", True, True),
+    ("compressed, kernel none", "compressed", "none", False, True),
+)
+
+
+def causes(frames: int | None, scenarios: tuple[str, ...]) -> None:
+    """Fixed-lag RMSE (translation, rotation) of the exact and compressed paths with one cause changed at a time:
+    iSAM2's relinearisation (threshold 1e-9 instead of 0.01 / 0.1: every state relinearised at every update), the
+    information of the compressed Gaussian (IRLS weights or the curvature ``ρ″``), the kernel (``none``: both are
+    1). Every run with the same q (the compressed batch's estimate of the take)."""
+    from dataclasses import replace
+
+    import graphmocap.engine.fixed_lag.tracker as tracker
+    from graphmocap.core.metrics import summarize
+    from graphmocap.engine.batch import track_batch
+    from graphmocap.engine.config import SmootherConfig
+    from graphmocap.engine.fixed_lag import track_fixed_lag
+
+    default_irls = tracker.TIMED_IRLS
+    for name in scenarios:
+        take = _take(name, frames)
+        body = take.bodies[0].name
+        q = track_batch(take, SmootherConfig()).info["q"][body]
+        base = SmootherConfig(q_rotation=float(q[0]), q_translation=float(q[1]))
+        for label, path, kernel, relin, irls in CAUSES:
+            cfg = replace(base, timed_planes=path)
+            if kernel is not None:
+                cfg = replace(cfg, kernel=kernel)
+            if relin:
+                cfg = replace(cfg, relinearize_threshold=1e-9, relinearize_threshold_velocity=1e-9)
+            tracker.TIMED_IRLS = irls
+            try:
+                t0 = time.perf_counter()
+                res = track_fixed_lag(take, cfg)
+                secs = time.perf_counter() - t0
+            finally:
+                tracker.TIMED_IRLS = default_irls
+            s = summarize(res.tracks[body], take.truth[body])
+            row = {
+                "scenario": name,
+                "frames": take.n_frames,
+                "variant": label,
+                "q": list(map(float, q)),
+                "rmse_translation_mm": s["rmse_translation_mm"],
+                "rmse_rotation_deg": s.get("rmse_rotation_deg"),
+                "seconds": secs,
+            }
+            print(json.dumps(row), flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="what", required=True)
@@ -125,6 +186,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
     ap.add_argument("--same-q", action="store_true", help="both paths with the exact path's estimated q")
     ap.add_argument("--methods", default="fixed-lag,batch")
+    cp = sub.add_parser("causes")
+    cp.add_argument("--frames", type=int, default=None)
+    cp.add_argument("--scenarios", default="strobed_24,optotrak_strobed")
     args = p.parse_args(argv)
     if args.what == "speed":
         from graphmocap.tools.bench import run_timed_bench
@@ -134,6 +198,8 @@ def main(argv: list[str] | None = None) -> int:
         )
         for r in rep.pop("runs"):
             print(json.dumps({**rep, **r}), flush=True)
+    elif args.what == "causes":
+        causes(args.frames, tuple(args.scenarios.split(",")))
     else:
         accuracy(args.frames, tuple(args.scenarios.split(",")), args.same_q, tuple(args.methods.split(",")))
     return 0

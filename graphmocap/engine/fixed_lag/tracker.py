@@ -51,6 +51,12 @@ from graphmocap.factors import plane_residuals
 
 __all__ = ["FixedLagEstimate", "FixedLagTracker"]
 
+#: Information of a composed timed frame's Gaussian (:func:`graphmocap.engine.timed.timed_factor`): the IRLS
+#: weights (True: the linearisation of GTSAM's robust factors in the exact path, and the batch's timed Gaussians)
+#: or the curvature ``ρ″`` (False, round 3: the planes weigh less against the motion prior; measured side by side
+#: with ``benchmarks/bench_timed.py causes``, docs/timed-planes.md).
+TIMED_IRLS = True
+
 
 @dataclass
 class FixedLagEstimate:
@@ -276,7 +282,9 @@ class FixedLagTracker:
             # timed Gaussians: with ρ″ the planes weighed less against the motion prior, docs/timed-planes.md)
             if composed:
                 known = np.empty((12, 12))  # (its information on [X(k), V(k)], for the covariance mirror)
-                graph.add(timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg, irls=True, information=known))
+                graph.add(
+                    timed_factor(k, fp_timed, comp.pose, self.vel_last, self.cfg, irls=TIMED_IRLS, information=known)
+                )
             else:
                 graph.add(comp.factor)
                 known = comp.information
