@@ -132,13 +132,24 @@ def _compensate(points, times, bounds, frame_times, w0, w1, have, tol, out_point
                 for a in range(3):
                     out_points[i, a] = points[i, a]
                 continue
+            out_times[i] = tk
+            if (
+                i > bounds[k]
+                and times[i] == times[i - 1]
+                and out_times[i - 1] == tk
+                and points[i, 0] == points[i - 1, 0]
+                and points[i, 1] == points[i - 1, 1]
+                and points[i, 2] == points[i - 1, 2]
+            ):
+                for a in range(3):  # (the marker's plane of the row before, same time: the same X')
+                    out_points[i, a] = out_points[i - 1, a]
+                continue
             acc = 0.0 if k + 1 >= n_frames else d * d / (2.0 * dt_frame)
             for a in range(6):
                 xi[a] = d * w0[k, a] + acc * (w1[k, a] - w0[k, a])  # ξ(δ) = δ ϖ_k + δ²/(2Δt)(ϖ_{k+1} − ϖ_k)
             _exp_into(xi, R, tr)
             for a in range(3):  # X' = Exp(ξ)·X
                 out_points[i, a] = R[a, 0] * points[i, 0] + R[a, 1] * points[i, 1] + R[a, 2] * points[i, 2] + tr[a]
-            out_times[i] = tk
         # a twist the exponential cannot take (non-finite, or overflowing: a hostile take's frame times) leaves
         # the frame as it was, timed: the exact path's factors
         finite = True
