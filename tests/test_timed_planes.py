@@ -380,22 +380,23 @@ def test_newton_decrement_is_the_gauss_newton_steps_decrease():
 
 
 def test_batch_reform_test_skips_the_second_solve_only_at_the_optimum(takes, monkeypatch):
-    """The batch on timed Gaussians: one LM step at the start's Gaussians, re-formed at that solution, and a second
-    LM only when the re-formed graph's Gauss–Newton step predicts a decrease above the solvers' convergence rules
-    (CONVERGED_CHI2, or ``tolerance`` × the error). Where the test passes, the answer is the one the second LM
-    reaches (forced here) to far below the error."""
+    """The batch on timed Gaussians: one Gauss–Newton step at the start's Gaussians, re-formed at that solution, and
+    more steps (then LM) only while the re-formed graph's Gauss–Newton step predicts a decrease above the solvers'
+    convergence rules (CONVERGED_CHI2, or ``tolerance`` × the error). Where the test passes, the answer is the one
+    LM reaches when the test is forced to fail."""
     import graphmocap.engine.batch.problem as problem
 
     take = takes["strobed"]
-    for tol in (1e-7, 1e-5):  # (the default, and one under which 120 frames' re-form passes the test)
+    for tol in (1e-7, 1e-5):  # (the default, and one under which 120 frames' re-form passes the first test)
         cfg = SmootherConfig(tolerance=tol, **FIXED_Q)
         split: dict = {}
         fast = track_batch(take, cfg, timings=split)
         rule = max(problem.CONVERGED_CHI2, tol * fast.info["final_error"]["plate"])
-        skipped = split.get("timed_reform_converged") == 1
-        assert skipped == (split["timed_reform_decrease"] <= rule) and skipped != ("timed_reform_solved_again" in split)
+        first_passed = split["timed_reform_decrease"] <= rule
+        assert (split.get("timed_reform_converged") == 1) != ("timed_reform_solved_again" in split)
+        assert not first_passed or (split["timed_reform_gn_steps"] == 1 and split["timed_reform_converged"] == 1)
         assert fast.info["converged"]["plate"]
-    assert skipped, split  # (tolerance 1e-5: the second LM skipped)
+    assert first_passed, split  # (tolerance 1e-5: converged at the first test)
     real = problem.newton_decrement
     monkeypatch.setattr(problem, "newton_decrement", lambda g, v: (np.inf, real(g, v)[1]))
     forced_split: dict = {}
@@ -403,7 +404,7 @@ def test_batch_reform_test_skips_the_second_solve_only_at_the_optimum(takes, mon
     assert forced_split.get("timed_reform_solved_again") == 1
     a, b = fast.tracks["plate"], forced.tracks["plate"]
     rmse = summarize(b, take.truth["plate"])["rmse_translation_mm"] * 1e-3
-    # (measured 4e-16 m; the old graph kept instead of the swap: 6.7e-7 m, 4.6 % of the RMSE)
+    # (measured 4e-12 m; the old graph kept instead of the swap: 6.7e-7 m, 4.6 % of the RMSE)
     assert np.abs(a.position - b.position).max() < 1e-3 * rmse, (np.abs(a.position - b.position).max(), rmse)
 
 

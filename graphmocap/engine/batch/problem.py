@@ -203,6 +203,21 @@ def with_reformed(problem: BatchProblem, before: InitPass, after: InitPass) -> B
     return problem
 
 
+def first_step(
+    problem: BatchProblem, values: gtsam.Values, cfg: SmootherConfig
+) -> tuple[gtsam.Values, int, float, bool]:
+    """One Gauss–Newton step of ``problem`` from ``values`` (GTSAM's linearisation and elimination), kept when it
+    lowers the graph's error; else GTSAM's LM from ``values`` (:func:`solve_problem`). Returns (values,
+    iterations, error, converged) — converged False after the single step (the caller's test decides)."""
+    e0 = problem.graph.error(values)
+    _, delta = newton_decrement(problem.graph, values)
+    trial = values.retract(delta)
+    e1 = problem.graph.error(trial)
+    if np.isfinite(e1) and e1 <= e0:
+        return trial, 1, float(e1), False
+    return solve_problem(problem, values, cfg)
+
+
 def newton_decrement(graph: gtsam.NonlinearFactorGraph, values: gtsam.Values) -> tuple[float, gtsam.VectorValues]:
     """The decrease of ``graph``'s error that a Gauss–Newton step from ``values`` predicts, and the step.
 
@@ -336,8 +351,10 @@ def solve_problem(problem: BatchProblem, values: gtsam.Values, cfg: SmootherConf
     return gauss_newton_run(problem.graph, values, cfg.max_iterations, cfg.tolerance, chi2_tolerance=CONVERGED_CHI2)
 
 
-#: LM iterations of the first solve of a graph of timed Gaussians formed at the start (:func:`solve_body`).
-TIMED_FIRST_STEPS = 1
+#: Gauss–Newton steps on the re-formed timed Gaussians, each after a convergence test that failed, before GTSAM's
+#: LM takes over (:func:`solve_body`). (A plain step: LM's damped system holds one prior per variable, an LM
+#: iteration measured ~3× a Gauss–Newton step's linearisation and elimination on these chains.)
+TIMED_GN_STEPS = 2
 
 
 #: Kernels whose loss is convex: a single Gauss–Newton stage converges to the one optimum.
@@ -491,25 +508,25 @@ def solve_body(
     if problem is None:
         return None
     values0 = problem.initial if start is None else started_from(problem.initial, start)
-    # timed frames on Gaussians formed at the start, GTSAM's LM alone: ONE LM step there (the Gaussians of the
-    # start are not the answer; those re-formed at the solution are, and the test after the re-form below is the
-    # convergence test of the whole solve: a full LM runs when it fails)
+    # timed frames on Gaussians formed at the start, GTSAM's own factors alone: ONE Gauss–Newton step there (the
+    # Gaussians of the start are not the answer; those re-formed at the solution are, and the test after the
+    # re-form below is the convergence test of the whole solve). LM from the start when that step does not
+    # lower the error.
     one_step = TIMED_REFORMS > 0 and frames is not timed and problem.custom_factors == 0
     try:
         if one_step:
-            values, iters, err, _ = gtsam_optimize(problem.graph, values0, TIMED_FIRST_STEPS, cfg_b.tolerance)
-            converged = False  # (until the test after the re-form)
+            values, iters, err, converged = first_step(problem, values0, cfg_b)
         else:
             values, iters, err, converged = solve_graduated(frames, cfg_b, ip, problem, values0)
     except RuntimeError:
         # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
         values, iters, err, converged = values0, 0, float("nan"), False
     for _ in range(TIMED_REFORMS if frames is not timed and np.isfinite(err) else 0):
-        # the timed frames' Gaussians re-formed at the solution (at its states and smoothed twists); solved again
-        # from there unless the re-formed graph's Gauss–Newton step from the solution predicts a decrease that
-        # the solvers' own rules call converged (below CONVERGED_CHI2, or below ``tolerance`` relative to the
-        # error, LM's rule): the solution is then the re-formed graph's optimum too, that step is taken, and no
-        # second LM runs
+        # the timed frames' Gaussians re-formed at the solution (at its states and smoothed twists), then the test:
+        # the re-formed graph's Gauss–Newton step predicts a decrease that the solvers' own rules call converged
+        # (below CONVERGED_CHI2, or below ``tolerance`` relative to the error, LM's rule) — the point is then the
+        # re-formed graph's optimum, that step is taken and the solve ends. Otherwise the step is taken and the
+        # test repeated, up to TIMED_GN_STEPS tests; then GTSAM's LM from there.
         t_reform = _time.perf_counter()
         frames2, ip2 = reform(timed, ip, values, problem.first, problem.last, cfg)
         swapped = with_reformed(problem, ip, ip2)
@@ -520,19 +537,28 @@ def solve_body(
         else:
             problem, start_values = swapped, values
         try:
-            decrease, delta = newton_decrement(problem.graph, start_values)
-            if decrease <= max(CONVERGED_CHI2, cfg_b.tolerance * abs(err)):
-                values, it, conv = start_values.retract(delta), 1, True
-                err = problem.graph.error(values)
+            rule = max(CONVERGED_CHI2, cfg_b.tolerance * abs(err))
+            vals, it, conv, first_decrease = start_values, 0, False, None
+            while it < TIMED_GN_STEPS:
+                decrease, delta = newton_decrement(problem.graph, vals)
+                first_decrease = decrease if first_decrease is None else first_decrease
+                vals, it = vals.retract(delta), it + 1
+                if decrease <= rule:
+                    conv = True
+                    break
+            if conv:
+                values, err = vals, problem.graph.error(vals)
                 stage = "timed_reform_converged"
             else:
-                values, it, err, conv = solve_problem(problem, start_values, cfg_b)
+                values, it2, err, conv = solve_problem(problem, vals, cfg_b)
+                it += it2
                 stage = "timed_reform_solved_again"
         except RuntimeError:
             break
-        # (counts and the last decrease for the benchmarks' split, not result.json)
+        # (counts, the first test's decrease and the Gauss–Newton steps for the benchmarks' split, not result.json)
         secs[stage] = secs.get(stage, 0) + 1
-        secs["timed_reform_decrease"] = decrease
+        secs["timed_reform_decrease"] = first_decrease
+        secs["timed_reform_gn_steps"] = secs.get("timed_reform_gn_steps", 0) + min(it, TIMED_GN_STEPS)
         secs["timed_reform_s"] = secs.get("timed_reform_s", 0.0) + _time.perf_counter() - t_reform
         iters, converged = iters + it, (converged or one_step) and conv
     loosened = None
