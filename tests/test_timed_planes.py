@@ -336,6 +336,7 @@ def _start_twists_reference(inits, ok, jumps, times):
     return w, have
 
 
+@pytest.mark.crossimpl
 def test_compiled_start_twists_equal_gtsams_logmap():
     from graphmocap.engine.init import InitPass
     from graphmocap.engine.timed import start_twists
@@ -362,6 +363,7 @@ def test_compiled_start_twists_equal_gtsams_logmap():
     np.testing.assert_allclose(w, w_ref, rtol=0, atol=1e-9 * np.abs(w_ref).max())
 
 
+@pytest.mark.crossimpl
 def test_newton_decrement_is_the_gauss_newton_steps_decrease():
     from graphmocap.engine.batch.problem import newton_decrement
 
