@@ -170,6 +170,20 @@ def self_calibrate_files(
     missing = sorted(set(np.unique(take.observations.camera).tolist()) - set(rig.ids.tolist()))
     if missing:
         raise ValueError(f"calibrate: {rig_path} lacks camera(s) {missing} of the take")
+    if is_lighthouse_rig(rig):  # Lighthouse: one pose per station, the factory terms held fixed
+        from dataclasses import replace
+
+        bad = sorted(set(refine) - {"pose"})
+        if bad:
+            raise ValueError(
+                f"calibrate: a Lighthouse rig refines only the station poses (--refine pose); not {', '.join(bad)}"
+                " (the factory terms stay fixed)"
+            )
+        if take.observations.reading is None:
+            raise ValueError(f"calibrate: {take_dir} has no raw angles (observations.csv column u)")
+        lh, _ = refine_stations_take(replace(take, rig=rig), body=body, fix_cameras=fix, **options)
+        write_rig(lh.rig, out, nominal)
+        return lh
     take = take_with_rig(take, rig, nominal)
     name = body or take.bodies[0].name
     b = take.body(name)
@@ -223,3 +237,134 @@ def track_reevaluated(take, method: str = "baseline", settings: dict | None = No
         take = reevaluate_planes(take, res)
         res = run_method(take, method, settings)
     return res
+
+
+def is_lighthouse_rig(rig: Rig) -> bool:
+    """Whether ``rig`` has Lighthouse cameras (then ``calibrate TAKE --rig`` refines the station poses)."""
+    from graphmocap.core.lighthouse import is_lighthouse
+
+    return any(is_lighthouse(c) for c in rig.cameras)
+
+
+def apply_station_poses(take, refined: Rig):
+    """``take`` with its Lighthouse stations moved to their poses in ``refined`` (matched by station index).
+
+    The take's own cameras (IDs, sweeps, factory terms) are kept; only each station's pose changes, so a take
+    imported with ``--stations 2,3`` gets the refined poses of stations 2 and 3 (camera IDs are kept by the
+    importer, ``2·station + axis``). Its planes are re-derived from the readings by the tracker.
+
+    Raises
+    ------
+    ValueError
+        A station of the take that ``refined`` does not have.
+    """
+    from dataclasses import replace
+
+    from graphmocap.calib.lighthouse import rig_with_station_poses, station_poses
+
+    if take.rig is None:
+        raise ValueError("apply: the take has no rig.yaml")
+    have = station_poses(take.rig)
+    new = station_poses(refined)
+    missing = sorted(set(have) - set(new))
+    if missing:
+        raise ValueError(f"apply: the refined rig lacks station(s) {missing} of the take")
+    return replace(take, rig=rig_with_station_poses(take.rig, {s: new[s] for s in have}))
+
+
+def apply_rig_files(take_dir: str | Path, rig_path: str | Path, out: str | Path | None = None) -> Path:
+    """Write the take ``take_dir`` with the station poses of the refined ``rig_path`` (``calibrate TAKE --apply``).
+
+    With ``out`` the take folder is copied there first (``out`` must not exist); without it ``TAKE/rig.yaml``
+    is rewritten in place. Returns the folder written.
+    """
+    import shutil
+
+    from graphmocap.io.schema import read_rig
+
+    take_dir = Path(take_dir)
+    rig_file = take_dir / "rig.yaml"
+    if not rig_file.is_file():
+        raise ValueError(f"apply: {rig_file} not found")
+    rig, nominal = read_rig(rig_file, display=str(rig_file))
+    refined, _ = read_rig(rig_path, display=str(rig_path))
+    from graphmocap.calib.lighthouse import rig_with_station_poses, station_poses
+
+    have = station_poses(rig)
+    new = station_poses(refined)
+    missing = sorted(set(have) - set(new))
+    if missing:
+        raise ValueError(f"apply: {rig_path} lacks station(s) {missing} of {rig_file}")
+    target = take_dir
+    if out is not None:
+        target = Path(out)
+        if target.exists():
+            raise ValueError(f"apply: {target} exists")
+        shutil.copytree(take_dir, target)
+    write_rig(rig_with_station_poses(rig, {s: new[s] for s in have}), target / "rig.yaml", nominal)
+    return target
+
+
+def initial_track(take, body_name: str, method: str = "batch", settings: dict | None = None) -> np.ndarray:
+    """(n_frames, 7) poses ``[t, q]`` of ``body_name`` tracked with ``method`` (NaN where it has none)."""
+    from graphmocap.tools.track import run_method
+
+    res = run_method(take.with_bodies([body_name]), method, settings)
+    tr = res.tracks[body_name]
+    poses = np.hstack([tr.position, tr.quat])
+    poses[~tr.valid] = np.nan
+    return poses
+
+
+def refine_stations_take(
+    take,
+    *,
+    body: str | None = None,
+    fix_cameras: Sequence[int] = (),
+    init: str = "batch",
+    passes: int = 1,
+    settings: dict | None = None,
+    **options,
+):
+    """Refine a Lighthouse take's station poses: track with ``init`` (the take's rig), refine, and with
+    ``passes`` > 1 re-track with the refined rig and refine again from there.
+
+    ``fix_cameras``: camera IDs whose stations are held fixed (default: the lowest station). ``options`` go to
+    :func:`graphmocap.calib.lighthouse.refine_stations`. Returns ``(StationRefinement, seconds of tracking)``.
+    """
+    import time
+    from dataclasses import replace
+
+    from graphmocap.calib.lighthouse import refine_stations
+
+    name = body or take.bodies[0].name
+    b = take.body(name)
+    fix = None
+    if fix_cameras:
+        st = {c.id: getattr(c, "station", None) for c in take.rig.cameras}
+        unknown = sorted(int(c) for c in fix_cameras if st.get(int(c)) is None)
+        if unknown:
+            raise ValueError(f"calibrate: --fix names camera(s) {unknown} that are no Lighthouse sweep of the rig")
+        fix = sorted({st[int(c)] for c in fix_cameras})
+    t_track = 0.0
+    cur = take
+    res = None
+    initial_rig = take.rig
+    for _ in range(max(int(passes), 1)):
+        t0 = time.perf_counter()
+        poses = initial_track(cur, name, init, settings)
+        t_track += time.perf_counter() - t0
+        res = refine_stations(cur, b, poses, fix=fix, **options)
+        cur = replace(take, rig=res.rig)
+    assert res is not None
+    if passes > 1:  # report the corrections against the initial rig
+        from graphmocap.calib.lighthouse import station_poses
+
+        p0 = station_poses(initial_rig)
+        p1 = station_poses(res.rig)
+        import gtsam
+
+        for sc in res.stations:
+            sc.d_position = np.array(p1[sc.station].translation() - p0[sc.station].translation())
+            sc.d_rotation = np.array(gtsam.Rot3.Logmap(p0[sc.station].rotation().between(p1[sc.station].rotation())))
+    return res, t_track
