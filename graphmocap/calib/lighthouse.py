@@ -26,8 +26,8 @@ Gauge
 -----
 The stations in ``fix`` (default: the lowest station index) are constants and fix the frame; the scale comes
 from the body's geometry. A station with fewer than ``min_hits`` hits is held fixed too (listed with the
-reason). The free stations get a very weak prior (1 rad, 1 m) at their initial pose only so that a barely seen
-station never makes the system singular.
+reason). The free stations have no prior by default (``station_prior`` adds one at the initial pose: it keeps a
+barely seen station from making the system singular, at the price of a pull towards the initial rig).
 
 All quantities SI (m, rad).
 """
@@ -260,6 +260,7 @@ def refine_stations(
     min_hits: int = 50,
     max_iterations: int = 50,
     covariances: bool = True,
+    station_prior: float | None = None,
 ) -> StationRefinement:
     """Refine the poses of a take's Lighthouse stations (see the module docstring).
 
@@ -278,6 +279,7 @@ def refine_stations(
     min_hits : a station with fewer hits is not refined
     max_iterations : Levenberg–Marquardt iterations per round
     covariances : compute the stations' std (GTSAM marginals at the solution)
+    station_prior : sigma (rad and m) of an optional prior on each free station at its initial pose (None: none)
 
     Raises
     ------
@@ -319,13 +321,15 @@ def refine_stations(
     f_first, f_last = int(frame.min()), int(frame.max())
     if f_last - f_first < 1:
         raise ValueError("station refinement: hits in fewer than 2 frames")
-    frames = np.arange(f_first, f_last + 1)
+    # every frame from the first hit's to the one after the last hit's (the last frame's hits lie before it)
+    frames = np.arange(f_first, f_last + 2)
+    n_ext = max(take.n_frames, f_last + 2)
     poses0 = fill_poses(np.asarray(initial_poses, float))
+    poses0 = np.vstack([poses0, np.repeat(poses0[-1:], n_ext - poses0.shape[0], axis=0)])
     Xb = body.points[body.index_of(obs.marker[rows])]
     u = obs.reading[rows]
-    times = take.frame_times
+    times = take.start_time + np.arange(n_ext) / take.rate_hz  # frame times, one beyond the take's last frame
     w = np.clip((obs.time[rows] - times[frame]) * take.rate_hz, 0.0, 1.0)  # the hit between frames k and k+1
-    w[frame == f_last] = 0.0  # the last frame has no next pose
     bounds = np.searchsorted(frame, frames)
     bounds = np.append(bounds, rows.size)
 
@@ -345,9 +349,10 @@ def refine_stations(
                     q_psd,
                 )
             )
-        prior = gtsam.noiseModel.Diagonal.Sigmas(np.array([1.0] * 3 + [1.0] * 3))
-        for s in free:
-            graph.add(gtsam.PriorFactorPose3(skey[s], spose0[s], prior))
+        if station_prior is not None:  # optional, off by default: it biases the stations towards the initial rig
+            prior = gtsam.noiseModel.Diagonal.Sigmas(np.full(6, float(station_prior)))
+            for s in free:
+                graph.add(gtsam.PriorFactorPose3(skey[s], spose0[s], prior))
         s_const = [values.atPose3(skey[s]) if s in skey else spose0[s] for s in s_names]
         for i, k in enumerate(frames.tolist()):
             sl = slice(bounds[i], bounds[i + 1])
@@ -356,7 +361,7 @@ def refine_stations(
             graph.add(
                 StationPlaneFrameFactor(
                     X(k),
-                    X(k + 1) if k < f_last else None,
+                    X(k + 1),
                     None,
                     Xb[sl],
                     w[sl],
@@ -391,7 +396,7 @@ def refine_stations(
     for k in frames.tolist():
         values.insert(X(k), gtsam.Pose3(gtsam.Rot3(quat_to_rotmat(poses0[k, 3:])), poses0[k, :3]))
     for k in frames.tolist():  # velocities: Log(T_kᵀ T_k+1)/dt (body-frame twist)
-        ka, kb = (k, k + 1) if k < f_last else (k - 1, k)
+        ka, kb = (k, k + 1) if k <= f_last else (k - 1, k)
         xi = gtsam.Pose3.Logmap(values.atPose3(X(ka)).between(values.atPose3(X(kb)))) / (times[kb] - times[ka])
         values.insert(V(k), xi)
     for s in free:
@@ -428,7 +433,7 @@ def refine_stations(
         )
         spose.update(moved)
         result = new
-        poses = _values_poses(result, frames, take.n_frames)
+        poses = _values_poses(result, frames, n_ext)
         poses_f = fill_poses(poses)
         delta, normal, sigma = planes_at(poses_f, spose)
         d_delta = float(np.max(np.abs(delta - delta_prev)))
@@ -469,11 +474,12 @@ def refine_stations(
         sc.rms_after, sc.median_after = _station_stats(r1, st_row, s)
         out_st.append(sc)
     gauge = f"station(s) {sorted(fixed)} fixed"
+    poses = poses[: take.n_frames]
     return StationRefinement(
         rig_with_station_poses(take.rig, spose),
         out_st,
         poses,
-        int(frames.size),
+        int(np.sum(np.all(np.isfinite(poses), axis=1))),
         rounds,
         time.perf_counter() - t_start,
         gauge,
