@@ -296,3 +296,121 @@ def test_bundle_adjustment_of_projective_cameras():
         u0, vis = c0.reading_of(X)
         u1, _ = c1.reading_of(X)
         assert np.max(np.abs(u1[vis] - u0[vis])) < 1e-6  # the same readings as the true camera
+
+
+DIST = {"center": 2048.0, "scale": 2048.0, "k1": 1e-3, "curve": 2e-3}
+
+
+def _distorted_take(frames: int):
+    """The plate seen by the 12-camera ring as distorting projective sensors: the readings re-made with them."""
+    from dataclasses import replace
+
+    from graphmocap.core.geometry import quat_to_rotmat
+    from graphmocap.core.readings import planes_from_readings
+
+    take, lin = _take(frames, motion=WIDE)
+    rng = np.random.default_rng(21)
+    rig = Rig(
+        tuple(
+            ProjectiveCamera.from_linear(
+                c, {**DIST, "k1": DIST["k1"] * rng.uniform(0.5, 1.5), "curve": DIST["curve"] * rng.uniform(0.5, 1.5)}
+            )
+            for c in lin.cameras
+        )
+    )
+    obs = take.observations
+    b = take.bodies[0]
+    pose = take.truth[b.name][obs.frame]
+    Xw = np.einsum("nab,nb->na", quat_to_rotmat(pose[:, 3:]), b.points[b.index_of(obs.marker)]) + pose[:, :3]
+    u = np.empty(len(obs))
+    for cam in rig.cameras:
+        m = obs.camera == cam.id
+        u[m] = cam.reading_of(Xw[m])[0]
+    n, d, sg = planes_from_readings(rig, obs.camera, u)
+    return replace(take, rig=rig, observations=replace(obs, normal=n, offset=d, sigma=sg, reading=u)), lin, rig
+
+
+@pytest.mark.parametrize("where", ["generic", "on_focal_plane"])
+def test_distortion_jacobians_match_central_differences(where):
+    from gtsam.symbol_shorthand import D
+
+    rng = np.random.default_rng(12)
+    body = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 0.3, 3)), np.array([0.1, -0.2, 1.0]))
+    c = np.array([2.5, 0.4, 1.2])
+    z = -c / np.linalg.norm(c)
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    cam = gtsam.Pose3(gtsam.Rot3(np.column_stack([x, np.cross(z, x), z])), c)
+    intr = np.array([[2900.0, 2048.0]])
+    Xb = rng.normal(0, 0.1, (8, 3))
+    if where == "on_focal_plane":  # q_y = 0: v = 0, the curve term's column vanishes
+        qs = [cam.transformTo(body.transformFrom(p)) for p in Xb]
+        Xb = np.array([body.transformTo(cam.transformFrom(np.array([q[0], 0.0, q[2]]))) for q in qs])
+    u = np.array([intr[0, 0] * q[0] / q[2] + intr[0, 1] for q in (cam.transformTo(body.transformFrom(p)) for p in Xb)])
+    u += rng.normal(0, 3.0, 8)
+    base = dict(DIST)
+    terms = ("k1", "k2", "curve")
+    off = gtsam.Pose3(gtsam.Rot3.Expmap([0.02, -0.05, 0.03]), np.array([0.1, 0.05, -0.02]))  # a station's camera
+    f = CameraPlaneFrameFactor(
+        X(0), Xb, u, np.full(8, 1e-2), np.zeros(8, int), [off], np.array([0]), [C(0)], [cam.compose(off.inverse())],
+        [None], intr, None, "none", None, None, [D(0)], [(base, terms)],
+    )  # fmt: skip
+    values = gtsam.Values()
+    values.insert(X(0), body)
+    values.insert(C(0), cam.compose(off.inverse()))
+    values.insert(D(0), np.array([1.5e-3, -4e-4, 2.5e-3]))
+    assert list(f.keys()) == [X(0), C(0), D(0)]
+    A, _ = f.linearize(values).jacobian()
+    num = _numerical_jacobians(f, values)  # body pose, camera pose (through v too: the curve term), terms
+    for a, n in zip([A[:, :6], A[:, 6:12], A[:, 12:15]], num, strict=True):
+        np.testing.assert_allclose(a, n, atol=1e-5 * max(1.0, np.max(np.abs(n))), rtol=1e-5)
+    assert np.max(np.abs(num[2])) > 1.0  # the terms move the planes
+    if where == "on_focal_plane":
+        np.testing.assert_allclose(A[:, 14], 0.0, atol=1e-9 * np.max(np.abs(num[2])))
+
+
+@pytest.mark.parametrize("refine", [("distortion",), ("pose", "distortion")])
+def test_bundle_adjustment_recovers_distortion_terms(refine):
+    take, lin, true = _distorted_take(60)
+    fixed = {0, 1, 2, 3}
+    rng = np.random.default_rng(14)
+    start = []
+    for c in true.cameras:
+        if c.id in fixed:
+            start.append(c)
+            continue
+        d = dict(c.distortion)
+        d["k1"] *= 1 + 0.5 * rng.normal()  # tens of percent off: a nominal lens model
+        d["curve"] += 1e-3 * rng.normal()
+        P = c.matrix
+        if "pose" in refine:  # the pose off by ~1 mm / 1 mrad (the intrinsics known)
+            p = camera_params(c)
+            dp = gtsam.Pose3(gtsam.Rot3.Expmap(rng.normal(0, 1e-3, 3)), rng.normal(0, 1e-3, 3))
+            P = camera_from_params(c, type(p)(p.pose.compose(dp), p.f, p.u0, d)).matrix
+        start.append(ProjectiveCamera(c.id, P, d, c.noise_px, c.reading_min, c.reading_max, c.max_range_m))
+    body = take.bodies[0]
+    kw = dict(fix=sorted(fixed), frame_step=2, q_rotation=None, q_translation=None)
+    res = self_calibrate(take, Rig(tuple(start)), body, take.truth[body.name], refine=refine, **kw)
+    X3 = np.random.default_rng(3).uniform([-0.8, -0.8, 0.5], [0.8, 0.8, 1.5], (50, 3))
+    for c0, c1, cs, bc in zip(true.cameras, res.rig.cameras, start, res.cameras, strict=True):
+        u0, vis = c0.reading_of(X3)
+        assert np.max(np.abs(c1.reading_of(X3)[0][vis] - u0[vis])) < 1e-6  # px: the true camera's readings
+        if c0.id in fixed:
+            continue
+        assert np.max(np.abs(cs.reading_of(X3)[0][vis] - u0[vis])) > 0.05  # the start was measurably wrong
+        assert bc.refined and set(bc.d_distortion) == {"k1", "curve"}
+        for k in ("k1", "curve"):
+            assert c1.distortion[k] == pytest.approx(c0.distortion[k], abs=1e-9), (c0.id, k)
+            assert 0 < bc.std_distortion[k] < 0.1
+        assert bc.rms_after < 1e-10 < bc.rms_before
+
+
+def test_distortion_refinement_lists_cameras_without_a_model():
+    take, rig = _take(20, motion=WIDE)
+    body = take.bodies[0]
+    res = self_calibrate(
+        take, rig, body, take.truth[body.name], refine=("pose", "distortion"), fix=[0, 1, 2, 3],
+        q_rotation=None, q_translation=None, max_iterations=3,
+    )  # fmt: skip
+    assert any("no distortion model" in w for w in res.warnings)
+    assert all(not c.d_distortion for c in res.cameras)

@@ -32,12 +32,12 @@ from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import C, K, V, X
+from gtsam.symbol_shorthand import C, D, K, V, X
 
 from graphmocap.core.geometry import quat_to_rotmat
 from graphmocap.core.model import LinearCamera, Rig, RigidBody, Take
-from graphmocap.core.projective import ProjectiveCamera, linear_camera_matrix
-from graphmocap.factors.camera_plane import CameraPlaneFrameFactor, camera_plane_errors
+from graphmocap.core.projective import DISTORTION_KEYS, ProjectiveCamera, linear_camera_matrix
+from graphmocap.factors.camera_plane import CameraPlaneFrameFactor, camera_plane_errors, undistort_variable
 
 __all__ = [
     "REFINE_OPTIONS",
@@ -120,6 +120,7 @@ class BundleCamera:
     d_f, d_u0 : corrections of focal length and principal point (reading units)
     std_pose : (6,) std of the group pose ``[ω (rad), v (m)]`` in the camera frame (NaN: not refined)
     std_intrinsics : (2,) std of ``[f, u0]``
+    d_distortion, std_distortion : per refined distortion term its correction and std (``--refine distortion``)
     rms_before, rms_after : plane residual RMS (m) at the initial and the final values
     """
 
@@ -134,6 +135,8 @@ class BundleCamera:
     d_u0: float = 0.0
     std_pose: np.ndarray = field(default_factory=lambda: np.full(6, np.nan))
     std_intrinsics: np.ndarray = field(default_factory=lambda: np.full(2, np.nan))
+    d_distortion: dict = field(default_factory=dict)
+    std_distortion: dict = field(default_factory=dict)
     rms_before: float = float("nan")
     rms_after: float = float("nan")
 
@@ -150,6 +153,8 @@ class BundleCamera:
             "d_u0": self.d_u0,
             "std_pose": self.std_pose.tolist(),
             "std_intrinsics": self.std_intrinsics.tolist(),
+            "d_distortion": self.d_distortion,
+            "std_distortion": self.std_distortion,
             "rms_before_m": self.rms_before,
             "rms_after_m": self.rms_after,
         }
@@ -200,16 +205,14 @@ class BundleResult:
 
 
 def _undistorter(cam):
-    """``(u, q) → u*`` for a projective camera with distortion (``v = q_y/q_z``), else None."""
+    """``(u, q) → (u*, du*/dv)`` for a projective camera with distortion (``v = q_y/q_z``), else None."""
     if not isinstance(cam, ProjectiveCamera) or not cam.has_distortion:
         return None
+    base = dict(cam.distortion)
 
-    def undistort(u: np.ndarray, q: np.ndarray) -> np.ndarray:
-        v = q[:, 1] / q[:, 2]  # v = q_y/q_z along the focal line
-        ui = u
-        for _ in range(8):  # u* ← u − Δ(u*, v)
-            ui = u - cam.distortion_of(ui, v)
-        return ui
+    def undistort(u: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ui, _, duv = undistort_variable(u, q, base, (), np.zeros(0))  # the fixed terms
+        return ui, duv
 
     return undistort
 
@@ -254,7 +257,7 @@ def _camera_covariances(
     total = sum(_dim(values, k) for k in values.keys())
     if total <= dense_limit:
         return _covariances(graph, values, warnings)
-    cam_keys = sorted(k for k in values.keys() if gtsam.Symbol(k).chr() in (ord("c"), ord("k")))
+    cam_keys = sorted(k for k in values.keys() if gtsam.Symbol(k).chr() in (ord("c"), ord("k"), ord("d")))
     offs, col = {}, 0
     for k in cam_keys:
         offs[k] = (col, col + _dim(values, k))
@@ -300,7 +303,9 @@ def _camera_covariances(
 
 
 def _dim(values: gtsam.Values, key: int) -> int:
-    return 2 if gtsam.Symbol(key).chr() == ord("k") else 6
+    if gtsam.Symbol(key).chr() in (ord("x"), ord("c")):
+        return 6
+    return int(values.atVector(key).shape[0])
 
 
 def _rotation_spread_deg(quats: np.ndarray) -> float:
@@ -333,6 +338,7 @@ def self_calibrate(
     min_rotation_deg: float = 5.0,
     max_iterations: int = 100,
     dense_limit: int = 3000,
+    diagonal_damping: bool = True,
 ) -> BundleResult:
     """Bundle-adjust ``rig`` over ``take`` (see the module docstring).
 
@@ -342,8 +348,10 @@ def self_calibrate(
     rig : the initial rig (pixel or projective cameras)
     body : the known body
     initial_poses : (n_frames, 7) initial body poses ``[tx, ty, tz, qx, qy, qz, qw]`` (NaN rows: not used)
-    refine : any of ``pose``, ``intrinsics`` (``distortion`` is accepted only for cameras without one: refining
-        distortion terms is not implemented this round, and saying so is an error)
+    refine : any of ``pose``, ``intrinsics``, ``distortion`` (the terms ``k1``, ``k2``, ``curve`` a projective
+        camera's distortion names, with its ``center`` and ``scale`` fixed; ``k1`` and ``curve`` when it names
+        none; cameras without a distortion model (pixel cameras, projective ones without ``center``/``scale``)
+        are listed in ``warnings``)
     fix : camera IDs held constant (the gauge); groups : camera ID → group name (shared pose)
     frame_step : use every ``frame_step``-th frame
     q_rotation, q_translation : WNOA PSDs ((rad/s²)²/Hz, (m/s²)²/Hz); None: no motion prior (every frame's
@@ -355,6 +363,8 @@ def self_calibrate(
     focal_line_sigma_m : prior sigma holding the unobservable shift along a lone camera's focal line
     min_planes : a camera with fewer planes is not refined
     min_rotation_deg : below this rotation spread of the body the take is reported as translation-only
+    diagonal_damping : Levenberg–Marquardt damping ``λ·diag(H)`` (scale-invariant: the distortion terms, focal
+        lengths and rotations differ in scale by orders of magnitude) instead of ``λ·I``
     dense_limit : up to this many variables' dimensions the covariances are the exact dense inverse; above,
         the frames' poses are eliminated from their planes and the motion prior is left out
 
@@ -368,10 +378,6 @@ def self_calibrate(
     bad = sorted(set(refine) - set(REFINE_OPTIONS))
     if bad:
         raise ValueError(f"self-calibration: unknown --refine option(s) {bad}; choose from {', '.join(REFINE_OPTIONS)}")
-    if "distortion" in refine and any(isinstance(c, ProjectiveCamera) and c.has_distortion for c in rig.cameras):
-        raise ValueError(
-            "self-calibration: refining distortion terms is not implemented; they stay fixed (drop 'distortion')"
-        )
     obs = take.observations
     if obs.reading is None:
         raise ValueError("self-calibration needs raw readings (a readings take)")
@@ -422,6 +428,22 @@ def self_calibrate(
             for c in m:
                 reason.setdefault(c, f"its group {g!r} has a fixed or unseen camera")
     free_k = {cid for cid in cams if "intrinsics" in refine and cid not in reason}
+    free_d: dict[int, tuple[str, ...]] = {}  # camera → the distortion terms that are variables
+    if "distortion" in refine:
+        no_model = []
+        for cid, cam in cams.items():
+            if cid in reason:
+                continue
+            dd = cam.distortion if isinstance(cam, ProjectiveCamera) else {}
+            if "center" not in dd or "scale" not in dd:
+                no_model.append(cid)
+                continue
+            free_d[cid] = tuple(k for k in DISTORTION_KEYS if k in dd) or ("k1", "curve")
+        if no_model:
+            warnings.append(
+                f"camera(s) {no_model}: no distortion model (a projective camera's center and scale): "
+                "distortion not refined"
+            )
     if not fixed:
         gauge = f"weak priors on every camera pose ({prior_rotation_rad:g} rad, {prior_translation_m:g} m)"
     else:
@@ -460,6 +482,8 @@ def self_calibrate(
         if len(members[g]) == 1:
             sig[4] = focal_line_sigma_m  # camera-frame y: the shift along the focal line is unobservable
         graph.add(gtsam.PriorFactorPose3(gkey[g], group_pose[g], gtsam.noiseModel.Diagonal.Sigmas(sig)))
+    for cid, terms in free_d.items():
+        values.insert(D(cid), np.array([params[cid].distortion.get(t, 0.0) for t in terms], float))
     k_scale = {cid: params[cid].f for cid in cams}  # the variable is [f, u0]/f₀: dimensionless, well scaled
     for cid in free_k:
         k0 = np.array([params[cid].f, params[cid].u0]) / k_scale[cid]
@@ -489,6 +513,8 @@ def self_calibrate(
     k_sc = np.array([k_scale[cid] for cid in cam_ids])
     offs = [offset[cid] for cid in cam_ids]
     undist = [_undistorter(cams[cid]) for cid in cam_ids]
+    d_keys = [D(cid) if cid in free_d else None for cid in cam_ids]
+    d_models = [(params[cid].distortion, free_d[cid]) if cid in free_d else None for cid in cam_ids]
     cam_j = np.array([j_of[int(c)] for c in obs.camera[rows]], np.int64)
     u_rows = obs.reading[rows]
     bounds = np.searchsorted(obs.frame[rows], frames)
@@ -512,6 +538,8 @@ def self_calibrate(
                 kernel,
                 kernel_param,
                 k_sc,
+                d_keys,
+                d_models,
             )
         )
 
@@ -523,12 +551,18 @@ def self_calibrate(
             gi = g_index[cj]
             gps = [vals.atPose3(g_keys[g]) if g_keys[g] is not None else g_poses[g] for g in gi]
             kin = np.array([k_sc[j] * vals.atVector(k_keys[j]) if k_keys[j] is not None else k_const[j] for j in cj])
-            dist = [(j, np.flatnonzero(cj == j)) for j in np.unique(cj) if undist[j] is not None]
+            dist = [
+                (j, np.flatnonzero(cj == j)) for j in np.unique(cj) if undist[j] is not None or d_keys[j] is not None
+            ]
 
-            def und(uu, q, dist=dist):
+            def und(uu, q, dist=dist, vals=vals):
                 out = uu.copy()
                 for j, r in dist:
-                    out[r] = undist[j](uu[r], q[r])
+                    if d_keys[j] is not None:  # the current distortion terms
+                        base, terms = d_models[j]
+                        out[r] = undistort_variable(uu[r], q[r], base, terms, vals.atVector(d_keys[j]))[0]
+                    else:
+                        out[r] = undist[j](uu[r], q[r])[0]
                 return out
 
             e[sl] = camera_plane_errors(
@@ -551,6 +585,7 @@ def self_calibrate(
     lm.setMaxIterations(int(max_iterations))
     lm.setRelativeErrorTol(1e-12)
     lm.setAbsoluteErrorTol(1e-15)
+    lm.setDiagonalDamping(bool(diagonal_damping))
     opt = gtsam.LevenbergMarquardtOptimizer(graph, values, lm)
     try:
         result = opt.optimize()
@@ -568,9 +603,15 @@ def self_calibrate(
         gp = result.atPose3(gkey[g]) if g in free_group else group_pose[g]
         kin = k_scale[cid] * result.atVector(K(cid)) if cid in free_k else np.array([params[cid].f, params[cid].u0])
         pose = gp.compose(offset[cid])
-        p1 = CameraParams(pose, float(kin[0]), float(kin[1]), params[cid].distortion)
-        new_cams.append(camera_from_params(cam, p1) if (g in free_group or cid in free_k) else cam)
-        bc = BundleCamera(cid, g, n_planes[cid], g in free_group or cid in free_k, reason.get(cid, ""))
+        dist1 = dict(params[cid].distortion)
+        if cid in free_d:
+            dist1.update({t: float(x) for t, x in zip(free_d[cid], result.atVector(D(cid)), strict=True)})
+        p1 = CameraParams(pose, float(kin[0]), float(kin[1]), dist1)
+        changed = g in free_group or cid in free_k or cid in free_d
+        new_cams.append(camera_from_params(cam, p1) if changed else cam)
+        bc = BundleCamera(cid, g, n_planes[cid], changed, reason.get(cid, ""))
+        if cid in free_d:
+            bc.d_distortion = {t: dist1[t] - params[cid].distortion.get(t, 0.0) for t in free_d[cid]}
         p0 = params[cid]
         bc.d_position = pose.translation() - p0.pose.translation()
         bc.d_rotation = gtsam.Rot3.Logmap(p0.pose.rotation().between(pose.rotation()))
@@ -582,6 +623,9 @@ def self_calibrate(
             if cid in free_k:
                 cov_k = cov_of(K(cid)) * k_scale[cid] ** 2  # back from [f, u0]/f₀
                 bc.std_intrinsics = np.sqrt(np.maximum(np.diag(cov_k), 0.0))
+            if cid in free_d:
+                sd = np.sqrt(np.maximum(np.diag(cov_of(D(cid))), 0.0))
+                bc.std_distortion = {t: float(x) for t, x in zip(free_d[cid], sd, strict=True)}
         bc.rms_before, bc.rms_after = rms0.get(cid, float("nan")), rms1.get(cid, float("nan"))
         out_cams.append(bc)
     poses = np.full((take.n_frames, 7), np.nan)
