@@ -103,7 +103,7 @@ def camera_plane_errors(
     u0: np.ndarray,
     X: np.ndarray,
     u: np.ndarray,
-    undistort: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
+    undistort: Callable[[np.ndarray, np.ndarray], np.ndarray | tuple[np.ndarray, np.ndarray]] | None = None,
     want: bool = False,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
     """Residuals ``e`` (N,) m of N planes and, with ``want``, Jacobians (N, 6) body, (N, 6) group, (N, 2) ``[f, u0]``.
