@@ -338,7 +338,7 @@ def self_calibrate(
     min_rotation_deg: float = 5.0,
     max_iterations: int = 100,
     dense_limit: int = 3000,
-    diagonal_damping: bool = True,
+    diagonal_damping: bool = False,
 ) -> BundleResult:
     """Bundle-adjust ``rig`` over ``take`` (see the module docstring).
 
@@ -363,8 +363,9 @@ def self_calibrate(
     focal_line_sigma_m : prior sigma holding the unobservable shift along a lone camera's focal line
     min_planes : a camera with fewer planes is not refined
     min_rotation_deg : below this rotation spread of the body the take is reported as translation-only
-    diagonal_damping : Levenberg–Marquardt damping ``λ·diag(H)`` (scale-invariant: the distortion terms, focal
-        lengths and rotations differ in scale by orders of magnitude) instead of ``λ·I``
+    diagonal_damping : Levenberg–Marquardt damping ``λ·diag(H)`` (scale-invariant) instead of GTSAM's default
+        ``λ·I`` (off by default: the figures were measured with ``λ·I``; it did not speed up the joint distortion
+        refinement either)
     dense_limit : up to this many variables' dimensions the covariances are the exact dense inverse; above,
         the frames' poses are eliminated from their planes and the motion prior is left out
 
