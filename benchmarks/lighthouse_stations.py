@@ -19,6 +19,7 @@ Usage::
 
     python benchmarks/lighthouse_stations.py --out /tmp/lh_stations.json
     python benchmarks/lighthouse_stations.py --directions AB --methods batch --out /tmp/ab.json
+    python benchmarks/lighthouse_stations.py --directions AB --init baseline --methods batch --test-window 17,19
 """
 
 from __future__ import annotations
@@ -160,6 +161,7 @@ def main(argv=None) -> int:
     ap.add_argument("--passes", type=int, default=1)
     ap.add_argument("--before", action="store_true", help="also track the test halves with the .json rig")
     ap.add_argument("--train-before", action="store_true", help="re-track the training half for the residual before")
+    ap.add_argument("--test-window", default=None, help="START,END s: test on this part of the other half only")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     d = data_dir()
@@ -171,8 +173,12 @@ def main(argv=None) -> int:
     methods = [m for m in args.methods.split(",") if m]
     out: dict = {"recording": str(rec), "init": args.init, "passes": args.passes, "directions": {}}
     for dname in [x for x in args.directions.split(",") if x]:
-        print(f"direction {dname}: refine on {halves[dname[0]]}, test on {halves[dname[1]]}", flush=True)
-        out["directions"][dname] = direction(rec, halves[dname[0]], halves[dname[1]], methods, args)
+        test = halves[dname[1]]
+        if args.test_window:
+            lo, hi = (float(v) for v in args.test_window.split(","))
+            test = (max(lo, test[0]), min(hi, test[1]))
+        print(f"direction {dname}: refine on {halves[dname[0]]}, test on {test}", flush=True)
+        out["directions"][dname] = direction(rec, halves[dname[0]], test, methods, args)
         if args.out:
             Path(args.out).write_text(json.dumps(out, indent=1), encoding="utf-8")
     if args.out:
