@@ -133,6 +133,10 @@ def cases(tmp_path_factory):
         d.mkdir()
         take = scenario_take(scenario, frames)
         folder = write(take, d / "take", form)
+        if scenario == "default":  # a take of single markers: no bodies.yaml (replay carries every marker)
+            (folder / "bodies.yaml").unlink()
+            for f in (folder / "truth").glob("*"):
+                f.unlink()
         cfg = config_file(d, SOLVER_YAML)
         procs = Procs(d)
         src, pub = unique("src"), unique("points")

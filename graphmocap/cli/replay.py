@@ -6,6 +6,7 @@ import argparse
 import signal
 import sys
 import threading
+from pathlib import Path
 
 __all__ = ["register"]
 
@@ -32,14 +33,17 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def _cmd_replay(args: argparse.Namespace) -> int:
     from graphmocap.io.schema import read_rig
-    from graphmocap.io.take_io import read_take_with_readings
+    from graphmocap.io.take_io import BODIES_FILE, read_take_with_readings
     from graphmocap.live.replay import replay
 
-    take, readings = read_take_with_readings(args.take)
+    if (Path(args.take) / BODIES_FILE).exists():
+        take, readings = read_take_with_readings(args.take)
+    else:  # a take of single markers (no bodies.yaml, for `live --points`): every marker of its planes
+        from graphmocap.io.points_io import read_points_take_with_readings
+
+        take, readings = read_points_take_with_readings(args.take)
     nominal = None
     if take.rig is not None:
-        from pathlib import Path
-
         nominal = read_rig(Path(args.take) / "rig.yaml")[1]
     stop = threading.Event()
     old = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}

@@ -79,6 +79,12 @@ def read_points_take(folder: str | Path, *, engine: str = "auto") -> Take:
     TakeFormatError
         The first problem found, naming the file and line (as :func:`graphmocap.io.take_io.read_take`).
     """
+    return read_points_take_with_readings(folder, engine=engine)[0]
+
+
+def read_points_take_with_readings(folder: str | Path, *, engine: str = "auto") -> tuple[Take, np.ndarray | None]:
+    """:func:`read_points_take`, plus the raw readings ``u`` (N,) of a raw-readings take (None for planes), as
+    :func:`graphmocap.io.take_io.read_take_with_readings` (what ``replay`` needs for a take without bodies)."""
     folder = Path(folder)
     if not folder.is_dir():
         raise TakeFormatError(folder, None, "take folder not found")
@@ -87,7 +93,7 @@ def read_points_take(folder: str | Path, *, engine: str = "auto") -> Take:
     rig, nominal = (None, {})
     if (folder / RIG_FILE).exists():
         rig, nominal = read_rig(folder / RIG_FILE)
-    obs, _ = _read_observations(folder / OBS_FILE, head.frames, None, rig, nominal, engine)
+    obs, readings = _read_observations(folder / OBS_FILE, head.frames, None, rig, nominal, engine)
     n_frames = head.frames if head.frames is not None else (int(obs.frame[-1]) + 1 if len(obs) else 0)
     t_far = max(abs(head.start_time), abs(head.start_time + n_frames / head.rate_hz))
     if not (math.isfinite(t_far) and 1.0 / head.rate_hz > 8.0 * math.ulp(t_far)):
@@ -96,7 +102,7 @@ def read_points_take(folder: str | Path, *, engine: str = "auto") -> Take:
         )
     truth = _read_truth(folder, bodies, n_frames, head.rate_hz, head.start_time) if bodies else {}
     try:
-        return Take(head.rate_hz, n_frames, head.start_time, bodies, obs, rig, truth, head.meta)
+        return Take(head.rate_hz, n_frames, head.start_time, bodies, obs, rig, truth, head.meta), readings
     except ModelError as exc:
         raise TakeFormatError(folder, None, str(exc)) from None
 

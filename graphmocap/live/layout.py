@@ -400,7 +400,8 @@ def layout_for_take(take: Take, readings: np.ndarray | None) -> SourceLayout:
     form = "readings" if readings is not None else "planes"
     if form == "readings" and take.rig is None:
         raise ValueError("a raw-readings take needs its rig")
-    marker_ids = np.concatenate([b.marker_ids for b in take.bodies]) if take.bodies else np.zeros(0, np.int64)
+    # a take without bodies (single markers, `live --points`) carries every marker of its planes
+    marker_ids = np.concatenate([b.marker_ids for b in take.bodies]) if take.bodies else np.unique(obs.marker)
     cam_ids = take.rig.ids if take.rig is not None else np.unique(obs.camera)
     cams = np.tile(cam_ids, len(marker_ids))
     marks = np.repeat(marker_ids, len(cam_ids))
