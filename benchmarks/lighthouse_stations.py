@@ -80,10 +80,18 @@ def split_difference(a, ra, b, rb, body: str) -> dict:
     def rms(m):
         return float(np.sqrt(np.mean(diff[m] ** 2)) * 1e3) if m.any() else None
 
+    # frames both tracks solved from two stations: neither predicted (no plane) nor weak (one station: depth
+    # bound above status.weak_std_m) — the frames a per-frame or window solver of two stations would output
+    both = ok & (ta.status[ia] == "solved") & (tb.status[ib] == "solved")
     return {
         "rms_diff_all_mm": rms(ok),
         "rms_diff_rest_mm": rms(rest),
         "rms_diff_moving_mm": rms(moving),
+        "rms_diff_both_solved_mm": rms(both),
+        "rms_diff_both_solved_rest_mm": rms(both & rest),
+        "rms_diff_both_solved_moving_mm": rms(both & moving),
+        "p95_diff_both_solved_mm": float(np.percentile(diff[both], 95) * 1e3) if both.any() else None,
+        "frames_both_solved": int(both.sum()),
         "median_diff_mm": float(np.median(diff[ok]) * 1e3) if ok.any() else None,
         "frames_rest": int(rest.sum()),
         "frames_moving": int(moving.sum()),
