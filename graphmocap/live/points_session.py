@@ -36,7 +36,7 @@ from graphmocap.io.points_io import write_points_result
 from graphmocap.live.decode import FrameDecoder
 from graphmocap.live.layout import END_OF_TAKE
 from graphmocap.live.lsl import SOURCE_TYPE, import_pylsl, layout_of, read_rig_text, resolve, rig_yaml_of
-from graphmocap.live.writer import STATUS_CONFIDENCE
+from graphmocap.live.writer import STATUS_CONFIDENCE, make_outlets
 from graphmocap.points.config import PointsConfig
 from graphmocap.points.result import PointsResult
 from graphmocap.points.stream import MarkerStream, lag_frames_of, rows_to_track
@@ -201,34 +201,17 @@ class PointsLiveSession:
         s.finish()
 
     def _make_outlets(self) -> list:
-        pylsl = self.pylsl
-        channels = points_channels(self.markers)
-        outlets = []
-        rate = self.layout.rate_hz
-        for name, lagged in ((self.o.publish, False), (f"{self.o.publish}-smoothed", True)):
-            info = pylsl.StreamInfo(name, "MoCap", len(channels), rate, pylsl.cf_double64, name)
-            desc = info.desc()
-            chs = desc.append_child("channels")
-            for ch in channels:
-                node = chs.append_child("channel")
-                for k, v in ch.items():
-                    node.append_child_value(k, v)
-            codes = desc.append_child("status_codes")
-            for st, val in STATUS_CONFIDENCE.items():
-                codes.append_child_value(st, repr(val))
-            acq = desc.append_child("acquisition")
-            acq.append_child_value("manufacturer", "graphmocap")
-            acq.append_child_value("model", "points fixed-lag, smoothed output" if lagged else "points fixed-lag")
-            acq.append_child_value("source", self.source_meta["name"])
-            acq.append_child_value("source_id", self.source_meta["source_id"])
-            lag_s = self.lag_frames / rate
-            acq.append_child_value("compensated_lag", repr(lag_s if lagged else 0.0))
-            if lagged:
-                sm = desc.append_child("smoothing")
-                sm.append_child_value("lag_s", repr(lag_s))
-                sm.append_child_value("lag_frames", str(self.lag_frames))
-            outlets.append(pylsl.StreamOutlet(info, 0, max(1, int(math.ceil(self.o.outlet_buffer_s)))))
-        return outlets
+        return make_outlets(
+            self.pylsl,
+            (),
+            self.o.publish,
+            self.layout.rate_hz,
+            self.lag_frames,
+            self.source_meta,
+            self.o.outlet_buffer_s,
+            channels=points_channels(self.markers),
+            model="points fixed-lag",
+        )
 
     # ------------------------------------------------------------------ per frame
     def _malformed(self, kind: str, where) -> None:

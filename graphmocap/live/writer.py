@@ -90,9 +90,24 @@ class Series:
         return {f"{prefix}_p50": float(p50), f"{prefix}_p99": float(p99), f"{prefix}_max": float(x.max())}
 
 
-def make_outlets(pylsl, bodies, publish: str, rate_hz: float, lag_frames: int, source_meta: dict, buffer_s: float):
-    """The pose outlet and the ``-smoothed`` outlet (XDF MoCap channel metadata, status codes, lag)."""
-    channels = pose_channels(bodies)
+def make_outlets(
+    pylsl,
+    bodies,
+    publish: str,
+    rate_hz: float,
+    lag_frames: int,
+    source_meta: dict,
+    buffer_s: float,
+    *,
+    channels: list[dict] | None = None,
+    model: str = "fixed-lag smoother",
+):
+    """The pose outlet and the ``-smoothed`` outlet (XDF MoCap channel metadata, status codes, lag).
+
+    ``channels`` (default: :func:`pose_channels` of ``bodies``) and ``model`` (the acquisition's model name)
+    let ``live --points`` publish its marker channels through the same outlets.
+    """
+    channels = pose_channels(bodies) if channels is None else channels
     outlets = []
     for name, lagged in ((publish, False), (f"{publish}-smoothed", True)):
         info = pylsl.StreamInfo(name, "MoCap", len(channels), rate_hz, pylsl.cf_double64, name)
@@ -107,7 +122,7 @@ def make_outlets(pylsl, bodies, publish: str, rate_hz: float, lag_frames: int, s
             codes.append_child_value(st, repr(val))
         acq = desc.append_child("acquisition")
         acq.append_child_value("manufacturer", "graphmocap")
-        acq.append_child_value("model", "fixed-lag smoother, smoothed output" if lagged else "fixed-lag smoother")
+        acq.append_child_value("model", f"{model}, smoothed output" if lagged else model)
         acq.append_child_value("source", source_meta["name"])
         acq.append_child_value("source_id", source_meta["source_id"])
         lag_s = lag_frames / rate_hz
