@@ -18,8 +18,9 @@ frame, which enters as ONE compressed prior on ``X(k)`` (:mod:`graphmocap.engine
 optimum and information, a built-in ``PriorFactorPose3``), with no Python factor per plane or per frame.
 The twists are those at the linearisation point: the fixed-lag smoother uses the filter's twist (the
 motion prior's prediction, ``ϖ_{k+1} = ϖ_k``); the batch smoother starts from the twists of the per-frame
-starts, solves, then re-forms every timed frame's compressed prior at the smoothed twists
-(:data:`TIMED_REFORMS` times) and solves again from there. What is left out is the dependence of
+starts, solves, then re-forms every timed frame's compressed prior at the smoothed twists and solves again
+from there, until the re-formed Gaussians stop moving the solution (:data:`TIMED_REFORM_MOVED`, at most
+:data:`TIMED_REFORMS` times). What is left out is the dependence of
 ``Exp(ξ(δ))`` on the twists (the velocity information in the timing of the planes, second order in ``δ``):
 measured accuracy in ``docs/timed-planes.md``.
 
@@ -48,6 +49,7 @@ from graphmocap.perframe.start_run import se3_log_between
 __all__ = [
     "TIMED_PLANES",
     "TIMED_REFORMS",
+    "TIMED_REFORM_MOVED",
     "compressed_timing",
     "se3_exp",
     "compensate_points",
@@ -61,8 +63,17 @@ __all__ = [
 
 #: ``smoother.timed_planes``: ``exact`` (WNOA-interpolated stacked factors) or ``compressed`` (this module).
 TIMED_PLANES = ("exact", "compressed")
-#: Batch: re-forms of the timed frames' compressed priors at the smoothed twists (each one more solve).
-TIMED_REFORMS = 1
+#: Batch: most re-forms of the timed frames' Gaussians at the solution (each one more solve). The re-forms repeat
+#: until the Gaussians stop moving (:data:`TIMED_REFORM_MOVED`); one suffices on the shipped strobed scenarios.
+#: With one only, fast Lighthouse motion (``index-yank-up-down``, 4 m/s) ended on Gaussians formed where the
+#: solve had left by far (the re-formed graph's first step predicted a decrease of 30.9, LM went on from there):
+#: 29 of 126 frames predicted, 21.6 mm median off the exact path; a second re-form predicts 0.35 (docs/timed-planes.md).
+TIMED_REFORMS = 4
+#: Batch: the re-formed graph's first Gauss–Newton step predicting a decrease above this (½χ²; or one that did not
+#: converge within ``TIMED_GN_STEPS`` tests) means the solution moved off the point the Gaussians were formed at by
+#: more than the Gaussians' own uncertainty (a decrease of 1 is a step of one standard deviation along the graph's
+#: information), so they are re-formed at the new solution. (Strobed 3000 / 10,000 frames: 0.024 / 0.051.)
+TIMED_REFORM_MOVED = 1.0
 #: Batch: the first solve already on the timed frames' Gaussians at the starts' twists (True), or on the
 #: compiled start's pose priors of the composed planes (False: half the Gaussians to form, 4.4 s against 5.5 s
 #: on 3000 frames of ``strobed_24``, the same RMSE to 5e-5 relative; but the robust stage alone, one re-form

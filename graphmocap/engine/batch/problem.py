@@ -42,7 +42,7 @@ from graphmocap.engine.graph import (
 from graphmocap.engine.init import InitPass, init_pass
 from graphmocap.engine.noise import rescaled
 from graphmocap.engine.qestimate import resolve_q
-from graphmocap.engine.timed import TIMED_REFORMS, compressed_timing, reform, timed_start
+from graphmocap.engine.timed import TIMED_REFORM_MOVED, TIMED_REFORMS, compressed_timing, reform, timed_start
 
 __all__ = [
     "solve_graduated",
@@ -521,12 +521,13 @@ def solve_body(
     except RuntimeError:
         # an indeterminate system (e.g. a long gap with a too-weak prior): keep the initialisation
         values, iters, err, converged = values0, 0, float("nan"), False
-    for _ in range(TIMED_REFORMS if frames is not timed and np.isfinite(err) else 0):
+    for n_reform in range(TIMED_REFORMS if frames is not timed and np.isfinite(err) else 0):
         # the timed frames' Gaussians re-formed at the solution (at its states and smoothed twists), then the test:
         # the re-formed graph's Gauss–Newton step predicts a decrease that the solvers' own rules call converged
         # (below CONVERGED_CHI2, or below ``tolerance`` relative to the error, LM's rule) — the point is then the
         # re-formed graph's optimum, that step is taken and the solve ends. Otherwise the step is taken and the
-        # test repeated, up to TIMED_GN_STEPS tests; then GTSAM's LM from there.
+        # test repeated, up to TIMED_GN_STEPS tests; then GTSAM's LM from there. Re-formed again while the solution
+        # moves off the point they were formed at (TIMED_REFORM_MOVED; fast motion, docs/timed-planes.md).
         t_reform = _time.perf_counter()
         frames2, ip2 = reform(timed, ip, values, problem.first, problem.last, cfg)
         swapped = with_reformed(problem, ip, ip2)
@@ -557,10 +558,15 @@ def solve_body(
             break
         # (counts, the first test's decrease and the Gauss–Newton steps for the benchmarks' split, not result.json)
         secs[stage] = secs.get(stage, 0) + 1
-        secs["timed_reform_decrease"] = first_decrease
+        if n_reform == 0:
+            secs["timed_reform_decrease"] = first_decrease
         secs["timed_reform_gn_steps"] = secs.get("timed_reform_gn_steps", 0) + min(it, TIMED_GN_STEPS)
         secs["timed_reform_s"] = secs.get("timed_reform_s", 0.0) + _time.perf_counter() - t_reform
+        secs["timed_reforms"] = secs.get("timed_reforms", 0) + 1
         iters, converged = iters + it, (converged or one_step) and conv
+        if stage == "timed_reform_converged" and first_decrease <= TIMED_REFORM_MOVED:
+            break  # (the Gaussians re-formed where the solution is moved it by less than their uncertainty)
+        # else the solution left the point the Gaussians were formed at: re-form there again
     loosened = None
     if cfg.adaptive_prior and np.isfinite(err):
         problem, values, extra, conv2, loosened = loosen_where_the_prior_conflicts(frames, cfg_b, ip, problem, values)
