@@ -385,7 +385,7 @@ def test_batch_reform_test_skips_the_second_solve_only_at_the_optimum(takes, mon
     """The batch on timed Gaussians: one Gauss–Newton step at the start's Gaussians, re-formed at that solution, and
     more steps (then LM) only while the re-formed graph's Gauss–Newton step predicts a decrease above the solvers'
     convergence rules (CONVERGED_CHI2, or ``tolerance`` × the error). Where the test passes, the answer is the one
-    LM reaches when the test is forced to fail."""
+    LM reaches when the test is forced to fail. One re-form where its first step is within TIMED_REFORM_MOVED."""
     import graphmocap.engine.batch.problem as problem
 
     take = takes["strobed"]
@@ -398,12 +398,16 @@ def test_batch_reform_test_skips_the_second_solve_only_at_the_optimum(takes, mon
         assert (split.get("timed_reform_converged") == 1) != ("timed_reform_solved_again" in split)
         assert not first_passed or (split["timed_reform_gn_steps"] == 1 and split["timed_reform_converged"] == 1)
         assert fast.info["converged"]["plate"]
+        assert split["timed_reforms"] == 1 and split["timed_reform_decrease"] <= problem.TIMED_REFORM_MOVED
     assert first_passed, split  # (tolerance 1e-5: converged at the first test)
     real = problem.newton_decrement
     monkeypatch.setattr(problem, "newton_decrement", lambda g, v: (np.inf, real(g, v)[1]))
     forced_split: dict = {}
     forced = track_batch(take, cfg, timings=forced_split)
-    assert forced_split.get("timed_reform_solved_again") == 1
+    # (every test fails: LM after each re-form, and the re-forms repeat up to TIMED_REFORMS, the solution never
+    # counting as settled)
+    assert forced_split.get("timed_reform_solved_again") == problem.TIMED_REFORMS
+    assert forced_split["timed_reforms"] == problem.TIMED_REFORMS
     a, b = fast.tracks["plate"], forced.tracks["plate"]
     rmse = summarize(b, take.truth["plate"])["rmse_translation_mm"] * 1e-3
     # (measured 4e-12 m; the old graph kept instead of the swap: 6.7e-7 m, 4.6 % of the RMSE)
