@@ -66,8 +66,8 @@ TIMED_PLANES = ("exact", "compressed")
 #: Batch: most re-forms of the timed frames' Gaussians at the solution (each one more solve). The re-forms repeat
 #: until the Gaussians stop moving (:data:`TIMED_REFORM_MOVED`); one suffices on the shipped strobed scenarios.
 #: With one only, fast Lighthouse motion (``index-yank-up-down``, 4 m/s) ended on Gaussians formed where the
-#: solve had left by far (the re-formed graph's first step predicted a decrease of 30.9, LM went on from there):
-#: 29 of 126 frames predicted, 21.6 mm median off the exact path; a second re-form predicts 0.35 (docs/timed-planes.md).
+#: solve then left by far (the re-formed graph's first step predicted decreases of 42–458 in ½χ²): 29 of 126
+#: frames predicted, 21.6 mm median off the exact path; a second re-form predicts 0.09–4.5 (docs/timed-planes.md).
 TIMED_REFORMS = 4
 #: Batch: the re-formed graph's first Gauss–Newton step predicting a decrease above this (½χ²; or one that did not
 #: converge within ``TIMED_GN_STEPS`` tests) means the solution moved off the point the Gaussians were formed at by
