@@ -565,7 +565,7 @@ def solve_body(
         secs["timed_reforms"] = secs.get("timed_reforms", 0) + 1
         iters, converged = iters + it, (converged or one_step) and conv
         if stage == "timed_reform_converged" and first_decrease <= TIMED_REFORM_MOVED:
-            break  # (the Gaussians re-formed where the solution is moved it by less than their uncertainty)
+            break  # (the Gaussians re-formed at the solution moved it by less than their uncertainty)
         # else the solution left the point the Gaussians were formed at: re-form there again
     loosened = None
     if cfg.adaptive_prior and np.isfinite(err):
