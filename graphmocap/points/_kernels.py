@@ -198,6 +198,44 @@ def consensus_weights(pn, pd, ps, lo, hi, c, w, min_count):
 
 
 @njit(cache=True)
+def robust_update(x, P, pn, pd, ps, w, lo, hi, c, kind, w_cut, robust_iters):
+    """Robust Kalman update of the prediction (x (3,) or (6,) m, m/s; P) with planes ``lo:hi`` (normals ``pn``,
+    offsets ``pd`` m, sigmas ``ps`` m): IRLS with leave-one-out residuals, the weights ``w`` updated in place;
+    planes below ``w_cut`` are left out. Returns (x⁺, P⁺). Shared by :func:`forward_filter` and the
+    incremental tracker (``points._stream``)."""
+    xu = x.copy()
+    Pu = P.copy()
+    n_iter = robust_iters
+    for it in range(n_iter + 1):
+        xu = x.copy()
+        Pu = P.copy()
+        for i in range(lo, hi):
+            if w[i] > 1e-12 and w[i] >= w_cut:
+                _scalar_update(xu, Pu, pn[i, 0], pn[i, 1], pn[i, 2], pd[i], ps[i] ** 2 / w[i])
+        if it == n_iter or hi == lo:
+            break
+        moved = 0.0
+        for i in range(lo, hi):
+            n0, n1, n2 = pn[i, 0], pn[i, 1], pn[i, 2]
+            r = n0 * xu[0] + n1 * xu[1] + n2 * xu[2] - pd[i]
+            s = 0.0  # s = n P⁺ nᵀ
+            for a in range(3):
+                s += pn[i, a] * (Pu[a, 0] * n0 + Pu[a, 1] * n1 + Pu[a, 2] * n2)
+            sig2 = ps[i] ** 2
+            if w[i] > 1e-12 and w[i] >= w_cut:  # leave this plane out: r₋ = r v/(v − s), s₋ = s v/(v − s), v = σ²/w
+                v = sig2 / w[i]
+                den = max(v - s, 1e-12 * v)
+                r = r * v / den
+                s = s * v / den
+            wn = kernel_weight(r / math.sqrt(sig2 + s), c, kind)  # u = r₋ / sqrt(σ² + n P₋ nᵀ)
+            moved = max(moved, abs(wn - w[i]))
+            w[i] = wn
+        if moved < 1e-4:
+            n_iter = it + 1  # one more update with the settled weights, then stop
+    return xu, Pu
+
+
+@njit(cache=True)
 def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, gate, gate_after_s, w_cut, q_step=None):
     """Kalman filter over the nodes of one marker.
 
@@ -288,35 +326,7 @@ def forward_filter(t, start, pn, pd, ps, w, q, x0, P0, kind, c, robust_iters, ga
                     P = Pk
         xp[j] = x
         Pp[j] = P
-        xu = x.copy()
-        Pu = P.copy()
-        n_iter = robust_iters
-        for it in range(n_iter + 1):
-            xu = x.copy()
-            Pu = P.copy()
-            for i in range(lo, hi):
-                if w[i] > 1e-12 and w[i] >= w_cut:
-                    _scalar_update(xu, Pu, pn[i, 0], pn[i, 1], pn[i, 2], pd[i], ps[i] ** 2 / w[i])
-            if it == n_iter or hi == lo:
-                break
-            moved = 0.0
-            for i in range(lo, hi):
-                n0, n1, n2 = pn[i, 0], pn[i, 1], pn[i, 2]
-                r = n0 * xu[0] + n1 * xu[1] + n2 * xu[2] - pd[i]
-                s = 0.0  # s = n P⁺ nᵀ
-                for a in range(3):
-                    s += pn[i, a] * (Pu[a, 0] * n0 + Pu[a, 1] * n1 + Pu[a, 2] * n2)
-                sig2 = ps[i] ** 2
-                if w[i] > 1e-12 and w[i] >= w_cut:  # leave this plane out: r₋ = r v/(v − s), s₋ = s v/(v − s), v = σ²/w
-                    v = sig2 / w[i]
-                    den = max(v - s, 1e-12 * v)
-                    r = r * v / den
-                    s = s * v / den
-                wn = kernel_weight(r / math.sqrt(sig2 + s), c, kind)  # u = r₋ / sqrt(σ² + n P₋ nᵀ)
-                moved = max(moved, abs(wn - w[i]))
-                w[i] = wn
-            if moved < 1e-4:
-                n_iter = it + 1  # one more update with the settled weights, then stop
+        xu, Pu = robust_update(x, P, pn, pd, ps, w, lo, hi, c, kind, w_cut, robust_iters)
         xf[j] = xu
         Pf[j] = Pu
         for i in range(lo, hi):

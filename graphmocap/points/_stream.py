@@ -32,9 +32,8 @@ from graphmocap.points._kernels import (
     _mm,
     _mmt,
     _mv,
-    _scalar_update,
     consensus_weights,
-    kernel_weight,
+    robust_update,
     transition,
 )
 
@@ -169,39 +168,7 @@ def deviation_filter(pn, pd, ps, prm, keep):
 def _node_update(x, P, pn, pd, ps, w, lo, hi, prm, first):
     """Robust Kalman update of the prediction (x, P) with planes ``lo:hi`` (weights ``w`` updated in place):
     leave-one-out re-weighting as :func:`graphmocap.points._kernels.forward_filter`. Returns (x⁺, P⁺)."""
-    kind = int(prm[P_KIND])
-    c = prm[P_C]
-    cut = prm[P_CUT]
-    n_iter = int(prm[P_ROBUST])
-    xu = x.copy()
-    Pu = P.copy()
-    for it in range(n_iter + 1):
-        xu = x.copy()
-        Pu = P.copy()
-        for i in range(lo, hi):
-            if w[i] > 1e-12 and w[i] >= cut:
-                _scalar_update(xu, Pu, pn[i, 0], pn[i, 1], pn[i, 2], pd[i], ps[i] ** 2 / w[i])
-        if it == n_iter or hi == lo:
-            break
-        moved = 0.0
-        for i in range(lo, hi):
-            n0, n1, n2 = pn[i, 0], pn[i, 1], pn[i, 2]
-            r = n0 * xu[0] + n1 * xu[1] + n2 * xu[2] - pd[i]
-            s = 0.0  # s = n P⁺ nᵀ
-            for a in range(3):
-                s += pn[i, a] * (Pu[a, 0] * n0 + Pu[a, 1] * n1 + Pu[a, 2] * n2)
-            sig2 = ps[i] ** 2
-            if w[i] > 1e-12 and w[i] >= cut:  # leave this plane out: r₋ = r v/(v − s), s₋ = s v/(v − s), v = σ²/w
-                v = sig2 / w[i]
-                den = max(v - s, 1e-12 * v)
-                r = r * v / den
-                s = s * v / den
-            wn = kernel_weight(r / math.sqrt(sig2 + s), c, kind)  # u = r₋ / sqrt(σ² + n P₋ nᵀ)
-            moved = max(moved, abs(wn - w[i]))
-            w[i] = wn
-        if moved < 1e-4:
-            n_iter = it + 1  # one more update with the settled weights, then stop
-    return xu, Pu
+    return robust_update(x, P, pn, pd, ps, w, lo, hi, prm[P_C], int(prm[P_KIND]), prm[P_CUT], int(prm[P_ROBUST]))
 
 
 @njit(cache=True)
