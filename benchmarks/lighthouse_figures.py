@@ -139,23 +139,32 @@ def split_section(d: Path, methods, span=None) -> dict:
     return out
 
 
-def _split_row(a, b, m) -> dict:
-    ra, _ = _track(a, m)
-    rb, _ = _track(b, m)
-    ta, tb = ra.tracks["WM0"], rb.tracks["WM0"]
+def split_arrays(a, ra, b, rb, body: str) -> dict:
+    """Two tracks of one body (results ``ra``, ``rb`` of takes ``a``, ``b``) frame by frame: ``diff`` (N,) m,
+    ``ok`` (both have a pose), ``rest`` / ``moving`` (speed of the mean track by central differences below /
+    above 0.05 m/s), ``both`` (both report ``solved``: not weak, predicted, extrapolated), the tracks ``ta``, ``tb``.
+    Shared with ``lighthouse_stations.py``."""
+    ta, tb = ra.tracks[body], rb.tracks[body]
     ka = np.rint(ta.time * a.rate_hz).astype(np.int64)
     kb = np.rint(tb.time * b.rate_hz).astype(np.int64)
-    common, ia, ib = np.intersect1d(ka, kb, return_indices=True)
+    _, ia, ib = np.intersect1d(ka, kb, return_indices=True)
     pa, pb = ta.position[ia], tb.position[ib]
     ok = np.all(np.isfinite(pa), axis=1) & np.all(np.isfinite(pb), axis=1) & ta.valid[ia] & tb.valid[ib]
     diff = np.linalg.norm(pa - pb, axis=1)
     mid = 0.5 * (pa + pb)
     speed = np.full(mid.shape[0], np.nan)
     speed[1:-1] = np.linalg.norm(mid[2:] - mid[:-2], axis=1) * a.rate_hz / 2  # central difference
-    rest = ok & (speed < 0.05)
-    moving = ok & (speed >= 0.05)
+    both = ok & (ta.status[ia] == "solved") & (tb.status[ib] == "solved")
+    return {"diff": diff, "ok": ok, "rest": ok & (speed < 0.05), "moving": ok & (speed >= 0.05), "both": both,
+            "ta": ta, "tb": tb}  # fmt: skip
+
+
+def _split_row(a, b, m) -> dict:
+    ra, _ = _track(a, m)
+    rb, _ = _track(b, m)
+    sp = split_arrays(a, ra, b, rb, "WM0")
+    diff, ok, rest, moving, both, ta, tb = (sp[k] for k in ("diff", "ok", "rest", "moving", "both", "ta", "tb"))
     # the same over the frames both halves report ``solved`` (not weak, predicted, extrapolated)
-    both = (ta.status[ia] == "solved") & (tb.status[ib] == "solved")
     solved_only = {
         f"rms_diff_{name}_solved_mm": float(np.sqrt(np.mean(diff[sel & both] ** 2)) * 1e3)
         if (sel & both).any()

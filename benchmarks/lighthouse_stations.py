@@ -32,6 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from lighthouse_figures import split_arrays  # a sibling script: benchmarks/ is sys.path[0]
 
 from graphmocap.calib.lighthouse import rest_frames, station_residuals
 from graphmocap.io.survive import import_survive
@@ -64,25 +65,14 @@ def _poses(tr) -> np.ndarray:
 
 def split_difference(a, ra, b, rb, body: str) -> dict:
     """RMS difference of the two tracks frame by frame, at rest and moving (speed of the mean track)."""
-    ta, tb = ra.tracks[body], rb.tracks[body]
-    ka = np.rint(ta.time * a.rate_hz).astype(np.int64)
-    kb = np.rint(tb.time * b.rate_hz).astype(np.int64)
-    _, ia, ib = np.intersect1d(ka, kb, return_indices=True)
-    pa, pb = ta.position[ia], tb.position[ib]
-    ok = np.all(np.isfinite(pa), axis=1) & np.all(np.isfinite(pb), axis=1) & ta.valid[ia] & tb.valid[ib]
-    diff = np.linalg.norm(pa - pb, axis=1)
-    mid = 0.5 * (pa + pb)
-    speed = np.full(mid.shape[0], np.nan)
-    speed[1:-1] = np.linalg.norm(mid[2:] - mid[:-2], axis=1) * a.rate_hz / 2  # central difference
-    rest = ok & (speed < 0.05)
-    moving = ok & (speed >= 0.05)
+    sp = split_arrays(a, ra, b, rb, body)
+    diff, ok, rest, moving, both, ta, tb = (sp[k] for k in ("diff", "ok", "rest", "moving", "both", "ta", "tb"))
 
     def rms(m):
         return float(np.sqrt(np.mean(diff[m] ** 2)) * 1e3) if m.any() else None
 
-    # frames both tracks solved from two stations: neither predicted (no plane) nor weak (one station: depth
-    # bound above status.weak_std_m) — the frames a per-frame or window solver of two stations would output
-    both = ok & (ta.status[ia] == "solved") & (tb.status[ib] == "solved")
+    # ``both``: frames both tracks solved from two stations, neither predicted (no plane) nor weak (one station:
+    # depth bound above status.weak_std_m) — the frames a per-frame or window solver of two stations would output
     return {
         "rms_diff_all_mm": rms(ok),
         "rms_diff_rest_mm": rms(rest),

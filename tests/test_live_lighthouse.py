@@ -78,7 +78,10 @@ def test_live_on_a_lighthouse_stream_equals_offline_fixed_lag_with_base_planes(t
     info = json.loads((live_dir / "result.json").read_text())["info"]
     assert (info["frames_received"], info["frames_out"], info["frames_missing"]) == (n, n, 0)
     assert P.shape[0] == n and S.shape[0] == n
-    np.testing.assert_array_equal(P[:, 1:4], b.extra["realtime_position"])  # the stream is the folder's numbers
+    # exact where exact by definition: the streams carry the folder's own float64 numbers (one process, copied
+    # through LSL's double64 channels); statuses and plane counts are labels and integers. The poses of the two
+    # processes (live vs offline) are compared to TOL below.
+    np.testing.assert_array_equal(P[:, 1:4], b.extra["realtime_position"])
     np.testing.assert_array_equal(S[:, 1:4], b.position)
     np.testing.assert_array_equal(b.status, a.status)
     assert np.all(a.status == "solved")
